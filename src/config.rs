@@ -1,0 +1,945 @@
+//! Configuration: one TOML file describes the link, the plates, the plant,
+//! the laws and the scenario.
+//!
+//! The file is parsed with serde (unknown keys are rejected) and then
+//! validated as a whole. Every error names the key path, the value and the
+//! rule that it broke, e.g. `beam.length = -0.5: must be > 0`, so that an
+//! operator can fix a config without reading code. Nothing here panics on
+//! input.
+//!
+//! The embedded default is `config/default.toml`; its gains come from
+//! `config/gains.toml` (written by `flexlink design`).
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::protocol::{MAX_CHANNELS, ServiceNames};
+
+/// The embedded default configuration (`config/default.toml`).
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+/// The embedded default gains (`config/gains.toml`).
+pub const DEFAULT_GAINS_TOML: &str = include_str!("../config/gains.toml");
+
+/// The whole configuration. Field docs give units; see `config/default.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The flexible link (aluminium beam), Table 1.
+    pub beam: BeamConfig,
+    /// The joint (hub).
+    pub hub: HubConfig,
+    /// The tip mass.
+    pub tip: TipConfig,
+    /// The surface and its Hertz contact.
+    pub contact: ContactConfig,
+    /// The piezoceramic plates, Table 2 and DESIGN.md §2.
+    pub piezo: PiezoConfig,
+    /// Structural-model discretisation.
+    pub model: ModelConfig,
+    /// The reference scenario, DESIGN.md §3.
+    pub scenario: ScenarioConfig,
+    /// The control laws.
+    pub control: ControlConfig,
+    /// The supervisor's interlocks.
+    pub supervisor: SupervisorConfig,
+    /// The gain synthesis (paper §3.2).
+    pub design: DesignConfig,
+    /// The plant simulator and its devices.
+    pub plant: PlantConfig,
+    /// Real-time set-up of the controller thread.
+    pub rt: RtConfig,
+    /// Inter-process communication.
+    pub ipc: IpcConfig,
+}
+
+/// The bare aluminium beam.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BeamConfig {
+    /// L_b [m].
+    pub length: f64,
+    /// t_b [m], along the bending direction.
+    pub thickness: f64,
+    /// b_b [m].
+    pub width: f64,
+    /// E_b·I_b [N·m²].
+    pub flexural_rigidity: f64,
+    /// m_b [kg/m].
+    pub mass_per_length: f64,
+}
+
+/// The joint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HubConfig {
+    /// J_h [kg·m²].
+    pub inertia: f64,
+    /// B_h [N·m·s/rad].
+    pub damping: f64,
+    /// r_h [m], from the joint axis to the clamp.
+    pub radius: f64,
+}
+
+/// The tip body.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TipConfig {
+    /// M_t [kg].
+    pub mass: f64,
+    /// J_t,G about its own centre of mass [kg·m²].
+    pub inertia: f64,
+}
+
+/// The surface.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactConfig {
+    /// K_e of the Hertz law f = K_e·δ^1.5 [N/m^1.5].
+    pub stiffness: f64,
+}
+
+/// A piezoceramic material (datasheet constants).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PiezoMaterial {
+    /// Compliance s11^E [m²/N]; E_p = 1/s11^E.
+    pub s11_e: f64,
+    /// Density ρ_p [kg/m³].
+    pub density: f64,
+    /// d31 [m/V] (negative for PZT).
+    pub d31: f64,
+    /// ε33^T/ε0 [-].
+    pub eps33_rel: f64,
+}
+
+/// One plate's geometry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlateGeometry {
+    /// a_p, across the beam [m].
+    pub width: f64,
+    /// b_p, along the beam [m].
+    pub length: f64,
+    /// s_p [m].
+    pub thickness: f64,
+}
+
+/// The plates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PiezoConfig {
+    /// PZT-5A constants.
+    pub material: PiezoMaterial,
+    /// Each actuator plate (two per channel: top and bottom).
+    pub actuator: PlateGeometry,
+    /// Each sensor plate (one per channel, outside the bottom plate).
+    pub sensor: PlateGeometry,
+    /// Start x of each bimorph pair from the clamp [m]; one per channel.
+    pub stations: Vec<f64>,
+}
+
+/// Discretisation of the structural model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Largest finite-element length [m].
+    pub element_length: f64,
+    /// Open-loop modal damping ratio ζ of every flexible mode [-].
+    pub modal_damping: f64,
+}
+
+/// The reference scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// Run length [s].
+    pub duration: f64,
+    /// Surface position as a tip displacement y [m]; contact once y exceeds it.
+    pub surface_y: f64,
+    /// Final tip speed of the approach ramp [m/s].
+    pub tip_speed: f64,
+    /// Time constant of the tip-speed ramp [s].
+    pub ramp_time_constant: f64,
+}
+
+/// The control laws.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    /// Loop rate [Hz].
+    pub rate_hz: f64,
+    /// Approach law (joint PD).
+    pub approach: ApproachConfig,
+    /// Force law (Eq. 9).
+    pub force: ForceConfig,
+    /// Piezo damping law (Eq. 10).
+    pub piezo: PiezoLawConfig,
+    /// Output saturation.
+    pub limits: LimitsConfig,
+}
+
+/// Approach law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApproachConfig {
+    /// K_p [N·m/rad].
+    pub kp: f64,
+    /// K_d [N·m·s/rad].
+    pub kd: f64,
+}
+
+/// Force law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForceConfig {
+    /// f_e^d [N].
+    pub desired: f64,
+    /// K_pf [-].
+    pub kpf: f64,
+    /// Measured force that counts as contact [N].
+    pub contact_threshold: f64,
+    /// Relative band around f_d for "settled" [-].
+    pub settle_band: f64,
+}
+
+/// Piezo damping law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PiezoLawConfig {
+    /// Whether the structural loop runs.
+    pub enabled: bool,
+    /// Cut-off of the filtered differentiator for v̇_ps [Hz].
+    pub derivative_cutoff_hz: f64,
+    /// The gains file, relative to this config file.
+    pub gains: String,
+}
+
+/// Saturation limits applied to every command.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsConfig {
+    /// |τ| ≤ this [N·m].
+    pub torque: f64,
+    /// |v_pa,i| ≤ this [V].
+    pub voltage: f64,
+}
+
+/// Supervisor interlocks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// Cycles without a fresh measurement before Fault [-].
+    pub stale_cycles: u32,
+    /// Measured force beyond which the controller faults [N].
+    pub force_limit: f64,
+    /// A torque request beyond this (before saturation) faults [N·m].
+    pub torque_fault: f64,
+    /// A voltage request beyond this (before saturation) faults [V].
+    pub voltage_fault: f64,
+    /// |θ| beyond this is an out-of-range measurement [rad].
+    pub theta_range: f64,
+    /// |θ̇| beyond this is an out-of-range measurement [rad/s].
+    pub theta_dot_range: f64,
+    /// |v_ps| beyond this is an out-of-range measurement [V].
+    pub vps_range: f64,
+    /// Rejected measurements in a row that turn into a Fault [-].
+    pub max_consecutive_rejects: u32,
+    /// Start the approach without an operator `start`.
+    pub autostart: bool,
+}
+
+/// Gain synthesis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesignConfig {
+    /// Number of design modes N [-].
+    pub modes: usize,
+    /// ζ_des per design mode [-].
+    pub zeta_desired: Vec<f64>,
+    /// Allowed relative shift of ω_d (the ±5 % of Table 3) [-].
+    pub frequency_band: f64,
+    /// Multi-start count [-].
+    pub starts: usize,
+    /// Seed of the random starts [-].
+    pub seed: u64,
+    /// Modal tip amplitude for the amplifier check [m].
+    pub vibration_amplitude: f64,
+    /// Keep the predicted voltage within the amplifier range.
+    pub amplifier_constraint: bool,
+    /// Use the energy-scaled condition number.
+    pub energy_scaled: bool,
+}
+
+/// The plant simulator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Number of plant modes (more than the design's) [-].
+    pub modes: usize,
+    /// RK4 sub-steps per control period [-].
+    pub substeps: u32,
+    /// Amplifier output limit ±[V].
+    pub amplifier_limit: f64,
+    /// Amplifier first-order bandwidth [Hz].
+    pub amplifier_bandwidth_hz: f64,
+    /// Motor-drive torque limit ±[N·m].
+    pub torque_limit: f64,
+    /// Zero the actuators when no command came for this long [s].
+    pub watchdog_timeout: f64,
+    /// Use the exact sensor matrix instead of Eq. 7.
+    pub exact_sensor: bool,
+    /// Sensor imperfections (off by default).
+    pub sensors: SensorNoiseConfig,
+}
+
+/// Sensor noise, bias and quantisation; all zero is ideal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorNoiseConfig {
+    /// Seed of the noise generator [-].
+    pub seed: u64,
+    /// Force noise standard deviation [N].
+    pub force_noise: f64,
+    /// Force bias [N].
+    pub force_bias: f64,
+    /// Sensor-voltage noise standard deviation [V].
+    pub vps_noise: f64,
+    /// Encoder resolution [rad/count]; 0 is exact.
+    pub encoder_resolution: f64,
+}
+
+/// Real-time set-up.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority, 1..=99 [-].
+    pub priority: i32,
+    /// CPU to pin the RT thread to; negative means no pinning [-].
+    pub cpu: i32,
+    /// Lock all memory (mlockall).
+    pub lock_memory: bool,
+}
+
+/// IPC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IpcConfig {
+    /// Service-name prefix.
+    pub prefix: String,
+}
+
+/// The piezo gain matrices G1 and G2 (Eq. 10), m×m, as stored in a gains file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gains {
+    /// Where the gains came from (free text).
+    pub source: String,
+    /// G1 [V/V], row-major.
+    pub g1: Vec<Vec<f64>>,
+    /// G2 [V·s/V], row-major.
+    pub g2: Vec<Vec<f64>>,
+}
+
+/// A configuration error: where, what value, which rule.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConfigError {
+    /// The file could not be read.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error text.
+        reason: String,
+    },
+    /// The TOML did not parse or did not fit the schema.
+    Parse {
+        /// Key path where it failed ("." for the root).
+        key: String,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A value broke a rule.
+    Invalid {
+        /// Key path, e.g. `beam.length`.
+        key: String,
+        /// The value as written.
+        value: String,
+        /// The rule, e.g. `must be > 0`.
+        rule: String,
+    },
+}
+
+impl ConfigError {
+    /// The key path the error is about.
+    pub fn key(&self) -> &str {
+        match self {
+            Self::Io { .. } => "",
+            Self::Parse { key, .. } | Self::Invalid { key, .. } => key,
+        }
+    }
+
+    fn invalid(key: impl Into<String>, value: impl fmt::Debug, rule: impl Into<String>) -> Self {
+        Self::Invalid {
+            key: key.into(),
+            value: format!("{value:?}"),
+            rule: rule.into(),
+        }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Io { path, reason } => write!(f, "cannot read {}: {reason}", path.display()),
+            Self::Parse { key, reason } => write!(f, "{key}: {reason}"),
+            Self::Invalid { key, value, rule } => write!(f, "{key} = {value}: {rule}"),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Several errors found in one pass.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigErrors(pub Vec<ConfigError>);
+
+impl fmt::Display for ConfigErrors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, e) in self.0.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "{e}")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for ConfigErrors {}
+
+impl From<ConfigError> for ConfigErrors {
+    fn from(e: ConfigError) -> Self {
+        Self(vec![e])
+    }
+}
+
+/// Parses any serde type from TOML text, naming the key path on failure.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, ConfigError> {
+    let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
+        key: ".".into(),
+        reason: one_line(&e.to_string()),
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let reason = one_line(inner.message());
+        // A missing field is reported at its parent; name the field itself.
+        let key = match reason
+            .strip_prefix("missing field `")
+            .and_then(|r| r.split('`').next())
+        {
+            Some(field) if path == "." => field.to_string(),
+            Some(field) => format!("{path}.{field}"),
+            None => path,
+        };
+        ConfigError::Parse { key, reason }
+    })
+}
+
+fn one_line(s: &str) -> String {
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// A loaded, validated configuration with its gains.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Loaded {
+    /// The configuration.
+    pub config: Config,
+    /// The piezo gains it points to.
+    pub gains: Gains,
+    /// Where the configuration came from (`None`: embedded default).
+    pub source: Option<PathBuf>,
+}
+
+impl Config {
+    /// The embedded default, parsed and validated.
+    pub fn embedded_default() -> Result<Self, ConfigErrors> {
+        Self::from_toml(DEFAULT_TOML)
+    }
+
+    /// Parses and validates TOML text.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigErrors> {
+        let cfg: Config = parse_toml(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Loads a config file (or the embedded default with `None`) and the
+    /// gains it names, and validates both together.
+    pub fn load(path: Option<&Path>) -> Result<Loaded, ConfigErrors> {
+        let (config, gains) = match path {
+            None => {
+                let c = Self::from_toml(DEFAULT_TOML)?;
+                (
+                    c,
+                    parse_toml::<Gains>(DEFAULT_GAINS_TOML).map_err(prefix_gains)?,
+                )
+            }
+            Some(p) => {
+                let text = read(p)?;
+                let c = Self::from_toml(&text)?;
+                let gp = p
+                    .parent()
+                    .unwrap_or(Path::new("."))
+                    .join(&c.control.piezo.gains);
+                let g = parse_toml::<Gains>(&read(&gp)?).map_err(prefix_gains)?;
+                (c, g)
+            }
+        };
+        validate_gains(&gains, config.piezo.stations.len())?;
+        Ok(Loaded {
+            config,
+            gains,
+            source: path.map(Path::to_path_buf),
+        })
+    }
+
+    /// Checks every rule and returns all violations at once.
+    pub fn validate(&self) -> Result<(), ConfigErrors> {
+        let mut v = Validator::default();
+        let b = &self.beam;
+        v.positive("beam.length", b.length);
+        v.positive("beam.thickness", b.thickness);
+        v.positive("beam.width", b.width);
+        v.positive("beam.flexural_rigidity", b.flexural_rigidity);
+        v.positive("beam.mass_per_length", b.mass_per_length);
+        v.positive("hub.inertia", self.hub.inertia);
+        v.non_negative("hub.damping", self.hub.damping);
+        v.non_negative("hub.radius", self.hub.radius);
+        v.non_negative("tip.mass", self.tip.mass);
+        v.non_negative("tip.inertia", self.tip.inertia);
+        v.positive("contact.stiffness", self.contact.stiffness);
+        let p = &self.piezo;
+        v.positive("piezo.material.s11_e", p.material.s11_e);
+        v.positive("piezo.material.density", p.material.density);
+        v.finite_nonzero("piezo.material.d31", p.material.d31);
+        v.positive("piezo.material.eps33_rel", p.material.eps33_rel);
+        for (name, g) in [("actuator", &p.actuator), ("sensor", &p.sensor)] {
+            v.positive(&format!("piezo.{name}.width"), g.width);
+            v.positive(&format!("piezo.{name}.length"), g.length);
+            v.positive(&format!("piezo.{name}.thickness"), g.thickness);
+            if g.width > b.width * (1.0 + 1e-9) {
+                v.fail(
+                    &format!("piezo.{name}.width"),
+                    g.width,
+                    format!("must be <= beam.width ({})", b.width),
+                );
+            }
+        }
+        if p.sensor.length > p.actuator.length {
+            v.fail(
+                "piezo.sensor.length",
+                p.sensor.length,
+                "must be <= piezo.actuator.length",
+            );
+        }
+        if p.stations.len() > MAX_CHANNELS {
+            v.fail(
+                "piezo.stations",
+                &p.stations,
+                format!("at most {MAX_CHANNELS} channels"),
+            );
+        }
+        let mut sorted = p.stations.clone();
+        for (i, &x) in p.stations.iter().enumerate() {
+            let key = format!("piezo.stations[{i}]");
+            if !x.is_finite() || x < 0.0 {
+                v.fail(&key, x, "must be >= 0");
+            } else if x + p.actuator.length > b.length + 1e-12 {
+                v.fail(
+                    &key,
+                    x,
+                    format!(
+                        "plate must end on the beam: x + {} <= {}",
+                        p.actuator.length, b.length
+                    ),
+                );
+            }
+        }
+        sorted.sort_by(f64::total_cmp);
+        if sorted != p.stations {
+            v.fail("piezo.stations", &p.stations, "must be in increasing order");
+        } else if p
+            .stations
+            .windows(2)
+            .any(|w| w[1] < w[0] + p.actuator.length - 1e-12)
+        {
+            v.fail("piezo.stations", &p.stations, "plates must not overlap");
+        }
+        v.positive("model.element_length", self.model.element_length);
+        if self.model.element_length > b.length / 8.0 {
+            v.fail(
+                "model.element_length",
+                self.model.element_length,
+                "must be <= beam.length / 8",
+            );
+        }
+        v.range("model.modal_damping", self.model.modal_damping, 0.0, 1.0);
+        let s = &self.scenario;
+        v.positive("scenario.duration", s.duration);
+        v.positive("scenario.surface_y", s.surface_y);
+        v.positive("scenario.tip_speed", s.tip_speed);
+        v.positive("scenario.ramp_time_constant", s.ramp_time_constant);
+        let c = &self.control;
+        v.range("control.rate_hz", c.rate_hz, MIN_RATE_HZ, MAX_RATE_HZ);
+        v.non_negative("control.approach.kp", c.approach.kp);
+        v.non_negative("control.approach.kd", c.approach.kd);
+        v.non_negative("control.force.desired", c.force.desired);
+        v.non_negative("control.force.kpf", c.force.kpf);
+        v.positive("control.force.contact_threshold", c.force.contact_threshold);
+        v.range("control.force.settle_band", c.force.settle_band, 1e-6, 1.0);
+        if c.force.contact_threshold >= c.force.desired {
+            v.fail(
+                "control.force.contact_threshold",
+                c.force.contact_threshold,
+                "must be < control.force.desired",
+            );
+        }
+        v.positive(
+            "control.piezo.derivative_cutoff_hz",
+            c.piezo.derivative_cutoff_hz,
+        );
+        if c.piezo.derivative_cutoff_hz >= c.rate_hz / 2.0 {
+            v.fail(
+                "control.piezo.derivative_cutoff_hz",
+                c.piezo.derivative_cutoff_hz,
+                format!(
+                    "must be below the Nyquist rate control.rate_hz / 2 = {}",
+                    c.rate_hz / 2.0
+                ),
+            );
+        }
+        if c.piezo.gains.trim().is_empty() {
+            v.fail(
+                "control.piezo.gains",
+                &c.piezo.gains,
+                "must name a gains file",
+            );
+        }
+        v.positive("control.limits.torque", c.limits.torque);
+        v.positive("control.limits.voltage", c.limits.voltage);
+        let su = &self.supervisor;
+        if su.stale_cycles == 0 {
+            v.fail("supervisor.stale_cycles", su.stale_cycles, "must be >= 1");
+        }
+        v.positive("supervisor.force_limit", su.force_limit);
+        if su.force_limit <= c.force.desired {
+            v.fail(
+                "supervisor.force_limit",
+                su.force_limit,
+                "must be > control.force.desired",
+            );
+        }
+        v.positive("supervisor.torque_fault", su.torque_fault);
+        v.positive("supervisor.voltage_fault", su.voltage_fault);
+        v.positive("supervisor.theta_range", su.theta_range);
+        v.positive("supervisor.theta_dot_range", su.theta_dot_range);
+        v.positive("supervisor.vps_range", su.vps_range);
+        if su.max_consecutive_rejects == 0 {
+            v.fail(
+                "supervisor.max_consecutive_rejects",
+                su.max_consecutive_rejects,
+                "must be >= 1",
+            );
+        }
+        let d = &self.design;
+        if d.modes == 0 || d.modes > MAX_MODES {
+            v.fail(
+                "design.modes",
+                d.modes,
+                format!("must be in 1..={MAX_MODES}"),
+            );
+        }
+        if d.zeta_desired.len() != d.modes {
+            v.fail(
+                "design.zeta_desired",
+                &d.zeta_desired,
+                format!("must have design.modes = {} entries", d.modes),
+            );
+        }
+        for (i, &z) in d.zeta_desired.iter().enumerate() {
+            v.range(&format!("design.zeta_desired[{i}]"), z, 0.0, 1.0);
+        }
+        v.range("design.frequency_band", d.frequency_band, 0.0, 0.5);
+        if d.starts == 0 {
+            v.fail("design.starts", d.starts, "must be >= 1");
+        }
+        v.positive("design.vibration_amplitude", d.vibration_amplitude);
+        let pl = &self.plant;
+        if pl.modes == 0 || pl.modes > MAX_MODES {
+            v.fail(
+                "plant.modes",
+                pl.modes,
+                format!("must be in 1..={MAX_MODES}"),
+            );
+        }
+        if pl.substeps == 0 || pl.substeps > 1000 {
+            v.fail("plant.substeps", pl.substeps, "must be in 1..=1000");
+        }
+        v.positive("plant.amplifier_limit", pl.amplifier_limit);
+        v.positive("plant.amplifier_bandwidth_hz", pl.amplifier_bandwidth_hz);
+        v.positive("plant.torque_limit", pl.torque_limit);
+        v.positive("plant.watchdog_timeout", pl.watchdog_timeout);
+        let n = &pl.sensors;
+        v.non_negative("plant.sensors.force_noise", n.force_noise);
+        v.finite("plant.sensors.force_bias", n.force_bias);
+        v.non_negative("plant.sensors.vps_noise", n.vps_noise);
+        v.non_negative("plant.sensors.encoder_resolution", n.encoder_resolution);
+        if !(1..=99).contains(&self.rt.priority) {
+            v.fail("rt.priority", self.rt.priority, "must be in 1..=99");
+        }
+        if let Err(e) = ServiceNames::new(&self.ipc.prefix) {
+            v.fail("ipc.prefix", &self.ipc.prefix, e.to_string());
+        }
+        v.finish()
+    }
+
+    /// The control period [s].
+    pub fn period(&self) -> f64 {
+        1.0 / self.control.rate_hz
+    }
+
+    /// The number of piezo channels m.
+    pub fn channels(&self) -> usize {
+        self.piezo.stations.len()
+    }
+}
+
+/// The slowest loop rate accepted [Hz].
+pub const MIN_RATE_HZ: f64 = 100.0;
+/// The fastest loop rate accepted [Hz]: beyond this a PC cannot keep the
+/// deadline (wake-up latency alone is tens of µs on a stock kernel).
+pub const MAX_RATE_HZ: f64 = 20_000.0;
+/// The most modes a model may carry.
+pub const MAX_MODES: usize = 16;
+
+fn read(p: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
+        path: p.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
+fn prefix_gains(e: ConfigError) -> ConfigError {
+    match e {
+        ConfigError::Parse { key, reason } => ConfigError::Parse {
+            key: format!("gains.{key}"),
+            reason,
+        },
+        other => other,
+    }
+}
+
+/// Checks that G1 and G2 are m×m, finite, symmetric and positive
+/// semi-definite (G = 0 is allowed: it switches the term off).
+pub fn validate_gains(g: &Gains, m: usize) -> Result<(), ConfigErrors> {
+    let mut v = Validator::default();
+    for (name, mat) in [("gains.g1", &g.g1), ("gains.g2", &g.g2)] {
+        if mat.len() != m || mat.iter().any(|r| r.len() != m) {
+            v.fail(
+                name,
+                mat,
+                format!("must be {m}x{m} (one row and column per piezo channel)"),
+            );
+            continue;
+        }
+        if mat.iter().flatten().any(|x| !x.is_finite()) {
+            v.fail(name, mat, "must be finite");
+            continue;
+        }
+        let dm = nalgebra::DMatrix::from_fn(m, m, |i, j| mat[i][j]);
+        let scale = dm.amax().max(f64::MIN_POSITIVE);
+        if (&dm - dm.transpose()).amax() > 1e-9 * scale {
+            v.fail(name, mat, "must be symmetric");
+            continue;
+        }
+        let eig = nalgebra::SymmetricEigen::new(dm);
+        let min = eig.eigenvalues.min();
+        if min < -1e-9 * scale {
+            v.fail(
+                name,
+                mat,
+                format!("must be positive semi-definite (smallest eigenvalue {min:.3e})"),
+            );
+        }
+    }
+    v.finish()
+}
+
+/// Collects rule violations.
+#[derive(Default)]
+struct Validator(Vec<ConfigError>);
+
+impl Validator {
+    fn fail(&mut self, key: &str, value: impl fmt::Debug, rule: impl Into<String>) {
+        self.0.push(ConfigError::invalid(key, value, rule));
+    }
+    fn finite(&mut self, key: &str, x: f64) {
+        if !x.is_finite() {
+            self.fail(key, x, "must be finite");
+        }
+    }
+    fn positive(&mut self, key: &str, x: f64) {
+        if !(x.is_finite() && x > 0.0) {
+            self.fail(key, x, "must be > 0");
+        }
+    }
+    fn non_negative(&mut self, key: &str, x: f64) {
+        if !(x.is_finite() && x >= 0.0) {
+            self.fail(key, x, "must be >= 0");
+        }
+    }
+    fn finite_nonzero(&mut self, key: &str, x: f64) {
+        if !(x.is_finite() && x != 0.0) {
+            self.fail(key, x, "must be finite and non-zero");
+        }
+    }
+    fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
+        if !(x.is_finite() && x >= lo && x <= hi) {
+            self.fail(key, x, format!("must be in [{lo}, {hi}]"));
+        }
+    }
+    fn finish(self) -> Result<(), ConfigErrors> {
+        if self.0.is_empty() {
+            Ok(())
+        } else {
+            Err(ConfigErrors(self.0))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(edit: impl Fn(&mut toml::Table)) -> Result<Config, ConfigErrors> {
+        let mut t: toml::Table = DEFAULT_TOML.parse().unwrap();
+        edit(&mut t);
+        Config::from_toml(&toml::to_string(&t).unwrap())
+    }
+
+    fn set(t: &mut toml::Table, path: &str, v: toml::Value) {
+        let mut parts: Vec<&str> = path.split('.').collect();
+        let last = parts.pop().unwrap();
+        let mut cur = t;
+        for p in parts {
+            cur = cur.get_mut(p).unwrap().as_table_mut().unwrap();
+        }
+        cur.insert(last.into(), v);
+    }
+
+    fn first_key(r: Result<Config, ConfigErrors>) -> (String, String) {
+        let e = r.expect_err("config should be rejected");
+        (e.0[0].key().to_string(), e.0[0].to_string())
+    }
+
+    #[test]
+    fn default_is_valid() {
+        let loaded = Config::load(None).unwrap();
+        assert_eq!(loaded.config.channels(), 4);
+        assert_eq!(loaded.config.design.modes, 4);
+        assert_eq!(loaded.config.plant.modes, 8);
+    }
+
+    #[test]
+    fn message_names_key_value_and_rule() {
+        let (key, msg) = first_key(with(|t| set(t, "beam.length", toml::Value::Float(-0.5))));
+        assert_eq!(key, "beam.length");
+        assert_eq!(msg, "beam.length = -0.5: must be > 0");
+    }
+
+    #[test]
+    fn invalid_configs_name_their_key() {
+        use toml::Value::*;
+        let cases: Vec<(&str, toml::Value, &str)> = vec![
+            ("beam.thickness", Float(0.0), "beam.thickness"),
+            ("beam.length", String("long".into()), "beam.length"),
+            ("hub.inertia", Float(f64::NAN), "hub.inertia"),
+            ("contact.stiffness", Integer(-1), "contact.stiffness"),
+            ("model.modal_damping", Float(1.5), "model.modal_damping"),
+            ("control.rate_hz", Float(1e6), "control.rate_hz"),
+            (
+                "control.piezo.derivative_cutoff_hz",
+                Float(6000.0),
+                "control.piezo.derivative_cutoff_hz",
+            ),
+            ("design.modes", Integer(5), "design.zeta_desired"),
+            ("plant.modes", Integer(0), "plant.modes"),
+            ("rt.priority", Integer(120), "rt.priority"),
+            ("ipc.prefix", String("bad prefix".into()), "ipc.prefix"),
+            (
+                "supervisor.force_limit",
+                Float(1.0),
+                "supervisor.force_limit",
+            ),
+            ("beam.colour", String("red".into()), "beam.colour"),
+        ];
+        for (path, value, expect) in cases {
+            let (key, msg) = first_key(with(|t| set(t, path, value.clone())));
+            assert_eq!(key, expect, "{path}: {msg}");
+            assert!(msg.contains(expect), "{msg}");
+        }
+    }
+
+    #[test]
+    fn stations_rules() {
+        use toml::Value::*;
+        let arr = |v: &[f64]| Array(v.iter().map(|&x| Float(x)).collect());
+        let (key, _) = first_key(with(|t| set(t, "piezo.stations", arr(&[0.0, 0.05]))));
+        assert_eq!(key, "piezo.stations");
+        let (key, _) = first_key(with(|t| set(t, "piezo.stations", arr(&[0.0, 0.45]))));
+        assert_eq!(key, "piezo.stations[1]");
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let text = DEFAULT_TOML.replace("flexural_rigidity", "#flexural_rigidity");
+        let e = Config::from_toml(&text).unwrap_err();
+        assert_eq!(e.0[0].key(), "beam.flexural_rigidity", "{e}");
+    }
+
+    #[test]
+    fn gains_must_be_spd() {
+        let g = Gains {
+            source: "t".into(),
+            g1: vec![vec![1.0, 2.0], vec![2.0, 1.0]],
+            g2: vec![vec![0.0; 2]; 2],
+        };
+        let e = validate_gains(&g, 2).unwrap_err();
+        assert_eq!(e.0[0].key(), "gains.g1");
+        let g = Gains {
+            source: "t".into(),
+            g1: vec![vec![1.0]],
+            g2: vec![vec![1.0]],
+        };
+        assert!(validate_gains(&g, 2).is_err());
+    }
+
+    #[test]
+    fn garbage_never_panics() {
+        for text in [
+            "",
+            "[[[",
+            "beam = 3",
+            "beam.length = 'x'",
+            "\u{0}",
+            "[beam]\nlength = inf",
+        ] {
+            assert!(Config::from_toml(text).is_err());
+        }
+    }
+}

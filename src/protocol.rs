@@ -1,0 +1,456 @@
+//! The wire contract between `flexlinkd` and whatever drives the hardware.
+//!
+//! Every type here crosses a process boundary through iceoryx2 shared memory,
+//! so each one is `#[repr(C)]`, self-contained (no pointers, no heap), made
+//! only of fixed-size fields, and carries an explicit versioned type name.
+//! A driver written in C, C++ or Python can mirror these structs field by
+//! field; `docs/protocol.md` is the prose form of this file and the two must
+//! agree.
+//!
+//! # Frames and signs (SI units throughout)
+//! - `theta` is the joint angle in rad, measured from the start pose; a
+//!   positive angle moves the tip towards the surface.
+//! - The tip displacement `y` (m) is the small-motion arc displacement of the
+//!   tip along the same direction: `y = (r_h + L)·θ + ψ(L)ᵀ·q_b`.
+//! - The contact force (N) is the force the tip exerts on the surface; it is
+//!   positive in compression and zero out of contact.
+//! - A positive joint torque (N·m) drives the tip towards the surface.
+//! - A positive piezo channel voltage (V) drives the top plate of a bimorph
+//!   pair along its poling and the bottom plate against it (anti-phase), which
+//!   bends the link so that its curvature grows in the +y direction.
+//!
+//! # Services
+//! All service names sit under a prefix (default `flexlink`, see
+//! [`ServiceNames`]), so that parallel test runs never share a service.
+//!
+//! | service            | pattern           | payload                 | direction            |
+//! |--------------------|-------------------|-------------------------|----------------------|
+//! | `<p>/measurement`  | publish-subscribe | [`Measurement`]         | plant → controller   |
+//! | `<p>/command`      | publish-subscribe | [`Command`]             | controller → plant   |
+//! | `<p>/status`       | publish-subscribe | [`ControllerStatus`]    | controller → anyone  |
+//! | `<p>/control`      | request-response  | [`ControlRequest`] → [`ControlResponse`] | operator → controller |
+
+use iceoryx2::prelude::*;
+
+/// The number of piezo channels the wire format can carry.
+pub const MAX_CHANNELS: usize = 8;
+
+/// The wire protocol version; it is also the `/vN` suffix of every type name.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Bit flags in [`Measurement::status`], set by the plant or driver.
+pub mod plant_status {
+    /// The actuators are energised and follow the last command.
+    pub const ACTUATORS_ENABLED: u32 = 1 << 0;
+    /// The plant-side watchdog has tripped: no command arrived within the
+    /// watchdog timeout, so torque and voltages are held at zero.
+    pub const WATCHDOG_TRIPPED: u32 = 1 << 1;
+    /// This measurement comes from a simulator, not from hardware.
+    pub const SIMULATED: u32 = 1 << 2;
+    /// [`super::Measurement::truth`] holds valid ground truth.
+    pub const TRUTH_VALID: u32 = 1 << 3;
+    /// The plant runs in lockstep: it advances exactly one control period per
+    /// command it receives.
+    pub const LOCKSTEP: u32 = 1 << 4;
+    /// The plant has reached the end of its configured run and holds still.
+    pub const FINISHED: u32 = 1 << 5;
+}
+
+/// Bit flags in [`ControllerStatus::faults`] and [`Command::faults`]: the
+/// reasons the controller is in, or has been in, the Fault mode.
+pub mod fault {
+    /// No fresh measurement arrived within the configured stale timeout.
+    pub const STALE_MEASUREMENT: u32 = 1 << 0;
+    /// A measurement field was NaN, infinite or out of its physical range.
+    pub const INVALID_MEASUREMENT: u32 = 1 << 1;
+    /// A measurement sequence number jumped, repeated or ran backwards more
+    /// often than the configured tolerance.
+    pub const SEQUENCE: u32 = 1 << 2;
+    /// The measured contact force exceeded its limit.
+    pub const FORCE_LIMIT: u32 = 1 << 3;
+    /// A law requested a torque beyond the configured fault limit.
+    pub const TORQUE_LIMIT: u32 = 1 << 4;
+    /// A law requested a voltage beyond the configured fault limit.
+    pub const VOLTAGE_LIMIT: u32 = 1 << 5;
+    /// The plant reports a different number of piezo channels than the
+    /// controller was configured for.
+    pub const CHANNEL_MISMATCH: u32 = 1 << 6;
+    /// The plant's watchdog reports that it tripped while the controller was
+    /// commanding motion.
+    pub const PLANT_WATCHDOG: u32 = 1 << 7;
+    /// A law produced a non-finite output (a bug guard; never expected).
+    pub const NON_FINITE_OUTPUT: u32 = 1 << 8;
+}
+
+/// Controller modes as they appear on the wire ([`Command::mode`],
+/// [`ControllerStatus::mode`]).
+pub mod mode {
+    /// Powered, outputs safe, waiting for `start`.
+    pub const IDLE: u32 = 0;
+    /// Free motion: the joint PD tracks the tip-speed ramp.
+    pub const APPROACH: u32 = 1;
+    /// First contact seen: the force law (Eq. 9) runs, the force has not
+    /// settled yet.
+    pub const CONTACT: u32 = 2;
+    /// The force has stayed inside the settle band: regulation.
+    pub const REGULATE: u32 = 3;
+    /// A fault latched; outputs safe until an operator `reset`.
+    pub const FAULT: u32 = 4;
+    /// Stopped by an operator or at the end of the run; outputs safe.
+    pub const STOPPED: u32 = 5;
+}
+
+/// Ground truth that a simulator can publish beside its measurements, so
+/// that recordings and metrics see what no sensor sees. A hardware driver
+/// leaves it zeroed and clears [`plant_status::TRUTH_VALID`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("flexlink/plant-truth/v1")]
+#[repr(C)]
+pub struct PlantTruth {
+    /// Tip displacement y = (r_h+L)·θ + ψ(L)ᵀ·q_b [m], + towards the surface.
+    pub tip_y: f64,
+    /// Tip velocity ẏ [m/s].
+    pub tip_y_dot: f64,
+    /// Surface position in the same coordinate [m]; contact when y > surface.
+    pub surface_y: f64,
+    /// The exact Hertz contact force [N], before sensor effects.
+    pub contact_force: f64,
+    /// Mechanical energy: kinetic + elastic + contact potential [J].
+    pub energy: f64,
+    /// Cumulative energy the piezo actuators removed from the structure,
+    /// −∫ v_paᵀ·B̄pᵀ·q̇_b dt [J] (positive when the piezo loop damps).
+    pub piezo_energy_removed: f64,
+    /// Joint torque the motor drive actually applied [N·m].
+    pub applied_torque: f64,
+    /// Voltages the amplifiers actually applied [V].
+    pub applied_v_pa: [f64; MAX_CHANNELS],
+    /// Number of located contact onsets since the run began.
+    pub contact_onsets: u32,
+    /// Padding, always zero.
+    pub reserved: u32,
+    /// Time of the last located contact onset [ns of plant time], 0 if none.
+    pub last_onset_ns: u64,
+}
+
+/// One sample of the plant, published once per control period.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("flexlink/measurement/v1")]
+#[repr(C)]
+pub struct Measurement {
+    /// Starts at 1 and increments by exactly 1 per published sample.
+    pub seq: u64,
+    /// Plant time of the sample [ns], `CLOCK_MONOTONIC` for hardware and
+    /// simulated time in lockstep; strictly increasing.
+    pub stamp_ns: u64,
+    /// `seq` of the last command the plant applied, 0 if none yet.
+    pub command_seq: u64,
+    /// Encoder joint angle θ [rad], + towards the surface.
+    pub theta: f64,
+    /// Joint rate θ̇ [rad/s].
+    pub theta_dot: f64,
+    /// Measured contact force [N], + in compression.
+    pub force: f64,
+    /// Piezo sensor voltages v_ps [V]; only the first `channels` are valid.
+    pub v_ps: [f64; MAX_CHANNELS],
+    /// Number of valid piezo channels, 0..=[`MAX_CHANNELS`].
+    pub channels: u32,
+    /// [`plant_status`] flags.
+    pub status: u32,
+    /// Simulator ground truth, valid only with [`plant_status::TRUTH_VALID`].
+    pub truth: PlantTruth,
+}
+
+/// The actuator command, published once per control period.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("flexlink/command/v1")]
+#[repr(C)]
+pub struct Command {
+    /// Starts at 1 and increments by exactly 1 per published command.
+    pub seq: u64,
+    /// Controller `CLOCK_MONOTONIC` time of publication [ns] (in lockstep,
+    /// the plant time of the measurement it answers).
+    pub stamp_ns: u64,
+    /// `seq` of the measurement this command was computed from.
+    pub measurement_seq: u64,
+    /// Joint torque request τ [N·m], + towards the surface.
+    pub torque: f64,
+    /// Piezo actuator voltage requests v_pa [V]; first `channels` valid.
+    pub v_pa: [f64; MAX_CHANNELS],
+    /// Number of valid piezo channels.
+    pub channels: u32,
+    /// 1: apply the command. 0: safe state, apply zero torque and zero
+    /// voltage whatever the other fields say.
+    pub enable: u32,
+    /// The controller's [`mode`].
+    pub mode: u32,
+    /// The controller's latched [`fault`] flags (0 when healthy).
+    pub faults: u32,
+}
+
+/// The number of latency percentiles carried in [`ControllerStatus`].
+pub const STATUS_PERCENTILES: usize = 4;
+
+/// The controller's health and timing, published at a low rate (about 10 Hz
+/// in real time, and on every mode change).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("flexlink/status/v1")]
+#[repr(C)]
+pub struct ControllerStatus {
+    /// Increments by 1 per status sample.
+    pub seq: u64,
+    /// Controller monotonic time [ns].
+    pub stamp_ns: u64,
+    /// Control cycles run so far.
+    pub cycles: u64,
+    /// Periods skipped because a cycle overran its deadline.
+    pub overruns: u64,
+    /// Measurements rejected (invalid or out of sequence) without a fault.
+    pub rejected_measurements: u64,
+    /// Configured loop rate [Hz].
+    pub rate_hz: f64,
+    /// Wake-up latency percentiles p50, p99, p99.9 and max [ns].
+    pub latency_ns: [u64; STATUS_PERCENTILES],
+    /// The worst wake-up latency [ns] and the cycle it happened in.
+    pub worst_latency_ns: u64,
+    /// Cycle number of the worst wake-up latency.
+    pub worst_cycle: u64,
+    /// Desired contact force f_d in use [N].
+    pub f_d: f64,
+    /// Force gain K_pf in use [-].
+    pub kpf: f64,
+    /// The controller's [`mode`].
+    pub mode: u32,
+    /// Latched [`fault`] flags.
+    pub faults: u32,
+    /// The single [`fault`] bit that latched first, 0 if none.
+    pub first_fault: u32,
+    /// 1 while the piezo damping loop (Eq. 10) is enabled.
+    pub structural_enabled: u32,
+}
+
+/// What an operator asks of the controller ([`ControlRequest::kind`]).
+pub mod request_kind {
+    /// Idle or Stopped → Approach.
+    pub const START: u32 = 1;
+    /// Any mode → Stopped, outputs safe.
+    pub const STOP: u32 = 2;
+    /// Fault or Stopped → Idle, clears latched faults.
+    pub const RESET: u32 = 3;
+    /// Set one live parameter ([`super::param`]) to `value`.
+    pub const SET: u32 = 4;
+    /// Read the live parameters; changes nothing.
+    pub const GET: u32 = 5;
+}
+
+/// Live parameters that `SET` may change ([`ControlRequest::param`]).
+pub mod param {
+    /// Desired contact force f_d [N].
+    pub const FORCE_DESIRED: u32 = 1;
+    /// Force gain K_pf [-]; refused if the force loop would be unstable.
+    pub const KPF: u32 = 2;
+    /// Structural (piezo) control: 0 off, 1 on.
+    pub const STRUCTURAL: u32 = 3;
+}
+
+/// An operator request on the `<p>/control` request-response service.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("flexlink/control-request/v1")]
+#[repr(C)]
+pub struct ControlRequest {
+    /// A [`request_kind`] value.
+    pub kind: u32,
+    /// A [`param`] value for `SET`, otherwise 0.
+    pub param: u32,
+    /// The new value for `SET` (SI units of the parameter).
+    pub value: f64,
+}
+
+/// The length of the fixed message buffer in [`ControlResponse`].
+pub const MESSAGE_LEN: usize = 160;
+
+/// The controller's answer to a [`ControlRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("flexlink/control-response/v1")]
+#[repr(C)]
+pub struct ControlResponse {
+    /// 1 if the request was applied (or will be at the next cycle boundary),
+    /// 0 if it was refused and nothing changed.
+    pub accepted: u32,
+    /// The controller [`mode`] after the request.
+    pub mode: u32,
+    /// Desired force f_d in effect [N].
+    pub f_d: f64,
+    /// K_pf in effect [-].
+    pub kpf: f64,
+    /// 1 if structural control is enabled.
+    pub structural_enabled: u32,
+    /// Number of valid bytes in `message`.
+    pub message_len: u32,
+    /// UTF-8 reason or confirmation, not NUL-terminated.
+    pub message: [u8; MESSAGE_LEN],
+}
+
+impl Default for ControlResponse {
+    fn default() -> Self {
+        Self {
+            accepted: 0,
+            mode: mode::IDLE,
+            f_d: 0.0,
+            kpf: 0.0,
+            structural_enabled: 0,
+            message_len: 0,
+            message: [0; MESSAGE_LEN],
+        }
+    }
+}
+
+impl ControlResponse {
+    /// Copies `text` into the fixed message buffer, cut at a character
+    /// boundary if it is longer than [`MESSAGE_LEN`].
+    pub fn set_message(&mut self, text: &str) {
+        let mut end = text.len().min(MESSAGE_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.message = [0; MESSAGE_LEN];
+        self.message[..end].copy_from_slice(&text.as_bytes()[..end]);
+        self.message_len = end as u32;
+    }
+
+    /// The message as text; invalid UTF-8 from a foreign peer yields `"?"`.
+    pub fn message(&self) -> &str {
+        let len = (self.message_len as usize).min(MESSAGE_LEN);
+        core::str::from_utf8(&self.message[..len]).unwrap_or("?")
+    }
+}
+
+/// The longest service-name prefix accepted (iceoryx2 limits whole names).
+pub const MAX_PREFIX_LEN: usize = 64;
+
+/// The four service names under one prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    /// `<prefix>/measurement`
+    pub measurement: String,
+    /// `<prefix>/command`
+    pub command: String,
+    /// `<prefix>/status`
+    pub status: String,
+    /// `<prefix>/control`
+    pub control: String,
+}
+
+/// Why a service prefix was refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PrefixError {
+    /// The prefix was empty.
+    Empty,
+    /// The prefix was longer than [`MAX_PREFIX_LEN`] bytes.
+    TooLong {
+        /// Its length in bytes.
+        len: usize,
+    },
+    /// The prefix held a character other than `[A-Za-z0-9_-/.]`.
+    BadChar {
+        /// The offending character.
+        ch: char,
+    },
+}
+
+impl core::fmt::Display for PrefixError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Empty => write!(
+                f,
+                "service prefix is empty: expected 1..={MAX_PREFIX_LEN} characters"
+            ),
+            Self::TooLong { len } => {
+                write!(
+                    f,
+                    "service prefix is {len} bytes long: expected at most {MAX_PREFIX_LEN}"
+                )
+            }
+            Self::BadChar { ch } => write!(
+                f,
+                "service prefix contains {ch:?}: expected only letters, digits, '_', '-', '.', '/'"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for PrefixError {}
+
+impl ServiceNames {
+    /// Builds the service names under `prefix`, after checking it.
+    pub fn new(prefix: &str) -> Result<Self, PrefixError> {
+        if prefix.is_empty() {
+            return Err(PrefixError::Empty);
+        }
+        if prefix.len() > MAX_PREFIX_LEN {
+            return Err(PrefixError::TooLong { len: prefix.len() });
+        }
+        if let Some(ch) = prefix
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.' | '/')))
+        {
+            return Err(PrefixError::BadChar { ch });
+        }
+        Ok(Self {
+            measurement: format!("{prefix}/measurement"),
+            command: format!("{prefix}/command"),
+            status: format!("{prefix}/status"),
+            control: format!("{prefix}/control"),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_are_stable() {
+        // A foreign driver mirrors these sizes; a change here is a protocol break.
+        assert_eq!(
+            core::mem::size_of::<PlantTruth>(),
+            8 * 7 + 8 * MAX_CHANNELS + 8 + 8
+        );
+        assert_eq!(
+            core::mem::size_of::<Measurement>(),
+            8 * 6 + 8 * MAX_CHANNELS + 8 + core::mem::size_of::<PlantTruth>()
+        );
+        assert_eq!(
+            core::mem::size_of::<Command>(),
+            8 * 4 + 8 * MAX_CHANNELS + 16
+        );
+        assert_eq!(core::mem::align_of::<Measurement>(), 8);
+    }
+
+    #[test]
+    fn prefix_rules() {
+        assert!(ServiceNames::new("flexlink").is_ok());
+        assert_eq!(ServiceNames::new(""), Err(PrefixError::Empty));
+        assert_eq!(
+            ServiceNames::new("a b"),
+            Err(PrefixError::BadChar { ch: ' ' })
+        );
+        let long = "x".repeat(MAX_PREFIX_LEN + 1);
+        assert_eq!(
+            ServiceNames::new(&long),
+            Err(PrefixError::TooLong {
+                len: MAX_PREFIX_LEN + 1
+            })
+        );
+        let n = ServiceNames::new("t/1").unwrap();
+        assert_eq!(n.command, "t/1/command");
+    }
+
+    #[test]
+    fn response_message_cuts_at_char_boundary() {
+        let mut r = ControlResponse::default();
+        let text = "é".repeat(MESSAGE_LEN);
+        r.set_message(&text);
+        assert!(r.message().chars().all(|c| c == 'é'));
+        assert!(r.message_len as usize <= MESSAGE_LEN);
+    }
+}
