@@ -25,7 +25,7 @@ pub mod fe;
 pub mod modal;
 pub mod section;
 
-pub use assumed_modes::StructuralModel;
+pub use assumed_modes::{ModelError, ModelOptions, StructuralModel};
 
 use nalgebra::{DMatrix, DVector};
 
