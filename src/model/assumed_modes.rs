@@ -459,6 +459,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)] // i indexes modes across four meshes
     fn frequencies_converge_as_elements_halve() {
         let c = cfg();
         let w: Vec<DVector<f64>> = [0.04, 0.02, 0.01, 0.005]

@@ -1,0 +1,76 @@
+//! `flexlink`: the operator and engineering CLI.
+//!
+//! Every subcommand prints its result on stdout (a table, or one JSON object
+//! with `--json`) and logs on stderr. Exit codes: 0 success, 1 a runtime
+//! failure, 2 bad input (config, arguments).
+
+mod modes;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// flexlink: impact control of a flexible-link manipulator.
+#[derive(Parser)]
+#[command(name = "flexlink", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the open-loop modes of the configured link.
+    Modes(modes::ModesArgs),
+}
+
+/// A CLI failure with its exit code.
+pub struct Failure {
+    /// 2 for bad input, 1 otherwise.
+    pub code: u8,
+    /// What went wrong (names the key or argument).
+    pub message: String,
+}
+
+impl Failure {
+    /// Bad input: exit code 2.
+    pub fn input(message: impl std::fmt::Display) -> Self {
+        Self {
+            code: 2,
+            message: message.to_string(),
+        }
+    }
+    /// A runtime failure: exit code 1.
+    pub fn runtime(message: impl std::fmt::Display) -> Self {
+        Self {
+            code: 1,
+            message: message.to_string(),
+        }
+    }
+}
+
+/// Loads the configuration (embedded default without `--config`).
+pub fn load_config(path: Option<&PathBuf>) -> Result<flexlink::config::Loaded, Failure> {
+    flexlink::config::Config::load(path.map(PathBuf::as_path)).map_err(|e| {
+        let source = path.map_or("embedded default config".to_string(), |p| {
+            p.display().to_string()
+        });
+        Failure::input(format!("invalid configuration ({source}):\n{e}"))
+    })
+}
+
+fn main() -> ExitCode {
+    flexlink::logging::init("info");
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Modes(a) => modes::run(&a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("error: {}", f.message);
+            ExitCode::from(f.code)
+        }
+    }
+}
