@@ -656,6 +656,7 @@ fn iceoryx2_segments_and_files_are_private_to_the_user() {
     // prefix of its own, so that this test cannot meet a running deployment.
     let tmp = TempDir::new("iox");
     let prefix = format!("flxdeploytest{}_", std::process::id());
+    let _cleanup = ShmCleanup(prefix.clone());
     let mut cfg = shipped_iceoryx_config();
     let root = tmp.path().join("iceoryx2/");
     cfg.global
@@ -757,13 +758,22 @@ fn iceoryx2_segments_and_files_are_private_to_the_user() {
         "iceoryx2 created no files below {}",
         root.display()
     );
+}
 
-    drop(subscriber);
-    drop(publisher);
-    drop(service);
-    drop(node);
-    // Leave no segments behind, whatever iceoryx2 did on drop.
-    for seg in segments {
-        let _ = fs::remove_file(seg);
+/// Removes this test's `/dev/shm` entries when dropped, also after a failed
+/// assertion. The global management segment is never removed by iceoryx2
+/// (it outlives every node by design).
+struct ShmCleanup(String);
+
+impl Drop for ShmCleanup {
+    fn drop(&mut self) {
+        let Ok(entries) = fs::read_dir("/dev/shm") else {
+            return;
+        };
+        for entry in entries.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&self.0) {
+                let _ = fs::remove_file(entry.path());
+            }
+        }
     }
 }
