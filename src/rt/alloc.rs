@@ -5,8 +5,9 @@
 //! allocation and free in process-wide relaxed atomics. Each thread carries
 //! an "RT section" flag ([`enter_rt_section`] / [`leave_rt_section`]); the
 //! control loop sets it around the work of one cycle. Any allocator call
-//! made by a thread inside its RT section is counted in [`rt_counts`], so a
-//! test can assert that many cycles allocated nothing. With strict mode
+//! made by a thread inside its RT section is counted in [`rt_counts`]
+//! (process-wide) and [`thread_rt_counts`] (that thread), so a test can
+//! assert that many cycles allocated nothing. With strict mode
 //! armed ([`set_strict`], the daemon's `--strict-rt`), such a call instead
 //! writes a fixed message to stderr with `libc::write` — no formatting, no
 //! allocation, since the allocator is the one thing that cannot be used
@@ -37,6 +38,8 @@ thread_local! {
     // initialisation, so reading it from inside the allocator never
     // allocates or recurses.
     static IN_RT: Cell<bool> = const { Cell::new(false) };
+    // This thread's RT-section (allocations, frees); same properties.
+    static THREAD_RT: Cell<(u64, u64)> = const { Cell::new((0, 0)) };
 }
 
 /// The message written to stderr before a strict-mode abort on allocation.
@@ -70,11 +73,7 @@ fn in_rt() -> bool {
 fn die(message: &str) -> ! {
     // SAFETY: writing a valid buffer to fd 2; abort never returns.
     unsafe {
-        libc::write(
-            libc::STDERR_FILENO,
-            message.as_ptr().cast(),
-            message.len(),
-        );
+        libc::write(libc::STDERR_FILENO, message.as_ptr().cast(), message.len());
         libc::abort()
     }
 }
@@ -87,6 +86,10 @@ fn on_alloc() {
     }
     if in_rt() {
         RT_ALLOCS.fetch_add(1, Ordering::Relaxed);
+        let _ = THREAD_RT.try_with(|c| {
+            let (a, f) = c.get();
+            c.set((a + 1, f));
+        });
         if STRICT.load(Ordering::Relaxed) {
             die(ALLOC_ABORT_MESSAGE);
         }
@@ -98,6 +101,10 @@ fn on_free() {
     FREES.fetch_add(1, Ordering::Relaxed);
     if in_rt() {
         RT_FREES.fetch_add(1, Ordering::Relaxed);
+        let _ = THREAD_RT.try_with(|c| {
+            let (a, f) = c.get();
+            c.set((a, f + 1));
+        });
         if STRICT.load(Ordering::Relaxed) {
             die(FREE_ABORT_MESSAGE);
         }
@@ -181,7 +188,10 @@ pub fn strict() -> bool {
 /// Process-wide `(allocations, frees)` since start; a `realloc` counts as
 /// one of each. Both stay 0 unless [`CountingAlloc`] is the global allocator.
 pub fn counts() -> (u64, u64) {
-    (ALLOCS.load(Ordering::Relaxed), FREES.load(Ordering::Relaxed))
+    (
+        ALLOCS.load(Ordering::Relaxed),
+        FREES.load(Ordering::Relaxed),
+    )
 }
 
 /// Process-wide `(allocations, frees)` made by threads inside an RT section.
@@ -190,6 +200,13 @@ pub fn rt_counts() -> (u64, u64) {
         RT_ALLOCS.load(Ordering::Relaxed),
         RT_FREES.load(Ordering::Relaxed),
     )
+}
+
+/// The calling thread's `(allocations, frees)` made inside its RT
+/// sections; unaffected by other threads, so a test can check one loop
+/// while others run.
+pub fn thread_rt_counts() -> (u64, u64) {
+    THREAD_RT.with(Cell::get)
 }
 
 /// Whether [`CountingAlloc`] is the global allocator of this process (it has

@@ -336,7 +336,10 @@ mod tests {
         assert_eq!(PeriodicClock::period_for_rate(3.0), Some(333_333_333));
         assert_eq!(PeriodicClock::period_for_rate(0.0), None);
         assert_eq!(PeriodicClock::period_for_rate(f64::NAN), None);
-        assert_eq!(PeriodicClock::starting_at(0, 0).err(), Some(ClockError::ZeroPeriod));
+        assert_eq!(
+            PeriodicClock::starting_at(0, 0).err(),
+            Some(ClockError::ZeroPeriod)
+        );
     }
 
     #[test]

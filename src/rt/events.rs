@@ -522,7 +522,13 @@ mod tests {
     #[test]
     fn first_overrun_logs_at_once_then_one_line_per_second_with_count() {
         let mut t = EventThrottle::new(&[], S);
-        let first = t.on_event(RtEvent::Overrun { cycle: 10, missed: 2 }, 5 * S);
+        let first = t.on_event(
+            RtEvent::Overrun {
+                cycle: 10,
+                missed: 2,
+            },
+            5 * S,
+        );
         assert_eq!(
             first,
             Some(LogEntry::Overrun {
@@ -535,7 +541,16 @@ mod tests {
         // 100 more within the next second: silent.
         for i in 0..100 {
             let now = 5 * S + 1 + i * (S / 200);
-            assert_eq!(t.on_event(RtEvent::Overrun { cycle: 11 + i, missed: 1 }, now), None);
+            assert_eq!(
+                t.on_event(
+                    RtEvent::Overrun {
+                        cycle: 11 + i,
+                        missed: 1
+                    },
+                    now
+                ),
+                None
+            );
         }
         let mut out = Vec::new();
         t.flush_due(5 * S + S / 2, &mut |e| out.push(e));
@@ -562,15 +577,39 @@ mod tests {
             since_ns: Some(S),
         }
         .to_string();
-        assert!(line.starts_with("100 RT overrun(s) in the last 1.0 s"), "{line}");
+        assert!(
+            line.starts_with("100 RT overrun(s) in the last 1.0 s"),
+            "{line}"
+        );
     }
 
     #[test]
     fn an_event_after_the_interval_carries_the_pending_ones() {
         let mut t = EventThrottle::new(&[], S);
-        t.on_event(RtEvent::Overrun { cycle: 1, missed: 1 }, 0);
-        assert_eq!(t.on_event(RtEvent::Overrun { cycle: 2, missed: 3 }, S / 2), None);
-        let e = t.on_event(RtEvent::Overrun { cycle: 3, missed: 1 }, 2 * S);
+        t.on_event(
+            RtEvent::Overrun {
+                cycle: 1,
+                missed: 1,
+            },
+            0,
+        );
+        assert_eq!(
+            t.on_event(
+                RtEvent::Overrun {
+                    cycle: 2,
+                    missed: 3
+                },
+                S / 2
+            ),
+            None
+        );
+        let e = t.on_event(
+            RtEvent::Overrun {
+                cycle: 3,
+                missed: 1,
+            },
+            2 * S,
+        );
         assert_eq!(
             e,
             Some(LogEntry::Overrun {
@@ -612,7 +651,10 @@ mod tests {
         // Unknown codes are reported, not lost.
         let u = t.on_event(ev(99, 6), 10).unwrap();
         assert_eq!(u.level(), EventLevel::Warn);
-        assert!(u.to_string().starts_with("unknown RT event code 99 at cycle 6"));
+        assert!(
+            u.to_string()
+                .starts_with("unknown RT event code 99 at cycle 6")
+        );
     }
 
     #[test]
@@ -623,7 +665,10 @@ mod tests {
         assert!(!q.overrun(3, 1));
         assert_eq!(q.dropped(), 1);
         let mut t = EventThrottle::new(&[], S);
-        assert_eq!(t.on_drops(rx.dropped()), Some(LogEntry::QueueDrops { dropped: 1 }));
+        assert_eq!(
+            t.on_drops(rx.dropped()),
+            Some(LogEntry::QueueDrops { dropped: 1 })
+        );
         assert_eq!(t.on_drops(rx.dropped()), None);
     }
 
@@ -632,14 +677,11 @@ mod tests {
         let (mut q, rx) = event_queue(64);
         let (tx, lines) = std::sync::mpsc::channel();
         // A 1-hour interval: only the first overrun can go out before stop.
-        let mut logger = EventLogger::spawn_with(
-            rx,
-            EventThrottle::new(&[REJECT], 3600 * S),
-            move |e| {
+        let mut logger =
+            EventLogger::spawn_with(rx, EventThrottle::new(&[REJECT], 3600 * S), move |e| {
                 let _ = tx.send(e);
-            },
-        )
-        .unwrap();
+            })
+            .unwrap();
         for c in 0..10 {
             q.overrun(c, 1);
         }

@@ -443,8 +443,14 @@ mod tests {
         }
         .apply()
         .unwrap_err();
-        assert!(matches!(e, RtSetupError::InvalidPriority { priority: 150, .. }));
-        assert!(e.to_string().starts_with("rt.priority = 150: expected"), "{e}");
+        assert!(matches!(
+            e,
+            RtSetupError::InvalidPriority { priority: 150, .. }
+        ));
+        assert!(
+            e.to_string().starts_with("rt.priority = 150: expected"),
+            "{e}"
+        );
         let e = RtSetup {
             cpu: Some(1 << 20),
             ..RtSetup::default()
@@ -463,7 +469,9 @@ mod tests {
                 libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set)
             };
             assert_eq!(rc, 0);
-            let cpu = (0..1024).find(|&c| unsafe { libc::CPU_ISSET(c, &set) }).unwrap();
+            let cpu = (0..1024)
+                .find(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+                .unwrap();
             let r = RtSetup {
                 cpu: Some(cpu),
                 require: true,
@@ -501,7 +509,8 @@ mod tests {
             let f: Vec<StepFailure> = r.failures().collect();
             assert_eq!(f.len(), 1);
             assert!(
-                f[0].to_string().starts_with("CPU affinity (sched_setaffinity) refused: Invalid argument"),
+                f[0].to_string()
+                    .starts_with("CPU affinity (sched_setaffinity) refused: Invalid argument"),
                 "{}",
                 f[0]
             );

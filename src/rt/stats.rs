@@ -375,7 +375,10 @@ mod tests {
 
         let text = sum.to_string();
         assert!(text.contains("1000 ticks"), "{text}");
-        assert!(text.contains("worst latency 500.0 µs at cycle 700"), "{text}");
+        assert!(
+            text.contains("worst latency 500.0 µs at cycle 700"),
+            "{text}"
+        );
 
         s.reset();
         assert_eq!(s.summary().latency.count, 0);

@@ -1,0 +1,131 @@
+//! CSV export of a recording, for spreadsheets, pandas and gnuplot.
+
+use std::io::Write;
+
+use crate::protocol::{MAX_CHANNELS, plant_status};
+
+use super::reader::Recording;
+use super::schema::mode_name;
+
+/// The number of piezo channels a CSV export shows: the largest `channels`
+/// of any measurement or command, at most [`MAX_CHANNELS`].
+pub fn csv_channels(rec: &Recording) -> usize {
+    rec.records
+        .iter()
+        .map(|r| r.measurement.channels.max(r.command.channels) as usize)
+        .max()
+        .unwrap_or(0)
+        .min(MAX_CHANNELS)
+}
+
+/// The header row for `m` channels; column names carry their SI unit.
+pub fn csv_header(m: usize) -> Vec<String> {
+    let mut h: Vec<String> = [
+        "cycle",
+        "time_ns",
+        "t_s",
+        "stamp_ns",
+        "theta_rad",
+        "theta_dot_rad_s",
+        "force_N",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    h.extend((0..m).map(|i| format!("v_ps{i}_V")));
+    h.push("torque_Nm".into());
+    h.extend((0..m).map(|i| format!("v_pa{i}_V")));
+    for s in [
+        "mode",
+        "mode_name",
+        "enable",
+        "faults",
+        "status",
+        "truth_valid",
+        "tip_y_m",
+        "tip_y_dot_m_s",
+        "surface_y_m",
+        "truth_force_N",
+        "energy_J",
+        "piezo_energy_removed_J",
+        "applied_torque_Nm",
+    ] {
+        h.push(s.into());
+    }
+    h.extend((0..m).map(|i| format!("applied_v_pa{i}_V")));
+    for s in [
+        "contact_onsets",
+        "last_onset_ns",
+        "wake_latency_ns",
+        "read_ns",
+        "compute_ns",
+        "write_ns",
+    ] {
+        h.push(s.into());
+    }
+    h
+}
+
+/// Formats a float so that it parses back to the same value: plain
+/// decimals for ordinary magnitudes, exponent form otherwise; `NaN`,
+/// `inf`, `-inf` for non-finite values.
+fn num(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || (1e-4..1e15).contains(&a) || !v.is_finite() {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
+/// Writes `rec` as CSV: the [`csv_header`] row, then one row per cycle.
+/// `t_s` is seconds since the first record's `time_ns`; `v_ps`, `v_pa` and
+/// `applied_v_pa` show the first [`csv_channels`] channels.
+pub fn export_csv(rec: &Recording, mut out: impl Write) -> std::io::Result<()> {
+    let m = csv_channels(rec);
+    writeln!(out, "{}", csv_header(m).join(","))?;
+    let t0 = rec.records.first().map_or(0, |r| r.time_ns);
+    let mut row: Vec<String> = Vec::with_capacity(64);
+    for r in &rec.records {
+        row.clear();
+        let ms = &r.measurement;
+        let tr = &ms.truth;
+        let c = &r.command;
+        row.push(r.cycle.to_string());
+        row.push(r.time_ns.to_string());
+        row.push(num(r.time_ns.wrapping_sub(t0) as i64 as f64 * 1e-9));
+        row.push(ms.stamp_ns.to_string());
+        row.push(num(ms.theta));
+        row.push(num(ms.theta_dot));
+        row.push(num(ms.force));
+        row.extend(ms.v_ps[..m].iter().map(|&v| num(v)));
+        row.push(num(c.torque));
+        row.extend(c.v_pa[..m].iter().map(|&v| num(v)));
+        row.push(r.mode.to_string());
+        row.push(mode_name(r.mode).to_string());
+        row.push(c.enable.to_string());
+        row.push(c.faults.to_string());
+        row.push(ms.status.to_string());
+        row.push(u8::from(ms.status & plant_status::TRUTH_VALID != 0).to_string());
+        for v in [
+            tr.tip_y,
+            tr.tip_y_dot,
+            tr.surface_y,
+            tr.contact_force,
+            tr.energy,
+            tr.piezo_energy_removed,
+            tr.applied_torque,
+        ] {
+            row.push(num(v));
+        }
+        row.extend(tr.applied_v_pa[..m].iter().map(|&v| num(v)));
+        row.push(tr.contact_onsets.to_string());
+        row.push(tr.last_onset_ns.to_string());
+        row.push(r.timing.wake_latency_ns.to_string());
+        row.push(r.timing.read_ns.to_string());
+        row.push(r.timing.compute_ns.to_string());
+        row.push(r.timing.write_ns.to_string());
+        writeln!(out, "{}", row.join(","))?;
+    }
+    out.flush()
+}
