@@ -22,6 +22,58 @@
 //! [`stats::RtStats::record_tick`], [`events::EventQueue::push`], …) is free
 //! of allocation, locks, formatting and I/O other than the sleep itself; the
 //! test binary `tests/counting_alloc.rs` checks the allocation part.
+//!
+//! # Wiring (sketch of the daemon's RT thread)
+//!
+//! ```no_run
+//! use flexlink::rt::{alloc, events, PeriodicClock, PhaseTimes, RtSetup, RtStats, now_ns};
+//! use flexlink::telemetry::{CycleRecord, CycleTiming, Recorder, RecordingInfo};
+//!
+//! let (mut recorder, mut sink) =
+//!     Recorder::start("run.mcap", &RecordingInfo::default(), 10_000).unwrap();
+//! let (mut ev, rx) = events::event_queue(1024);
+//! let mut logger = events::EventLogger::spawn(rx, &[]).unwrap();
+//! let rt = std::thread::spawn(move || {
+//!     let report = RtSetup { lock_memory: true, priority: 80, ..RtSetup::default() }
+//!         .apply()
+//!         .unwrap();
+//!     for f in report.failures() {
+//!         eprintln!("warning: {f}"); // the daemon uses tracing::warn!
+//!     }
+//!     let mut clock = PeriodicClock::new(100_000).unwrap(); // 10 kHz
+//!     let mut stats = RtStats::new(clock.period_ns());
+//!     for _ in 0..30_000 {
+//!         let tick = clock.wait_next();
+//!         alloc::enter_rt_section();
+//!         if tick.missed > 0 {
+//!             ev.overrun(tick.cycle, tick.missed);
+//!         }
+//!         let t0 = now_ns();
+//!         // read … compute … write …
+//!         let t1 = now_ns();
+//!         let phases = PhaseTimes { read_ns: 0, compute_ns: t1 - t0, write_ns: 0 };
+//!         stats.record_tick(&tick);
+//!         stats.record_phases(&phases);
+//!         sink.push(&CycleRecord {
+//!             cycle: tick.cycle,
+//!             time_ns: tick.woke_ns,
+//!             timing: CycleTiming {
+//!                 wake_latency_ns: tick.latency_ns,
+//!                 read_ns: phases.read_ns,
+//!                 compute_ns: phases.compute_ns,
+//!                 write_ns: phases.write_ns,
+//!             },
+//!             ..CycleRecord::default()
+//!         });
+//!         alloc::leave_rt_section();
+//!     }
+//!     stats.summary()
+//! });
+//! let summary = rt.join().unwrap();
+//! println!("{summary}"); // formatted off the RT thread
+//! recorder.finish().unwrap();
+//! logger.stop();
+//! ```
 
 pub mod alloc;
 pub mod clock;

@@ -9,11 +9,17 @@
 //! clamped to 1 s, which still counts as a miss). The test binary
 //! `tests/counting_alloc.rs` checks that recording never allocates.
 //!
-//! Recording is cheap (an index computation and an add); percentile queries
-//! scan the counts array, a few µs, so [`RtStats::fill_status`] belongs at
-//! the status rate (≈ 10 Hz), not in every cycle. [`RtStats::summary`]
-//! returns plain numbers; formatting them ([`StatsSummary`]'s `Display`)
-//! happens off the RT thread.
+//! Recording is cheap (≈ 10 ns: an index computation and an add), but an
+//! hdrhistogram percentile query scans the counts array: ≈ 25 µs in a
+//! release build and ≈ 200 µs in a debug build for latencies up to 60 µs,
+//! more than a 10 kHz cycle's slack. So the status percentiles come from a
+//! [`QuantileTracker`] instead: a fixed log-linear histogram (64 buckets per
+//! octave, ≤ 1.6 % bucket width) with one cursor per tracked quantile that
+//! moves with the distribution, so [`RtStats::fill_status`] costs a few
+//! cursor steps and may run on the RT thread at the status rate.
+//! [`RtStats::summary`] uses the 3-figure hdrhistograms; it returns plain
+//! numbers, and formatting them ([`StatsSummary`]'s `Display`) happens off
+//! the RT thread.
 
 use hdrhistogram::Histogram;
 
@@ -158,12 +164,144 @@ impl core::fmt::Display for StatsSummary {
     }
 }
 
+/// Sub-buckets per octave of a [`QuantileTracker`] (bucket width ≤ 1/64).
+const SUB: u64 = 64;
+const SUB_BITS: u32 = 6;
+/// Highest octave: values ≥ 2³¹ ns (≈ 2.1 s) share the last bucket.
+const TOP_OCTAVE: u32 = 30;
+/// Number of buckets of a [`QuantileTracker`], the overflow bucket
+/// (values ≥ 2³¹ ns) last.
+pub const TRACKER_BUCKETS: usize = (SUB + (TOP_OCTAVE - SUB_BITS + 1) as u64 * SUB) as usize + 1;
+
+/// The quantiles a [`QuantileTracker`] follows: p50, p99, p99.9.
+pub const TRACKED_QUANTILES: [f64; 3] = [0.5, 0.99, 0.999];
+
+/// Percentiles at O(1) amortised cost per query, for the RT thread.
+///
+/// A fixed log-linear histogram: values below 64 ns have 1 ns buckets,
+/// above that each octave has 64 buckets, so a bucket is at most 1/64
+/// (1.6 %) of its value wide; values ≥ 2³¹ ns go to the last bucket. For
+/// each of [`TRACKED_QUANTILES`] it keeps a cursor — a bucket index and the
+/// count of samples at or below it — which `record` keeps exact and
+/// `quantiles` moves to the target rank. Between two queries the cursors
+/// move only as far as the distribution shifted, typically zero or one
+/// bucket. A query returns each bucket's upper edge, like hdrhistogram's
+/// `highest_equivalent`. Storage is an inline array (13 KiB); nothing
+/// allocates.
+#[derive(Debug, Clone)]
+pub struct QuantileTracker {
+    counts: [u64; TRACKER_BUCKETS],
+    total: u64,
+    /// Per tracked quantile: (bucket index, samples in buckets 0..=index).
+    cursors: [(usize, u64); 3],
+}
+
+impl Default for QuantileTracker {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl QuantileTracker {
+    /// An empty tracker.
+    pub const fn new() -> Self {
+        Self {
+            counts: [0; TRACKER_BUCKETS],
+            total: 0,
+            cursors: [(0, 0); 3],
+        }
+    }
+
+    /// The bucket of a value [ns].
+    pub const fn bucket(value: u64) -> usize {
+        if value < SUB {
+            return value as usize;
+        }
+        let octave = 63 - value.leading_zeros();
+        if octave > TOP_OCTAVE {
+            return TRACKER_BUCKETS - 1;
+        }
+        let shift = octave - SUB_BITS;
+        let sub = (value >> shift) & (SUB - 1);
+        (SUB + (shift as u64) * SUB + sub) as usize
+    }
+
+    /// The largest value [ns] that falls in `bucket` (`u64::MAX` for the
+    /// last).
+    pub const fn upper_edge(bucket: usize) -> u64 {
+        if bucket < SUB as usize {
+            return bucket as u64;
+        }
+        if bucket >= TRACKER_BUCKETS - 1 {
+            return u64::MAX;
+        }
+        let b = bucket as u64 - SUB;
+        let shift = b / SUB;
+        let sub = b % SUB;
+        ((SUB + sub) << shift) + (1 << shift) - 1
+    }
+
+    /// Records one value [ns]. A few compares; RT-safe.
+    #[inline]
+    pub fn record(&mut self, value: u64) {
+        let j = Self::bucket(value);
+        self.counts[j] += 1;
+        self.total += 1;
+        for c in &mut self.cursors {
+            if j <= c.0 {
+                c.1 += 1;
+            }
+        }
+    }
+
+    /// Samples recorded.
+    pub fn len(&self) -> u64 {
+        self.total
+    }
+
+    /// Whether nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.total == 0
+    }
+
+    /// p50, p99, p99.9 [ns] as bucket upper edges; zeros when empty.
+    /// Moves the cursors (hence `&mut`); no allocation.
+    pub fn quantiles(&mut self) -> [u64; 3] {
+        let mut out = [0; 3];
+        if self.total == 0 {
+            return out;
+        }
+        for (k, q) in TRACKED_QUANTILES.iter().enumerate() {
+            // The rank hdrhistogram uses: ceil(q·n), at least 1.
+            let target = ((q * self.total as f64).ceil() as u64).clamp(1, self.total);
+            let (mut i, mut cum) = self.cursors[k];
+            while cum < target {
+                i += 1;
+                cum += self.counts[i];
+            }
+            while i > 0 && cum - self.counts[i] >= target {
+                cum -= self.counts[i];
+                i -= 1;
+            }
+            self.cursors[k] = (i, cum);
+            out[k] = Self::upper_edge(i);
+        }
+        out
+    }
+
+    /// Forgets everything; no allocation.
+    pub fn reset(&mut self) {
+        *self = Self::new();
+    }
+}
+
 /// Timing statistics of the RT loop; all storage is allocated in
 /// [`RtStats::new`] and recording never allocates.
 #[derive(Debug, Clone)]
 pub struct RtStats {
     period_ns: u64,
     latency: Histogram<u64>,
+    status_latency: QuantileTracker,
     period: Histogram<u64>,
     read: Histogram<u64>,
     compute: Histogram<u64>,
@@ -190,6 +328,7 @@ impl RtStats {
         Self {
             period_ns,
             latency: histogram(),
+            status_latency: QuantileTracker::new(),
             period: histogram(),
             read: histogram(),
             compute: histogram(),
@@ -210,6 +349,7 @@ impl RtStats {
     pub fn record_tick(&mut self, tick: &Tick) {
         self.ticks += 1;
         self.latency.saturating_record(tick.latency_ns);
+        self.status_latency.record(tick.latency_ns);
         if self.ticks == 1 || tick.latency_ns > self.worst_latency_ns {
             self.worst_latency_ns = tick.latency_ns;
             self.worst_cycle = tick.cycle;
@@ -256,18 +396,16 @@ impl RtStats {
 
     /// Fills the timing fields of a status sample: `cycles` (ticks),
     /// `overruns` (periods skipped), `latency_ns` = [p50, p99, p99.9, max]
-    /// (max is the exact worst), `worst_latency_ns` and `worst_cycle`.
-    /// Other fields are left alone. No allocation, but it scans the latency
-    /// histogram (a few µs): call it at the status rate.
-    pub fn fill_status(&self, status: &mut ControllerStatus) {
+    /// (percentiles from the [`QuantileTracker`], ≤ 1.6 % bucket width; max
+    /// is the exact worst), `worst_latency_ns` and `worst_cycle`. Other
+    /// fields are left alone. RT-safe: no allocation, a few cursor steps.
+    pub fn fill_status(&mut self, status: &mut ControllerStatus) {
         status.cycles = self.ticks;
         status.overruns = self.missed_periods;
         let mut out = [0u64; STATUS_PERCENTILES];
-        if !self.latency.is_empty() {
-            let mut q = self.latency.value_at_quantiles([0.5, 0.99, 0.999]);
-            out[0] = q.next().unwrap_or(0);
-            out[1] = q.next().unwrap_or(0);
-            out[2] = q.next().unwrap_or(0);
+        if !self.status_latency.is_empty() {
+            let q = self.status_latency.quantiles();
+            out[..3].copy_from_slice(&q);
             out[3] = self.worst_latency_ns;
         }
         status.latency_ns = out;
@@ -307,6 +445,7 @@ impl RtStats {
         ] {
             h.reset();
         }
+        self.status_latency.reset();
         self.ticks = 0;
         self.overruns = 0;
         self.missed_periods = 0;
@@ -371,7 +510,8 @@ mod tests {
         assert_eq!(st.worst_latency_ns, 500_000);
         assert_eq!(st.worst_cycle, 700);
         assert_eq!(st.latency_ns[3], 500_000);
-        assert!(close(st.latency_ns[0], 10_000));
+        // Tracker buckets are ≤ 1/64 wide.
+        assert!(st.latency_ns[0] >= 10_000 && st.latency_ns[0] < 10_000 + 10_000 / 64 + 1);
 
         let text = sum.to_string();
         assert!(text.contains("1000 ticks"), "{text}");
@@ -412,7 +552,7 @@ mod tests {
 
     #[test]
     fn empty_status_is_zero() {
-        let s = RtStats::new(1000);
+        let mut s = RtStats::new(1000);
         let mut st = ControllerStatus {
             latency_ns: [9; STATUS_PERCENTILES],
             ..Default::default()
@@ -420,5 +560,80 @@ mod tests {
         s.fill_status(&mut st);
         assert_eq!(st.latency_ns, [0; STATUS_PERCENTILES]);
         assert_eq!(s.summary().latency, Percentiles::default());
+    }
+
+    #[test]
+    fn tracker_buckets_tile_the_line() {
+        // Every value lies in its bucket, buckets are contiguous and at most
+        // 1/64 of their value wide.
+        let mut prev_edge = None;
+        for b in 0..TRACKER_BUCKETS - 1 {
+            let hi = QuantileTracker::upper_edge(b);
+            let lo = prev_edge.map_or(0, |e: u64| e + 1);
+            assert_eq!(QuantileTracker::bucket(lo), b);
+            assert_eq!(QuantileTracker::bucket(hi), b);
+            assert!(
+                (hi - lo) as f64 <= (lo.max(1)) as f64 / 64.0 + 1e-9 || hi == lo,
+                "{b}"
+            );
+            prev_edge = Some(hi);
+        }
+        assert_eq!(QuantileTracker::bucket(u64::MAX), TRACKER_BUCKETS - 1);
+        assert_eq!(QuantileTracker::bucket(1 << 31), TRACKER_BUCKETS - 1);
+        assert_eq!(QuantileTracker::bucket((1 << 31) - 1), TRACKER_BUCKETS - 2);
+    }
+
+    /// Reference: the rank-ceil(q·n) order statistic of the samples.
+    fn exact(sorted: &[u64], q: f64) -> u64 {
+        let n = sorted.len() as u64;
+        let rank = ((q * n as f64).ceil() as u64).clamp(1, n);
+        sorted[(rank - 1) as usize]
+    }
+
+    #[test]
+    fn tracker_matches_exact_quantiles_while_the_distribution_moves() {
+        let mut t = QuantileTracker::new();
+        let mut all = Vec::new();
+        let mut x: u64 = 12345;
+        for phase in 0..4u64 {
+            for i in 0..5_000u64 {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                // Shifting distributions: small, then large, then mixed tails.
+                let v = match phase {
+                    0 => 2_000 + (x >> 33) % 3_000,
+                    1 => 200_000 + (x >> 33) % 100_000,
+                    2 => {
+                        if i % 100 == 0 {
+                            5_000_000
+                        } else {
+                            10 + (x >> 40) % 50
+                        }
+                    }
+                    _ => (x >> 20) % 3_000_000_000,
+                };
+                t.record(v);
+                all.push(v);
+                if i % 997 == 0 {
+                    let mut sorted = all.clone();
+                    sorted.sort_unstable();
+                    let got = t.quantiles();
+                    for (k, q) in TRACKED_QUANTILES.iter().enumerate() {
+                        let e = exact(&sorted, *q);
+                        let b = QuantileTracker::bucket(e);
+                        // Exactly the bucket of the true order statistic.
+                        assert_eq!(
+                            got[k],
+                            QuantileTracker::upper_edge(b),
+                            "phase {phase} q {q}"
+                        );
+                    }
+                }
+            }
+        }
+        assert_eq!(t.len(), 20_000);
+        t.reset();
+        assert_eq!(t.quantiles(), [0; 3]);
     }
 }

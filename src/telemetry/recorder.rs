@@ -446,6 +446,14 @@ impl Recorder {
         self.shared.dropped.load(Ordering::Relaxed)
     }
 
+    /// Whether the writer thread is still running. It stops early only on
+    /// an error (disk full, I/O error), which [`Recorder::finish`] then
+    /// returns; meanwhile pushed records are dropped and counted. The daemon
+    /// can poll this at a low rate to report a dead recorder early.
+    pub fn writer_running(&self) -> bool {
+        matches!(&self.state, State::Running(t) if !t.is_finished())
+    }
+
     /// Drains the ring, writes the summary and closes the file, then joins
     /// the writer thread. Idempotent: later calls return the first result.
     /// Records pushed after this are dropped (and counted by the sink, but

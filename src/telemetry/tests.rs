@@ -104,7 +104,9 @@ fn recorder_round_trips_bit_exactly() {
     for r in &recs {
         assert!(sink.push(r));
     }
+    assert!(rec.writer_running());
     let s = rec.finish().unwrap();
+    assert!(!rec.writer_running());
     assert_eq!(s.cycles_written, 2_000);
     assert_eq!(s.dropped, 0);
     assert_eq!((s.first_cycle, s.last_cycle), (Some(10), Some(2_009)));
