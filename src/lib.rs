@@ -9,6 +9,7 @@ pub mod config;
 pub mod design;
 pub mod io;
 pub mod law;
+pub mod metrics;
 pub mod model;
 pub mod protocol;
 pub mod rt;

@@ -1,0 +1,832 @@
+//! Impact metrics of one run: the numbers DESIGN.md §3 asks for, computed
+//! from recorded columns by one function, [`impact_metrics`].
+//!
+//! The demo, the report and the tests all call this one function, so that a
+//! number printed on the terminal, written into `report.md` and asserted in a
+//! test can never disagree. It works on plain columns ([`RunTrace`]) rather
+//! than on a recording format, so it is equally usable on an MCAP recording,
+//! an in-process test run or an analytic trace.
+//!
+//! # Definitions
+//!
+//! All times are in the trace's own time base [s] (the first sample need not
+//! be at 0); forces are the *measured* contact force [N], + in compression.
+//!
+//! * **Contact** is detected with a Schmitt trigger (hysteresis), not a
+//!   single threshold: contact *begins* at the first sample with
+//!   f > `contact_on` and *ends* at the first later sample with
+//!   f ≤ `contact_off` (by default `contact_off = contact_on / 2`). A single
+//!   threshold counts every noise excursion across it as a new impact; with
+//!   the hysteresis, a false impact needs the noise to span the whole gap
+//!   `contact_on − contact_off` within a dwell near the threshold. Choose
+//!   `contact_on` at least ~10× the force-noise standard deviation. Between
+//!   real bounces a Hertz contact force is exactly zero, so real contact
+//!   losses always cross `contact_off`.
+//! * **impacts**: the number of contact onsets. A trace that *starts* in
+//!   contact (f > `contact_on` at the first sample) counts that as an onset
+//!   at the first sample's time.
+//! * **contact_losses**: the number of contact ends. A trace that ends in
+//!   contact does not count a loss at its end, so
+//!   `impacts − contact_losses` is 1 when it ends in contact, else 0.
+//! * **peak_force_n**: the largest measured force sample.
+//! * **first_contact_s**: the time of the first onset, linearly interpolated
+//!   to where f crosses `contact_on` between the two samples around it.
+//! * **settle_s**: the time from which |f − f_d| ≤ band·f_d holds up to the
+//!   last sample, interpolated to the band crossing; the first sample's time
+//!   if the whole trace is in the band; `None` if the last sample is outside.
+//! * **peak_voltage_v**: max |v_pa,i| over all samples and channels.
+//! * **saturated_s**: the time during which at least one channel is at its
+//!   limit, |v| ≥ limit·(1 − 1e-9). Commands are held between samples
+//!   (zero-order hold), so sample i counts for t\[i+1\] − t\[i\] and the last
+//!   sample counts for nothing.
+//! * **piezo_energy_j**: the increase of the plant's cumulative
+//!   "energy removed by the piezo loop" over the trace (last − first sample,
+//!   so a recording that starts mid-run counts only its own window);
+//!   `None` without that ground-truth column.
+//! * **truth_impacts**: the plant's own count of located contact onsets, if
+//!   given; serialised only when present, so that without ground truth the
+//!   JSON holds exactly the eight keys above.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::protocol::MAX_CHANNELS;
+
+/// Relative tolerance below the voltage limit that still counts as saturated.
+pub const SATURATION_TOLERANCE: f64 = 1e-9;
+
+/// Why a trace or a parameter set was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MetricsError {
+    /// The trace has no samples.
+    EmptyTrace,
+    /// A column's length differs from the time column's.
+    LengthMismatch {
+        /// The column, e.g. `force` or `v_pa[2]`.
+        column: String,
+        /// Samples in the time column.
+        expected: usize,
+        /// Samples in this column.
+        found: usize,
+    },
+    /// A sample is NaN or infinite.
+    NonFinite {
+        /// The column, e.g. `t` or `v_pa[0]`.
+        column: String,
+        /// Sample index.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
+    /// Time does not strictly increase.
+    TimeNotIncreasing {
+        /// Index of the sample whose time is not after its predecessor's.
+        index: usize,
+        /// t\[index − 1\] [s].
+        previous: f64,
+        /// t\[index\] [s].
+        found: f64,
+    },
+    /// More piezo channels than the protocol carries.
+    TooManyChannels {
+        /// Channels given.
+        found: usize,
+        /// [`MAX_CHANNELS`].
+        max: usize,
+    },
+    /// A metric parameter breaks its rule.
+    InvalidParam {
+        /// The parameter, e.g. `settle_band`.
+        field: &'static str,
+        /// The value given.
+        value: f64,
+        /// What was expected.
+        rule: &'static str,
+    },
+}
+
+impl fmt::Display for MetricsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::EmptyTrace => write!(f, "run trace: expected at least one sample, found none"),
+            Self::LengthMismatch {
+                column,
+                expected,
+                found,
+            } => write!(
+                f,
+                "run trace column {column}: expected {expected} samples (as many as t), found {found}"
+            ),
+            Self::NonFinite {
+                column,
+                index,
+                value,
+            } => write!(
+                f,
+                "run trace column {column}[{index}]: expected a finite number, found {value}"
+            ),
+            Self::TimeNotIncreasing {
+                index,
+                previous,
+                found,
+            } => write!(
+                f,
+                "run trace column t[{index}]: expected a time after t[{}] = {previous} s, found {found} s",
+                index - 1
+            ),
+            Self::TooManyChannels { found, max } => write!(
+                f,
+                "run trace column v_pa: expected at most {max} channels, found {found}"
+            ),
+            Self::InvalidParam { field, value, rule } => {
+                write!(f, "metric parameter {field} = {value}: {rule}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for MetricsError {}
+
+/// The recorded columns of one run, checked on construction: equal lengths,
+/// finite values, strictly increasing time, at most [`MAX_CHANNELS`]
+/// channels. Borrowed, so building one costs nothing.
+#[derive(Debug, Clone, Copy)]
+pub struct RunTrace<'a> {
+    t: &'a [f64],
+    force: &'a [f64],
+    v_pa: &'a [Vec<f64>],
+    piezo_energy: Option<&'a [f64]>,
+    truth_onsets: Option<u32>,
+}
+
+fn check_column(name: impl Fn() -> String, col: &[f64], n: usize) -> Result<(), MetricsError> {
+    if col.len() != n {
+        return Err(MetricsError::LengthMismatch {
+            column: name(),
+            expected: n,
+            found: col.len(),
+        });
+    }
+    match col.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(MetricsError::NonFinite {
+            column: name(),
+            index,
+            value: col[index],
+        }),
+        None => Ok(()),
+    }
+}
+
+impl<'a> RunTrace<'a> {
+    /// A trace from its time column `t` [s] (strictly increasing), the
+    /// measured contact force `force` [N] (+ in compression) and the piezo
+    /// voltages actually commanded, one column per channel `v_pa[i]` [V]
+    /// (0..=[`MAX_CHANNELS`] channels).
+    pub fn new(t: &'a [f64], force: &'a [f64], v_pa: &'a [Vec<f64>]) -> Result<Self, MetricsError> {
+        let n = t.len();
+        if n == 0 {
+            return Err(MetricsError::EmptyTrace);
+        }
+        check_column(|| "t".into(), t, n)?;
+        if let Some(i) = (1..n).find(|&i| t[i] <= t[i - 1]) {
+            return Err(MetricsError::TimeNotIncreasing {
+                index: i,
+                previous: t[i - 1],
+                found: t[i],
+            });
+        }
+        check_column(|| "force".into(), force, n)?;
+        if v_pa.len() > MAX_CHANNELS {
+            return Err(MetricsError::TooManyChannels {
+                found: v_pa.len(),
+                max: MAX_CHANNELS,
+            });
+        }
+        for (i, ch) in v_pa.iter().enumerate() {
+            check_column(|| format!("v_pa[{i}]"), ch, n)?;
+        }
+        Ok(Self {
+            t,
+            force,
+            v_pa,
+            piezo_energy: None,
+            truth_onsets: None,
+        })
+    }
+
+    /// Adds the plant's cumulative energy removed by the piezo loop [J]
+    /// (`PlantTruth::piezo_energy_removed`, ground truth), one per sample.
+    pub fn with_piezo_energy(mut self, energy_j: &'a [f64]) -> Result<Self, MetricsError> {
+        check_column(|| "piezo_energy".into(), energy_j, self.t.len())?;
+        self.piezo_energy = Some(energy_j);
+        Ok(self)
+    }
+
+    /// Adds the plant's count of located contact onsets over the run
+    /// (`PlantTruth::contact_onsets` at the end minus at the start).
+    pub fn with_truth_onsets(mut self, onsets: u32) -> Self {
+        self.truth_onsets = Some(onsets);
+        self
+    }
+
+    /// Number of samples (≥ 1).
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    /// Always false: a trace has at least one sample.
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// The time column [s].
+    pub fn t(&self) -> &'a [f64] {
+        self.t
+    }
+
+    /// The measured contact force [N].
+    pub fn force(&self) -> &'a [f64] {
+        self.force
+    }
+
+    /// The commanded piezo voltages, per channel [V].
+    pub fn v_pa(&self) -> &'a [Vec<f64>] {
+        self.v_pa
+    }
+}
+
+/// Parameters of the metrics, validated on construction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MetricParams {
+    f_desired: f64,
+    settle_band: f64,
+    contact_on: f64,
+    contact_off: f64,
+    voltage_limit: f64,
+}
+
+fn param(field: &'static str, value: f64, ok: bool, rule: &'static str) -> Result<(), MetricsError> {
+    if ok && value.is_finite() {
+        Ok(())
+    } else {
+        Err(MetricsError::InvalidParam { field, value, rule })
+    }
+}
+
+impl MetricParams {
+    /// Parameters from the desired force f_d [N] (> 0), the relative settle
+    /// band (0.05 is ±5 % of f_d, in (0, 1)), the contact threshold [N]
+    /// (> 0; contact begins above it and ends at or below half of it), and
+    /// the amplifier voltage limit [V] (> 0).
+    pub fn new(
+        f_desired_n: f64,
+        settle_band: f64,
+        contact_threshold_n: f64,
+        voltage_limit_v: f64,
+    ) -> Result<Self, MetricsError> {
+        param("f_desired_n", f_desired_n, f_desired_n > 0.0, "expected a force > 0 N")?;
+        param(
+            "settle_band",
+            settle_band,
+            settle_band > 0.0 && settle_band < 1.0,
+            "expected a relative band in (0, 1)",
+        )?;
+        param(
+            "contact_threshold_n",
+            contact_threshold_n,
+            contact_threshold_n > 0.0,
+            "expected a force > 0 N",
+        )?;
+        param(
+            "voltage_limit_v",
+            voltage_limit_v,
+            voltage_limit_v > 0.0,
+            "expected a voltage > 0 V",
+        )?;
+        Ok(Self {
+            f_desired: f_desired_n,
+            settle_band,
+            contact_on: contact_threshold_n,
+            contact_off: 0.5 * contact_threshold_n,
+            voltage_limit: voltage_limit_v,
+        })
+    }
+
+    /// Replaces the release threshold (default: half the contact threshold)
+    /// [N]; it must lie in [0, contact threshold).
+    pub fn with_release_threshold(mut self, contact_off_n: f64) -> Result<Self, MetricsError> {
+        param(
+            "contact_release_n",
+            contact_off_n,
+            contact_off_n >= 0.0 && contact_off_n < self.contact_on,
+            "expected a force in [0, contact threshold) N",
+        )?;
+        self.contact_off = contact_off_n;
+        Ok(self)
+    }
+
+    /// Parameters from a configuration: `control.force.desired`,
+    /// `control.force.settle_band`, `control.force.contact_threshold` and
+    /// `control.limits.voltage`.
+    pub fn from_config(cfg: &Config) -> Result<Self, MetricsError> {
+        let f = &cfg.control.force;
+        Self::new(
+            f.desired,
+            f.settle_band,
+            f.contact_threshold,
+            cfg.control.limits.voltage,
+        )
+    }
+
+    /// f_d [N].
+    pub fn f_desired(&self) -> f64 {
+        self.f_desired
+    }
+
+    /// Relative settle band [-].
+    pub fn settle_band(&self) -> f64 {
+        self.settle_band
+    }
+
+    /// Contact begins when f exceeds this [N].
+    pub fn contact_on(&self) -> f64 {
+        self.contact_on
+    }
+
+    /// Contact ends when f falls to or below this [N].
+    pub fn contact_off(&self) -> f64 {
+        self.contact_off
+    }
+
+    /// Amplifier voltage limit [V].
+    pub fn voltage_limit(&self) -> f64 {
+        self.voltage_limit
+    }
+}
+
+/// The DESIGN.md §3 metrics of one run; see the module docs for the exact
+/// definitions. Serialises with the JSON keys named by the fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImpactMetrics {
+    /// Number of contact onsets [-].
+    pub impacts: u32,
+    /// Number of contact losses [-].
+    pub contact_losses: u32,
+    /// Largest measured contact force [N].
+    pub peak_force_n: f64,
+    /// Time of the first contact onset [s]; `None` if there is none.
+    pub first_contact_s: Option<f64>,
+    /// Time from which the force stays within ±band·f_d to the end [s];
+    /// `None` if it does not end inside the band.
+    pub settle_s: Option<f64>,
+    /// Largest |v_pa,i| over all channels [V].
+    pub peak_voltage_v: f64,
+    /// Time during which any channel is at the voltage limit [s].
+    pub saturated_s: f64,
+    /// Energy the piezo loop removed from the structure over the trace [J];
+    /// `None` without the ground-truth column.
+    pub piezo_energy_j: Option<f64>,
+    /// The plant's own count of contact onsets (ground truth) [-]; omitted
+    /// from JSON when unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth_impacts: Option<u32>,
+}
+
+/// Time at which a straight line from (t0, y0) to (t1, y1) reaches `level`,
+/// clamped to [t0, t1].
+fn crossing(t0: f64, y0: f64, t1: f64, y1: f64, level: f64) -> f64 {
+    let dy = y1 - y0;
+    if dy == 0.0 {
+        return t1;
+    }
+    let s = ((level - y0) / dy).clamp(0.0, 1.0);
+    t0 + s * (t1 - t0)
+}
+
+/// Computes every metric of DESIGN.md §3 for one run. The single source of
+/// these numbers for the demo, the report and the tests.
+pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
+    let t = run.t;
+    let f = run.force;
+    let n = t.len();
+
+    // Contact onsets and losses: Schmitt trigger (module docs).
+    let mut in_contact = false;
+    let mut impacts = 0u32;
+    let mut losses = 0u32;
+    let mut first_contact = None;
+    for i in 0..n {
+        if !in_contact && f[i] > p.contact_on {
+            in_contact = true;
+            impacts += 1;
+            if first_contact.is_none() {
+                first_contact = Some(if i == 0 {
+                    t[0]
+                } else {
+                    crossing(t[i - 1], f[i - 1], t[i], f[i], p.contact_on)
+                });
+            }
+        } else if in_contact && f[i] <= p.contact_off {
+            in_contact = false;
+            losses += 1;
+        }
+    }
+
+    let peak_force = f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+
+    // Settling: the last sample outside the band decides.
+    let half_width = p.settle_band * p.f_desired;
+    let outside = |x: f64| (x - p.f_desired).abs() > half_width;
+    let settle = match (0..n).rev().find(|&i| outside(f[i])) {
+        None => Some(t[0]),
+        Some(k) if k + 1 == n => None,
+        Some(k) => {
+            let edge = if f[k] > p.f_desired {
+                p.f_desired + half_width
+            } else {
+                p.f_desired - half_width
+            };
+            Some(crossing(t[k], f[k], t[k + 1], f[k + 1], edge))
+        }
+    };
+
+    // Voltages: peak and zero-order-hold time at the limit.
+    let at_limit = p.voltage_limit * (1.0 - SATURATION_TOLERANCE);
+    let peak_voltage = run
+        .v_pa
+        .iter()
+        .flat_map(|ch| ch.iter())
+        .fold(0.0_f64, |m, v| m.max(v.abs()));
+    let saturated = (0..n.saturating_sub(1))
+        .filter(|&i| run.v_pa.iter().any(|ch| ch[i].abs() >= at_limit))
+        .map(|i| t[i + 1] - t[i])
+        .sum();
+
+    let piezo_energy = run.piezo_energy.map(|e| e[n - 1] - e[0]);
+
+    ImpactMetrics {
+        impacts,
+        contact_losses: losses,
+        peak_force_n: peak_force,
+        first_contact_s: first_contact,
+        settle_s: settle,
+        peak_voltage_v: peak_voltage,
+        saturated_s: saturated,
+        piezo_energy_j: piezo_energy,
+        truth_impacts: run.truth_onsets,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::f64::consts::PI;
+
+    const DT: f64 = 1e-4;
+    const FD: f64 = 2.0;
+
+    fn params() -> MetricParams {
+        MetricParams::new(FD, 0.05, 0.05, 200.0).unwrap()
+    }
+
+    fn time(duration: f64) -> Vec<f64> {
+        let n = (duration / DT).round() as usize + 1;
+        (0..n).map(|i| i as f64 * DT).collect()
+    }
+
+    /// A half-sine bounce of peak `amp` [N] on [start, start + width].
+    struct Bounce {
+        start: f64,
+        width: f64,
+        amp: f64,
+    }
+
+    impl Bounce {
+        fn at(&self, t: f64) -> f64 {
+            let s = (t - self.start) / self.width;
+            if (0.0..=1.0).contains(&s) {
+                self.amp * (PI * s).sin()
+            } else {
+                0.0
+            }
+        }
+    }
+
+    /// Bounces, then from `t_final` an exponential approach to f_d with
+    /// time constant `tau`: f = f_d·(1 − e^(−(t − t_final)/τ)).
+    fn bouncing_force(t: &[f64], bounces: &[Bounce], t_final: f64, tau: f64) -> Vec<f64> {
+        t.iter()
+            .map(|&t| {
+                let b: f64 = bounces.iter().map(|b| b.at(t)).sum();
+                let settle = if t > t_final {
+                    FD * (1.0 - (-(t - t_final) / tau).exp())
+                } else {
+                    0.0
+                };
+                b + settle
+            })
+            .collect()
+    }
+
+    fn three_bounces() -> Vec<Bounce> {
+        vec![
+            Bounce {
+                start: 0.6,
+                width: 0.004,
+                amp: 30.0,
+            },
+            Bounce {
+                start: 0.65,
+                width: 0.003,
+                amp: 12.0,
+            },
+            Bounce {
+                start: 0.7,
+                width: 0.002,
+                amp: 5.0,
+            },
+        ]
+    }
+
+    #[test]
+    fn bounces_then_settling_give_the_analytic_metrics() {
+        let t = time(3.0);
+        let (t_final, tau) = (0.8, 0.1);
+        let f = bouncing_force(&t, &three_bounces(), t_final, tau);
+        let run = RunTrace::new(&t, &f, &[]).unwrap();
+        let m = impact_metrics(&run, &params());
+        assert_eq!(m.impacts, 4, "three bounces plus the final contact");
+        assert_eq!(m.contact_losses, 3);
+        assert!((m.peak_force_n - 30.0).abs() < 1e-3, "{}", m.peak_force_n);
+        // First bounce crosses 0.05 N where 30·sin(π s) = 0.05.
+        let t_fc = 0.6 + 0.004 / PI * (0.05_f64 / 30.0).asin();
+        let fc = m.first_contact_s.unwrap();
+        assert!((fc - t_fc).abs() < 1e-6, "{fc} vs {t_fc}");
+        // f_d(1 − e^(−s/τ)) ≥ 0.95 f_d from s = τ·ln 20.
+        let t_settle = t_final + tau * 20.0_f64.ln();
+        let ts = m.settle_s.unwrap();
+        assert!((ts - t_settle).abs() < 1e-5, "{ts} vs {t_settle}");
+        assert_eq!(m.peak_voltage_v, 0.0);
+        assert_eq!(m.saturated_s, 0.0);
+        assert_eq!(m.piezo_energy_j, None);
+        assert_eq!(m.truth_impacts, None);
+    }
+
+    #[test]
+    fn settling_from_above_uses_the_upper_band_edge() {
+        let t = time(1.0);
+        // Starts at 3 f_d and decays to f_d: f = f_d(1 + 2 e^(−t/τ)).
+        let tau = 0.05;
+        let f: Vec<f64> = t.iter().map(|&t| FD * (1.0 + 2.0 * (-t / tau).exp())).collect();
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses), (1, 0));
+        assert_eq!(m.first_contact_s, Some(0.0), "contact at the first sample");
+        // 2 e^(−t/τ) = 0.05 at t = τ ln 40.
+        let expected = tau * 40.0_f64.ln();
+        assert!((m.settle_s.unwrap() - expected).abs() < 1e-5);
+    }
+
+    #[test]
+    fn never_in_contact() {
+        let t = time(1.0);
+        let f = vec![0.0; t.len()];
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses), (0, 0));
+        assert_eq!(m.first_contact_s, None);
+        assert_eq!(m.settle_s, None);
+        assert_eq!(m.peak_force_n, 0.0);
+    }
+
+    #[test]
+    fn never_settles_while_oscillating_outside_the_band() {
+        let t = time(2.0);
+        // ±10 % around f_d forever: it leaves the ±5 % band every period,
+        // and the last sample (a cosine crest) is outside it.
+        let f: Vec<f64> = t
+            .iter()
+            .map(|&t| FD * (1.0 + 0.1 * (2.0 * PI * 7.0 * t).cos()))
+            .collect();
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!(m.settle_s, None);
+        assert_eq!((m.impacts, m.contact_losses), (1, 0));
+    }
+
+    #[test]
+    fn ending_with_a_contact_loss_never_settles() {
+        let t = time(2.0);
+        let f: Vec<f64> = t.iter().map(|&t| if t < 1.5 { FD } else { 0.0 }).collect();
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!(m.settle_s, None);
+        assert_eq!((m.impacts, m.contact_losses), (1, 1));
+    }
+
+    #[test]
+    fn contact_at_the_first_sample_counts_as_an_onset_there() {
+        let t: Vec<f64> = time(1.0).iter().map(|x| x + 5.0).collect();
+        let f = vec![FD; t.len()];
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses), (1, 0));
+        assert_eq!(m.first_contact_s, Some(5.0));
+        assert_eq!(m.settle_s, Some(5.0), "in the band from the first sample");
+    }
+
+    #[test]
+    fn noisy_threshold_crossings_are_not_double_counted() {
+        let t = time(1.0);
+        // A slow ramp through the threshold with ±0.01 N of alternating
+        // noise: a single threshold would chatter at every other sample.
+        let f: Vec<f64> = t
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| 0.1 * t + if i % 2 == 0 { 0.01 } else { -0.01 })
+            .collect();
+        let naive = (1..f.len())
+            .filter(|&i| f[i] > 0.05 && f[i - 1] <= 0.05)
+            .count();
+        assert!(naive > 10, "the trace must chatter across 0.05 N: {naive}");
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses), (1, 0));
+        // The same noise on the way down is one loss.
+        let down: Vec<f64> = f.iter().rev().copied().collect();
+        let m = impact_metrics(&RunTrace::new(&t, &down, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses), (1, 1));
+    }
+
+    #[test]
+    fn release_threshold_is_configurable() {
+        let t = time(0.01);
+        // Up to 1 N, dip to 0.3 N, back to 1 N.
+        let f: Vec<f64> = t
+            .iter()
+            .map(|&t| if (0.004..0.006).contains(&t) { 0.3 } else { 1.0 })
+            .collect();
+        let p = MetricParams::new(FD, 0.05, 0.5, 200.0).unwrap();
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &p);
+        assert_eq!(m.impacts, 1, "0.3 N is above the default release 0.25 N");
+        let p = p.with_release_threshold(0.4).unwrap();
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &p);
+        assert_eq!((m.impacts, m.contact_losses), (2, 1));
+    }
+
+    #[test]
+    fn voltage_peak_and_saturation_time() {
+        let t = time(0.5); // 5001 samples
+        let n = t.len();
+        let mut a = vec![0.0; n];
+        let mut b = vec![0.0; n];
+        let mut c = vec![0.0; n];
+        a[1000..2000].fill(200.0);
+        b[1500..2500].fill(-200.0 * (1.0 - 1e-12));
+        c[3000..4000].fill(199.9); // below the limit: not saturated
+        c[4200] = -150.0;
+        let v = vec![a, b, c];
+        let f = vec![0.0; n];
+        let m = impact_metrics(&RunTrace::new(&t, &f, &v).unwrap(), &params());
+        assert!((m.saturated_s - 1500.0 * DT).abs() < 1e-9, "{}", m.saturated_s);
+        assert_eq!(m.peak_voltage_v, 200.0);
+    }
+
+    #[test]
+    fn saturation_on_the_last_sample_has_no_duration() {
+        let t = time(0.001);
+        let n = t.len();
+        let mut a = vec![0.0; n];
+        a[n - 1] = 300.0;
+        let m = impact_metrics(
+            &RunTrace::new(&t, &vec![0.0; n], &[a]).unwrap(),
+            &params(),
+        );
+        assert_eq!(m.saturated_s, 0.0);
+        assert_eq!(m.peak_voltage_v, 300.0);
+    }
+
+    #[test]
+    fn piezo_energy_is_the_increase_of_the_truth_column() {
+        let t = time(1.0);
+        let f = vec![0.0; t.len()];
+        let e: Vec<f64> = t.iter().map(|&t| 0.003 + 0.01 * t * t).collect();
+        let run = RunTrace::new(&t, &f, &[])
+            .unwrap()
+            .with_piezo_energy(&e)
+            .unwrap()
+            .with_truth_onsets(3);
+        let m = impact_metrics(&run, &params());
+        assert!((m.piezo_energy_j.unwrap() - 0.01).abs() < 1e-12);
+        assert_eq!(m.truth_impacts, Some(3));
+    }
+
+    #[test]
+    fn json_has_exactly_the_design_keys() {
+        let t = time(0.01);
+        let f = vec![0.0; t.len()];
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        let v = serde_json::to_value(&m).unwrap();
+        let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        keys.sort_unstable();
+        assert_eq!(
+            keys,
+            [
+                "contact_losses",
+                "first_contact_s",
+                "impacts",
+                "peak_force_n",
+                "peak_voltage_v",
+                "piezo_energy_j",
+                "saturated_s",
+                "settle_s"
+            ]
+        );
+        assert!(v["first_contact_s"].is_null());
+        assert!(v["settle_s"].is_null());
+        assert!(v["piezo_energy_j"].is_null());
+        let back: ImpactMetrics = serde_json::from_value(v).unwrap();
+        assert_eq!(back, m);
+        let with_truth = ImpactMetrics {
+            truth_impacts: Some(2),
+            ..m
+        };
+        let v = serde_json::to_value(&with_truth).unwrap();
+        assert_eq!(v["truth_impacts"], 2);
+    }
+
+    #[test]
+    fn traces_are_checked() {
+        let t = [0.0, 0.1, 0.2];
+        let f = [0.0, 1.0, 2.0];
+        assert_eq!(
+            RunTrace::new(&[], &[], &[]).unwrap_err(),
+            MetricsError::EmptyTrace
+        );
+        let e = RunTrace::new(&t, &f[..2], &[]).unwrap_err();
+        assert_eq!(
+            e,
+            MetricsError::LengthMismatch {
+                column: "force".into(),
+                expected: 3,
+                found: 2
+            }
+        );
+        assert!(e.to_string().contains("force") && e.to_string().contains("expected 3"));
+        let e = RunTrace::new(&[0.0, 0.1, 0.1], &f, &[]).unwrap_err();
+        assert!(matches!(e, MetricsError::TimeNotIncreasing { index: 2, .. }), "{e}");
+        let e = RunTrace::new(&t, &[0.0, f64::NAN, 0.0], &[]).unwrap_err();
+        assert!(matches!(e, MetricsError::NonFinite { index: 1, .. }), "{e}");
+        let v = vec![vec![0.0; 3], vec![0.0, f64::INFINITY, 0.0]];
+        let e = RunTrace::new(&t, &f, &v).unwrap_err();
+        assert!(e.to_string().contains("v_pa[1][1]"), "{e}");
+        let v = vec![vec![0.0; 3]; MAX_CHANNELS + 1];
+        assert!(matches!(
+            RunTrace::new(&t, &f, &v).unwrap_err(),
+            MetricsError::TooManyChannels { found: 9, max: 8 }
+        ));
+        let run = RunTrace::new(&t, &f, &[]).unwrap();
+        assert!(run.with_piezo_energy(&[0.0]).is_err());
+    }
+
+    #[test]
+    fn params_are_checked() {
+        assert!(MetricParams::new(0.0, 0.05, 0.05, 200.0).is_err());
+        assert!(MetricParams::new(2.0, 1.0, 0.05, 200.0).is_err());
+        assert!(MetricParams::new(2.0, 0.05, -0.1, 200.0).is_err());
+        assert!(MetricParams::new(2.0, 0.05, 0.05, f64::NAN).is_err());
+        let e = MetricParams::new(2.0, 0.05, 0.05, 200.0)
+            .unwrap()
+            .with_release_threshold(0.05)
+            .unwrap_err();
+        assert!(e.to_string().contains("contact_release_n"), "{e}");
+        let p = MetricParams::from_config(&Config::embedded_default().unwrap()).unwrap();
+        assert_eq!(p.f_desired(), 2.0);
+        assert_eq!(p.contact_on(), 0.05);
+        assert_eq!(p.contact_off(), 0.025);
+        assert_eq!(p.voltage_limit(), 200.0);
+        assert_eq!(p.settle_band(), 0.05);
+    }
+
+    proptest! {
+        /// Onsets and losses alternate: impacts − losses is 1 exactly when
+        /// the trace ends in contact, and a settled time lies in the trace.
+        #[test]
+        fn onsets_and_losses_alternate(f in proptest::collection::vec(-0.5f64..5.0, 1..300)) {
+            let t: Vec<f64> = (0..f.len()).map(|i| i as f64 * DT).collect();
+            let p = params();
+            let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &p);
+            let d = m.impacts - m.contact_losses;
+            prop_assert!(d <= 1);
+            // Replay the trigger's final state independently.
+            let mut state = false;
+            for &x in &f {
+                if x > p.contact_on() { state = true } else if x <= p.contact_off() { state = false }
+            }
+            prop_assert_eq!(d == 1, state);
+            prop_assert_eq!(m.first_contact_s.is_some(), m.impacts > 0);
+            if let Some(s) = m.settle_s {
+                prop_assert!(s >= t[0] && s <= t[t.len() - 1]);
+                let last = f[f.len() - 1];
+                prop_assert!((last - FD).abs() <= 0.05 * FD);
+            }
+        }
+    }
+}
