@@ -12,5 +12,6 @@ pub mod law;
 pub mod metrics;
 pub mod model;
 pub mod protocol;
+pub mod report;
 pub mod rt;
 pub mod telemetry;

@@ -161,7 +161,12 @@ pub struct RunTrace<'a> {
     truth_onsets: Option<u32>,
 }
 
-fn check_column(name: impl Fn() -> String, col: &[f64], n: usize) -> Result<(), MetricsError> {
+/// Checks that `col` has `n` samples, all finite; `name` names it in errors.
+pub(crate) fn check_column(
+    name: impl Fn() -> String,
+    col: &[f64],
+    n: usize,
+) -> Result<(), MetricsError> {
     if col.len() != n {
         return Err(MetricsError::LengthMismatch {
             column: name(),
@@ -267,7 +272,12 @@ pub struct MetricParams {
     voltage_limit: f64,
 }
 
-fn param(field: &'static str, value: f64, ok: bool, rule: &'static str) -> Result<(), MetricsError> {
+fn param(
+    field: &'static str,
+    value: f64,
+    ok: bool,
+    rule: &'static str,
+) -> Result<(), MetricsError> {
     if ok && value.is_finite() {
         Ok(())
     } else {
@@ -286,7 +296,12 @@ impl MetricParams {
         contact_threshold_n: f64,
         voltage_limit_v: f64,
     ) -> Result<Self, MetricsError> {
-        param("f_desired_n", f_desired_n, f_desired_n > 0.0, "expected a force > 0 N")?;
+        param(
+            "f_desired_n",
+            f_desired_n,
+            f_desired_n > 0.0,
+            "expected a force > 0 N",
+        )?;
         param(
             "settle_band",
             settle_band,
@@ -462,7 +477,7 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
     let saturated = (0..n.saturating_sub(1))
         .filter(|&i| run.v_pa.iter().any(|ch| ch[i].abs() >= at_limit))
         .map(|i| t[i + 1] - t[i])
-        .sum();
+        .fold(0.0, |a, dt| a + dt); // not `sum()`: an empty f64 sum is −0.0
 
     let piezo_energy = run.piezo_energy.map(|e| e[n - 1] - e[0]);
 
@@ -571,6 +586,10 @@ mod tests {
         assert!((ts - t_settle).abs() < 1e-5, "{ts} vs {t_settle}");
         assert_eq!(m.peak_voltage_v, 0.0);
         assert_eq!(m.saturated_s, 0.0);
+        assert!(
+            m.saturated_s.is_sign_positive(),
+            "+0, not −0, in JSON and tables"
+        );
         assert_eq!(m.piezo_energy_j, None);
         assert_eq!(m.truth_impacts, None);
     }
@@ -580,7 +599,10 @@ mod tests {
         let t = time(1.0);
         // Starts at 3 f_d and decays to f_d: f = f_d(1 + 2 e^(−t/τ)).
         let tau = 0.05;
-        let f: Vec<f64> = t.iter().map(|&t| FD * (1.0 + 2.0 * (-t / tau).exp())).collect();
+        let f: Vec<f64> = t
+            .iter()
+            .map(|&t| FD * (1.0 + 2.0 * (-t / tau).exp()))
+            .collect();
         let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
         assert_eq!((m.impacts, m.contact_losses), (1, 0));
         assert_eq!(m.first_contact_s, Some(0.0), "contact at the first sample");
@@ -661,7 +683,13 @@ mod tests {
         // Up to 1 N, dip to 0.3 N, back to 1 N.
         let f: Vec<f64> = t
             .iter()
-            .map(|&t| if (0.004..0.006).contains(&t) { 0.3 } else { 1.0 })
+            .map(|&t| {
+                if (0.004..0.006).contains(&t) {
+                    0.3
+                } else {
+                    1.0
+                }
+            })
             .collect();
         let p = MetricParams::new(FD, 0.05, 0.5, 200.0).unwrap();
         let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &p);
@@ -685,7 +713,11 @@ mod tests {
         let v = vec![a, b, c];
         let f = vec![0.0; n];
         let m = impact_metrics(&RunTrace::new(&t, &f, &v).unwrap(), &params());
-        assert!((m.saturated_s - 1500.0 * DT).abs() < 1e-9, "{}", m.saturated_s);
+        assert!(
+            (m.saturated_s - 1500.0 * DT).abs() < 1e-9,
+            "{}",
+            m.saturated_s
+        );
         assert_eq!(m.peak_voltage_v, 200.0);
     }
 
@@ -695,10 +727,7 @@ mod tests {
         let n = t.len();
         let mut a = vec![0.0; n];
         a[n - 1] = 300.0;
-        let m = impact_metrics(
-            &RunTrace::new(&t, &vec![0.0; n], &[a]).unwrap(),
-            &params(),
-        );
+        let m = impact_metrics(&RunTrace::new(&t, &vec![0.0; n], &[a]).unwrap(), &params());
         assert_eq!(m.saturated_s, 0.0);
         assert_eq!(m.peak_voltage_v, 300.0);
     }
@@ -771,7 +800,10 @@ mod tests {
         );
         assert!(e.to_string().contains("force") && e.to_string().contains("expected 3"));
         let e = RunTrace::new(&[0.0, 0.1, 0.1], &f, &[]).unwrap_err();
-        assert!(matches!(e, MetricsError::TimeNotIncreasing { index: 2, .. }), "{e}");
+        assert!(
+            matches!(e, MetricsError::TimeNotIncreasing { index: 2, .. }),
+            "{e}"
+        );
         let e = RunTrace::new(&t, &[0.0, f64::NAN, 0.0], &[]).unwrap_err();
         assert!(matches!(e, MetricsError::NonFinite { index: 1, .. }), "{e}");
         let v = vec![vec![0.0; 3], vec![0.0, f64::INFINITY, 0.0]];
