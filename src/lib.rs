@@ -6,10 +6,12 @@
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod controller;
 pub mod design;
 pub mod io;
 pub mod law;
 pub mod model;
 pub mod protocol;
 pub mod rt;
+pub mod supervisor;
 pub mod telemetry;

@@ -1,0 +1,1116 @@
+//! The controller: one pure `step` per control cycle that turns the latest
+//! measurement into the next command.
+//!
+//! ```text
+//!  measurement ─► supervisor.observe ─► law for the mode ─► supervisor.check_request ─► saturation ─► Command
+//!                  (screen, interlocks,   Approach: PD on ramp     (torque / voltage       (NaN → 0)
+//!                   mode transitions)     Contact, Regulate: Eq. 9   fault limits)
+//!                                         + Eq. 10 in every active mode, if structural control is on
+//! ```
+//!
+//! Everything per cycle is allocation-free and lock-free, so `step` can run
+//! on the real-time thread; `tests/controller_no_alloc.rs` proves it with a
+//! counting global allocator. The loop around it owns the clock and the I/O.
+//!
+//! # A cycle without a fresh measurement
+//! When nothing arrived, or what arrived was rejected, the laws run on the
+//! last accepted sample, held (the supervisor's stale interlock bounds how
+//! long). This keeps the approach reference moving with time and gives the
+//! differentiator the sample-and-hold input it would see from a slow
+//! sensor, so its time base stays exact.
+//!
+//! # Live parameters, double-buffered
+//! [`Controller::stage`] validates a change (f_d, K_pf, structural on/off)
+//! and parks it; the next [`Controller::step`] applies every parked change
+//! at its start, so a cycle never runs with half an update. K_pf and f_d
+//! are checked against a table of the largest stable K_pf per f_d
+//! ([`KpfLimits`], computed off-line by [`crate::law::force_margin`]):
+//! raising f_d stiffens the linearised contact and can make a K_pf unstable
+//! that was fine before.
+//!
+//! # Differentiator state
+//! The piezo differentiator is primed with the held v_ps whenever the
+//! controller enters an active mode or structural control is switched on,
+//! so the first derivative is zero rather than a spike of b₀·v_ps.
+
+use core::fmt;
+
+use crate::config::{Config, ConfigErrors, Gains, validate_gains};
+use crate::law::approach::{ApproachLaw, TipSpeedRamp};
+use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
+use crate::law::force_law::ForceLaw;
+use crate::law::force_margin::KpfLimits;
+use crate::law::piezo_damping::PiezoDamping;
+use crate::law::saturation::Limits;
+use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, gain_matrix};
+use crate::protocol::{Command, Measurement, param};
+use crate::supervisor::{
+    Event, Events, Mode, Operator, OperatorRefusal, Supervisor, SupervisorParams,
+};
+
+/// Why [`ControllerParams`] could not be built.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamsError {
+    /// The configuration or the gains broke a rule.
+    Config(ConfigErrors),
+    /// The differentiator could not be designed.
+    Differentiator(DifferentiatorError),
+    /// The configured K_pf is not below the stability limit.
+    Kpf {
+        /// `control.force.kpf` [-].
+        value: f64,
+        /// The limit at the configured f_d, `None` if the table has none.
+        limit: Option<f64>,
+        /// `control.force.desired` [N].
+        desired_force: f64,
+    },
+}
+
+impl fmt::Display for ParamsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Config(e) => write!(f, "{e}"),
+            Self::Differentiator(e) => write!(f, "{e}"),
+            Self::Kpf {
+                value,
+                limit: Some(limit),
+                desired_force,
+            } => write!(
+                f,
+                "control.force.kpf = {value}: must be < {limit:.4}, the largest stable K_pf at \
+                 control.force.desired = {desired_force} N"
+            ),
+            Self::Kpf {
+                value,
+                limit: None,
+                desired_force,
+            } => write!(
+                f,
+                "control.force.kpf = {value}: no stability limit known at \
+                 control.force.desired = {desired_force} N"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ParamsError {}
+
+impl From<ConfigErrors> for ParamsError {
+    fn from(e: ConfigErrors) -> Self {
+        Self::Config(e)
+    }
+}
+
+/// Everything the controller needs, fixed at start-up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerParams {
+    /// The piezo channel count m (≤ 8).
+    pub channels: usize,
+    /// The loop period T = 1/`control.rate_hz` [s].
+    pub period: f64,
+    /// r_h + L_b, joint axis to tip [m].
+    pub lever: f64,
+    /// The approach law (DESIGN.md §3).
+    pub approach: ApproachLaw,
+    /// The force law (Eq. 9) with the start-up f_d and K_pf.
+    pub force: ForceLaw,
+    /// `control.limits`.
+    pub limits: Limits,
+    /// G1 [V/V], zero-padded.
+    pub g1: GainMatrix,
+    /// G2 [V·s/V], zero-padded.
+    pub g2: GainMatrix,
+    /// The v̇_ps differentiator.
+    pub differentiator: Coefficients,
+    /// Structural control at start-up.
+    pub structural: bool,
+    /// The supervisor's thresholds.
+    pub supervisor: SupervisorParams,
+    /// The largest stable K_pf per f_d; [`KpfLimits::none`] until
+    /// [`with_kpf_limits`](Self::with_kpf_limits) sets it.
+    pub kpf_limits: KpfLimits,
+}
+
+impl ControllerParams {
+    /// Builds the parameters from a configuration and its gains, with
+    /// structural control on at start-up if `structural`. Checks the whole
+    /// configuration and the gains (m×m, symmetric, PSD) again, so it is
+    /// safe on a hand-edited `Config`.
+    pub fn from_config(
+        config: &Config,
+        gains: &Gains,
+        structural: bool,
+    ) -> Result<Self, ParamsError> {
+        config.validate()?;
+        let m = config.channels();
+        validate_gains(gains, m)?;
+        let pad = |g: &Vec<Vec<f64>>, key: &str| {
+            gain_matrix(g).ok_or_else(|| {
+                ParamsError::Config(ConfigErrors(vec![crate::config::ConfigError::Invalid {
+                    key: key.into(),
+                    value: format!("{g:?}"),
+                    rule: format!("must be {m}x{m} and finite"),
+                }]))
+            })
+        };
+        let c = &config.control;
+        let lever = config.hub.radius + config.beam.length;
+        let period = config.period();
+        Ok(Self {
+            channels: m,
+            period,
+            lever,
+            approach: ApproachLaw {
+                ramp: TipSpeedRamp {
+                    speed: config.scenario.tip_speed,
+                    time_constant: config.scenario.ramp_time_constant,
+                },
+                lever,
+                kp: c.approach.kp,
+                kd: c.approach.kd,
+            },
+            force: ForceLaw {
+                lever,
+                kpf: c.force.kpf,
+                desired: c.force.desired,
+            },
+            limits: Limits {
+                torque: c.limits.torque,
+                voltage: c.limits.voltage,
+            },
+            g1: pad(&gains.g1, "gains.g1")?,
+            g2: pad(&gains.g2, "gains.g2")?,
+            differentiator: Coefficients::design(
+                c.piezo.derivative_cutoff_hz,
+                period,
+                Discretisation::default(),
+            )
+            .map_err(ParamsError::Differentiator)?,
+            structural,
+            supervisor: SupervisorParams::from_config(config),
+            kpf_limits: KpfLimits::none(),
+        })
+    }
+
+    /// Sets the K_pf stability table, refusing it if the start-up K_pf is
+    /// not below the limit at the start-up f_d (K_pf = 0, feed-forward
+    /// only, needs no limit).
+    pub fn with_kpf_limits(mut self, limits: KpfLimits) -> Result<Self, ParamsError> {
+        let (kpf, f_d) = (self.force.kpf, self.force.desired);
+        if kpf > 0.0 {
+            match limits.at(f_d) {
+                Some(l) if kpf < l => {}
+                limit => {
+                    return Err(ParamsError::Kpf {
+                        value: kpf,
+                        limit,
+                        desired_force: f_d,
+                    });
+                }
+            }
+        }
+        self.kpf_limits = limits;
+        Ok(self)
+    }
+}
+
+/// A live parameter change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamUpdate {
+    /// f_d [N].
+    DesiredForce(f64),
+    /// K_pf [-].
+    Kpf(f64),
+    /// Structural (piezo) control on or off.
+    Structural(bool),
+}
+
+impl ParamUpdate {
+    /// The update for a wire [`param`] id and value (structural: 0 or 1).
+    pub fn from_wire(id: u32, value: f64) -> Result<Self, Refusal> {
+        match id {
+            param::FORCE_DESIRED => Ok(Self::DesiredForce(value)),
+            param::KPF => Ok(Self::Kpf(value)),
+            param::STRUCTURAL if value == 0.0 => Ok(Self::Structural(false)),
+            param::STRUCTURAL if value == 1.0 => Ok(Self::Structural(true)),
+            param::STRUCTURAL => Err(Refusal::Invalid {
+                key: "control.piezo.enabled",
+                value,
+                rule: "must be 0 (off) or 1 (on)",
+            }),
+            other => Err(Refusal::UnknownParam { param: other }),
+        }
+    }
+}
+
+/// Why a request was refused; nothing changed. `Copy`, so the loop can
+/// pass it to a non-RT thread to be formatted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Refusal {
+    /// A mode request was refused by the supervisor.
+    Operator(OperatorRefusal),
+    /// The request kind is not an operator request (START, STOP, RESET).
+    UnknownRequest {
+        /// The kind received.
+        kind: u32,
+    },
+    /// The parameter id is unknown.
+    UnknownParam {
+        /// The id received.
+        param: u32,
+    },
+    /// The value broke a rule.
+    Invalid {
+        /// The config key of the parameter.
+        key: &'static str,
+        /// The value received.
+        value: f64,
+        /// The rule.
+        rule: &'static str,
+    },
+    /// f_d outside (contact_threshold, force_limit).
+    OutOfRange {
+        /// The config key of the parameter.
+        key: &'static str,
+        /// The value received.
+        value: f64,
+        /// Exclusive lower bound.
+        above: f64,
+        /// Exclusive upper bound.
+        below: f64,
+    },
+    /// K_pf at or above the stability limit at the f_d it would run with.
+    UnstableKpf {
+        /// The K_pf that would run [-].
+        kpf: f64,
+        /// The largest stable K_pf there [-].
+        limit: f64,
+        /// The f_d it would run with [N].
+        desired_force: f64,
+    },
+    /// No stability limit is known at this f_d.
+    NoStabilityLimit {
+        /// The K_pf that would run [-].
+        kpf: f64,
+        /// The f_d it would run with [N].
+        desired_force: f64,
+    },
+}
+
+impl fmt::Display for Refusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Operator(e) => write!(f, "{e}"),
+            Self::UnknownRequest { kind } => {
+                write!(
+                    f,
+                    "request kind {kind}: expected start (1), stop (2) or reset (3)"
+                )
+            }
+            Self::UnknownParam { param } => write!(
+                f,
+                "parameter {param}: expected force_desired (1), kpf (2) or structural (3)"
+            ),
+            Self::Invalid { key, value, rule } => write!(f, "{key} = {value}: {rule}"),
+            Self::OutOfRange {
+                key,
+                value,
+                above,
+                below,
+            } => write!(f, "{key} = {value}: must be > {above} and < {below}"),
+            Self::UnstableKpf {
+                kpf,
+                limit,
+                desired_force,
+            } => write!(
+                f,
+                "control.force.kpf = {kpf}: the force loop would be unstable; must be < {limit:.4} \
+                 at control.force.desired = {desired_force} N"
+            ),
+            Self::NoStabilityLimit { kpf, desired_force } => write!(
+                f,
+                "control.force.kpf = {kpf}: no stability limit known at control.force.desired = \
+                 {desired_force} N; refused"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for Refusal {}
+
+/// The live parameters in effect.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LiveParams {
+    /// f_d [N].
+    pub desired_force: f64,
+    /// K_pf [-].
+    pub kpf: f64,
+    /// Structural control on.
+    pub structural: bool,
+}
+
+/// Counters since construction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Calls to `step`.
+    pub cycles: u64,
+    /// Cycles in which any output was clamped.
+    pub saturation_cycles: u64,
+    /// Cycles in which the torque was clamped.
+    pub torque_saturation_cycles: u64,
+    /// Cycles in which any voltage was clamped.
+    pub voltage_saturation_cycles: u64,
+    /// Measurements rejected (invalid or out of sequence).
+    pub rejections: u64,
+    /// Events dropped for lack of buffer room.
+    pub dropped_events: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Staged {
+    desired_force: Option<f64>,
+    kpf: Option<f64>,
+    structural: Option<bool>,
+}
+
+/// The controller state machine and laws.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    params: ControllerParams,
+    live: LiveParams,
+    staged: Staged,
+    supervisor: Supervisor,
+    force: ForceLaw,
+    piezo: PiezoDamping,
+    seq: u64,
+    prev_mode: Mode,
+    /// (t₀ [s], θ₀ [rad]) of the current approach.
+    approach_origin: Option<(f64, f64)>,
+    prime_piezo: bool,
+    events: Events,
+    pending: Events,
+    counters: Counters,
+}
+
+impl Controller {
+    /// A controller in Idle.
+    pub fn new(params: ControllerParams) -> Self {
+        Self {
+            live: LiveParams {
+                desired_force: params.force.desired,
+                kpf: params.force.kpf,
+                structural: params.structural,
+            },
+            staged: Staged::default(),
+            supervisor: Supervisor::new(params.supervisor),
+            force: params.force,
+            piezo: PiezoDamping::new(params.g1, params.g2, params.differentiator),
+            seq: 0,
+            prev_mode: Mode::Idle,
+            approach_origin: None,
+            prime_piezo: true,
+            events: Events::new(),
+            pending: Events::new(),
+            counters: Counters::default(),
+            params,
+        }
+    }
+
+    /// The fixed parameters.
+    pub fn params(&self) -> &ControllerParams {
+        &self.params
+    }
+
+    /// The live parameters in effect (staged changes not yet included).
+    pub fn live(&self) -> LiveParams {
+        self.live
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> Mode {
+        self.supervisor.mode()
+    }
+
+    /// The latched [`crate::protocol::fault`] bits.
+    pub fn faults(&self) -> u32 {
+        self.supervisor.faults()
+    }
+
+    /// The fault bit that latched first, 0 if none.
+    pub fn first_fault(&self) -> u32 {
+        self.supervisor.first_fault()
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> Counters {
+        Counters {
+            rejections: self.supervisor.rejections(),
+            dropped_events: self.events.dropped() + self.pending.dropped(),
+            ..self.counters
+        }
+    }
+
+    /// What happened in the last `step`, including operator requests made
+    /// between it and the step before. Forward these to the logger.
+    pub fn events(&self) -> &[Event] {
+        self.events.as_slice()
+    }
+
+    /// Validates a live change and parks it for the start of the next
+    /// `step`. A later `stage` of the same parameter replaces it.
+    pub fn stage(&mut self, update: ParamUpdate) -> Result<(), Refusal> {
+        let f_d = self.staged.desired_force.unwrap_or(self.live.desired_force);
+        let kpf = self.staged.kpf.unwrap_or(self.live.kpf);
+        match update {
+            ParamUpdate::DesiredForce(f) => {
+                let p = &self.params.supervisor;
+                if !f.is_finite() {
+                    return Err(Refusal::Invalid {
+                        key: "control.force.desired",
+                        value: f,
+                        rule: "must be finite",
+                    });
+                }
+                if !(f > p.contact_threshold && f < p.force_limit) {
+                    return Err(Refusal::OutOfRange {
+                        key: "control.force.desired",
+                        value: f,
+                        above: p.contact_threshold,
+                        below: p.force_limit,
+                    });
+                }
+                self.check_stable(kpf, f)?;
+                self.staged.desired_force = Some(f);
+            }
+            ParamUpdate::Kpf(k) => {
+                if !(k.is_finite() && k >= 0.0) {
+                    return Err(Refusal::Invalid {
+                        key: "control.force.kpf",
+                        value: k,
+                        rule: "must be finite and >= 0",
+                    });
+                }
+                self.check_stable(k, f_d)?;
+                self.staged.kpf = Some(k);
+            }
+            ParamUpdate::Structural(on) => self.staged.structural = Some(on),
+        }
+        Ok(())
+    }
+
+    fn check_stable(&self, kpf: f64, f_d: f64) -> Result<(), Refusal> {
+        if kpf == 0.0 {
+            return Ok(());
+        }
+        match self.params.kpf_limits.at(f_d) {
+            None => Err(Refusal::NoStabilityLimit {
+                kpf,
+                desired_force: f_d,
+            }),
+            Some(limit) if kpf >= limit => Err(Refusal::UnstableKpf {
+                kpf,
+                limit,
+                desired_force: f_d,
+            }),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// Applies an operator request ([`crate::protocol::request_kind`]
+    /// START, STOP or RESET) now; its mode change is reported in the next
+    /// step's [`events`](Self::events).
+    pub fn operator(&mut self, request_kind: u32) -> Result<(), Refusal> {
+        let op = Operator::from_wire(request_kind)
+            .ok_or(Refusal::UnknownRequest { kind: request_kind })?;
+        self.supervisor
+            .operator(op, &mut self.pending)
+            .map_err(Refusal::Operator)?;
+        if op == Operator::Reset {
+            self.piezo.reset();
+            self.approach_origin = None;
+        }
+        Ok(())
+    }
+
+    fn apply_staged(&mut self) {
+        let s = core::mem::take(&mut self.staged);
+        if let Some(f) = s.desired_force {
+            self.live.desired_force = f;
+            self.force.desired = f;
+            self.supervisor.set_desired_force(f);
+        }
+        if let Some(k) = s.kpf {
+            self.live.kpf = k;
+            self.force.kpf = k;
+        }
+        if let Some(on) = s.structural {
+            if on && !self.live.structural {
+                self.prime_piezo = true;
+            }
+            self.live.structural = on;
+        }
+    }
+
+    /// One control cycle at controller time `now_s` [s], with the
+    /// measurement that arrived since the last cycle (`None` if nothing
+    /// did). Returns the command to publish, every field filled: `seq`
+    /// increments by one per call, `measurement_seq` is the last accepted
+    /// measurement's, and outside Approach/Contact/Regulate the outputs are
+    /// safe (`enable = 0`, zero torque, zero voltages). `stamp_ns` is
+    /// `now_s` in ns; the loop may overwrite it with its own clock.
+    pub fn step(&mut self, fresh: Option<&Measurement>, now_s: f64) -> Command {
+        self.events.clear();
+        for e in self.pending.as_slice() {
+            self.events.push(*e);
+        }
+        self.pending.clear();
+        self.apply_staged();
+        self.counters.cycles += 1;
+        self.seq += 1;
+        let seq = self.seq;
+
+        let obs = self.supervisor.observe(fresh, now_s, &mut self.events);
+        let mut mode = obs.mode;
+        let mut torque = 0.0;
+        let mut v_pa = ChannelVector::zeros();
+        if mode.is_active() {
+            let entering = !self.prev_mode.is_active();
+            // An active mode always has an accepted sample; without one the
+            // outputs stay zero and check_request still decides.
+            if let Some(s) = obs.sample {
+                if mode == Mode::Approach
+                    && (self.prev_mode != Mode::Approach || self.approach_origin.is_none())
+                {
+                    self.approach_origin = Some((now_s, s.theta));
+                }
+                torque = match mode {
+                    Mode::Approach => {
+                        let (t0, theta0) = self.approach_origin.unwrap_or((now_s, s.theta));
+                        self.params
+                            .approach
+                            .torque(now_s - t0, theta0, s.theta, s.theta_dot)
+                    }
+                    _ => self.force.torque(s.force),
+                };
+                if self.live.structural {
+                    if entering || self.prime_piezo {
+                        self.piezo.prime(&s.v_ps);
+                        self.prime_piezo = false;
+                    }
+                    v_pa = self.piezo.step(&s.v_ps);
+                }
+            }
+            mode = self
+                .supervisor
+                .check_request(torque, &v_pa, seq, &mut self.events);
+        }
+
+        let mut cmd = Command {
+            seq,
+            stamp_ns: if now_s.is_finite() && now_s > 0.0 {
+                (now_s * 1e9) as u64
+            } else {
+                0
+            },
+            measurement_seq: obs.sample.map_or(0, |s| s.seq),
+            torque: 0.0,
+            v_pa: [0.0; MAX_CHANNELS],
+            channels: self.params.channels as u32,
+            enable: 0,
+            mode: mode.wire(),
+            faults: self.supervisor.faults(),
+        };
+        if mode.is_active() {
+            let out = self
+                .params
+                .limits
+                .apply(torque, &v_pa, self.params.channels);
+            if out.report.any() {
+                self.counters.saturation_cycles += 1;
+            }
+            if out.report.torque {
+                self.counters.torque_saturation_cycles += 1;
+            }
+            if out.report.voltage_mask != 0 {
+                self.counters.voltage_saturation_cycles += 1;
+            }
+            cmd.torque = out.torque;
+            cmd.v_pa.copy_from_slice(out.v_pa.as_slice());
+            cmd.enable = 1;
+        }
+        self.prev_mode = mode;
+        cmd
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::parse_toml;
+    use crate::protocol::{fault, mode, plant_status, request_kind};
+    use crate::supervisor::Cause;
+
+    const T: f64 = 1e-4;
+
+    fn gains(g1: f64, g2: f64) -> Gains {
+        let diag = |x: f64| {
+            (0..4)
+                .map(|i| (0..4).map(|j| if i == j { x } else { 0.0 }).collect())
+                .collect()
+        };
+        Gains {
+            source: "test".into(),
+            g1: diag(g1),
+            g2: diag(g2),
+        }
+    }
+
+    /// Default config, G1 = I, G2 = 1e-3·I, a flat K_pf limit of 0.4 from
+    /// 0.05 N to 60 N, autostart as given.
+    fn controller_with(autostart: bool, edit: impl Fn(&mut Config)) -> Controller {
+        let mut cfg = Config::embedded_default().unwrap();
+        cfg.supervisor.autostart = autostart;
+        edit(&mut cfg);
+        let p = ControllerParams::from_config(&cfg, &gains(1.0, 1e-3), true)
+            .unwrap()
+            .with_kpf_limits(KpfLimits::from_points(&[(0.05, 0.4), (60.0, 0.4)]).unwrap())
+            .unwrap();
+        Controller::new(p)
+    }
+
+    fn controller() -> Controller {
+        controller_with(true, |_| {})
+    }
+
+    fn meas(k: u64, theta: f64, theta_dot: f64, force: f64, v: [f64; 4]) -> Measurement {
+        Measurement {
+            seq: k,
+            stamp_ns: k * 100_000,
+            command_seq: k - 1,
+            theta,
+            theta_dot,
+            force,
+            v_ps: [v[0], v[1], v[2], v[3], 0.0, 0.0, 0.0, 0.0],
+            channels: 4,
+            ..Default::default()
+        }
+    }
+
+    const V: [f64; 4] = [1.0, 2.0, -1.0, 0.5];
+
+    fn assert_safe(c: &Command) {
+        assert_eq!(c.enable, 0);
+        assert_eq!(c.torque, 0.0);
+        assert!(c.v_pa.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn params_from_default_config() {
+        let cfg = Config::embedded_default().unwrap();
+        let g: Gains = parse_toml(crate::config::DEFAULT_GAINS_TOML).unwrap();
+        let p = ControllerParams::from_config(&cfg, &g, false).unwrap();
+        assert_eq!(p.lever, 0.5);
+        assert_eq!(p.period, 1e-4);
+        assert_eq!(p.channels, 4);
+        assert_eq!(p.approach.kp, 20.0);
+        assert_eq!(p.force.kpf, 0.2);
+        assert_eq!(p.limits.voltage, 200.0);
+        assert!(!p.structural);
+        // The default K_pf 0.2 needs a limit above it.
+        let e = p
+            .clone()
+            .with_kpf_limits(KpfLimits::from_points(&[(1.0, 0.15), (3.0, 0.15)]).unwrap())
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "control.force.kpf = 0.2: must be < 0.1500, the largest stable K_pf at \
+             control.force.desired = 2 N"
+        );
+        assert!(p.clone().with_kpf_limits(KpfLimits::none()).is_err());
+        // Gains of the wrong size are refused by key.
+        let e = ControllerParams::from_config(&cfg, &gains(1.0, 1.0), true);
+        assert!(e.is_ok());
+        let bad = Gains {
+            g1: vec![vec![1.0]],
+            ..gains(1.0, 1.0)
+        };
+        let e = ControllerParams::from_config(&cfg, &bad, true).unwrap_err();
+        assert!(e.to_string().starts_with("gains.g1"), "{e}");
+    }
+
+    #[test]
+    fn idle_outputs_are_safe() {
+        let mut c = controller_with(false, |_| {});
+        let cmd = c.step(None, 0.0);
+        assert_safe(&cmd);
+        assert_eq!((cmd.seq, cmd.mode, cmd.measurement_seq), (1, mode::IDLE, 0));
+        let cmd = c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), T);
+        assert_safe(&cmd);
+        assert_eq!((cmd.seq, cmd.measurement_seq, cmd.channels), (2, 1, 4));
+    }
+
+    #[test]
+    fn approach_command_by_hand() {
+        let mut c = controller();
+        // First cycle: autostart; origin θ₀ = 0 at t₀ = 0, t = 0:
+        // τ = K_p·0 + K_d·(0 − 0.1) = −0.28 N·m. v_ps is held after priming,
+        // so v̇ = 0 and v_pa = −G1·v_ps = [−1, −2, 1, −0.5] V.
+        let cmd = c.step(Some(&meas(1, 0.0, 0.1, 0.0, V)), 0.0);
+        assert_eq!((cmd.mode, cmd.enable, cmd.faults), (mode::APPROACH, 1, 0));
+        assert!((cmd.torque + 0.28).abs() < 1e-15);
+        assert_eq!(&cmd.v_pa[..4], &[-1.0, -2.0, 1.0, -0.5]);
+        assert!(cmd.v_pa[4..].iter().all(|&v| v == 0.0));
+        assert_eq!(
+            c.events(),
+            &[Event::ModeChanged {
+                from: Mode::Idle,
+                to: Mode::Approach,
+                cause: Cause::Autostart
+            }]
+        );
+        // t = 0.1 s (law test): θ_ref = 0.00735758882342885, θ̇_ref =
+        // 0.126424111765712; θ = 0.005, θ̇ = 0.1 → τ = 0.121139289412569.
+        let cmd = c.step(Some(&meas(2, 0.005, 0.1, 0.0, V)), 0.1);
+        assert!(
+            (cmd.torque - 0.121_139_289_412_569).abs() < 1e-14,
+            "{}",
+            cmd.torque
+        );
+        assert_eq!(&cmd.v_pa[..4], &[-1.0, -2.0, 1.0, -0.5]);
+        assert_eq!((cmd.seq, cmd.measurement_seq), (2, 2));
+        assert!(c.events().is_empty());
+    }
+
+    #[test]
+    fn contact_and_regulate_commands_by_hand() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        // f = 1.5 N > 0.05: Contact in this cycle, Eq. 9:
+        // τ = 0.5·[0.2·(2 − 1.5) + 2] = 1.05 N·m.
+        let cmd = c.step(Some(&meas(2, 0.1, 0.0, 1.5, V)), T);
+        assert_eq!(cmd.mode, mode::CONTACT);
+        assert!((cmd.torque - 1.05).abs() < 1e-15);
+        assert_eq!(&cmd.v_pa[..4], &[-1.0, -2.0, 1.0, -0.5]);
+        // f = 2.05 N (in band ±0.1) held for 50 ms at 10 kHz: Regulate at
+        // the 501st in-band sample (t − t_in = 500·T = 0.05 s);
+        // τ = 0.5·[0.2·(−0.05) + 2] = 0.995 N·m.
+        // (The expected k is computed with the supervisor's own float
+        // arithmetic, t_k − t_0 ≥ 0.05, to be exact about rounding.)
+        let t = |k: u64| 2.0 * T + k as f64 * T;
+        let expect = (0..600u64).find(|&k| t(k) - t(0) >= 0.05).unwrap();
+        assert!((500..=501).contains(&expect));
+        let mut last = Command::default();
+        for k in 0..=expect {
+            last = c.step(Some(&meas(3 + k, 0.1, 0.0, 2.05, V)), t(k));
+            assert_eq!(last.mode == mode::REGULATE, k == expect, "{k}");
+        }
+        assert!((last.torque - 0.995).abs() < 1e-15);
+        assert_eq!(last.enable, 1);
+    }
+
+    #[test]
+    fn piezo_derivative_by_hand() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        // v_ps[0]: 1 → 1.001 V. v̇ = b₀·0.001 (b₀ = (1 − p)/T = 7191.90 s⁻¹),
+        // v_pa[0] = −1.001 − 1e-3·b₀·0.001 = −1.001 − 7.1919e-3 V.
+        let b0 = c.params().differentiator.b0;
+        let cmd = c.step(Some(&meas(2, 0.0, 0.0, 0.0, [1.001, 2.0, -1.0, 0.5])), T);
+        assert!((cmd.v_pa[0] - (-1.001 - 1e-6 * b0)).abs() < 1e-12);
+        assert!((b0 - 7191.90).abs() < 0.01, "{b0}");
+        assert_eq!(cmd.v_pa[1], -2.0);
+        // Structural off (staged): zero voltages from the next step on.
+        c.stage(ParamUpdate::Structural(false)).unwrap();
+        assert!(c.live().structural, "not before the next step");
+        let cmd = c.step(Some(&meas(3, 0.0, 0.0, 0.0, V)), 2.0 * T);
+        assert!(cmd.v_pa.iter().all(|&v| v == 0.0));
+        assert_eq!(cmd.enable, 1);
+        // On again: primed, no spike though v_ps changed meanwhile.
+        c.stage(ParamUpdate::Structural(true)).unwrap();
+        let cmd = c.step(
+            Some(&meas(4, 0.0, 0.0, 0.0, [3.0, 2.0, -1.0, 0.5])),
+            3.0 * T,
+        );
+        assert_eq!(&cmd.v_pa[..4], &[-3.0, -2.0, 1.0, -0.5]);
+    }
+
+    #[test]
+    fn saturation_is_counted() {
+        let mut c = controller();
+        // v_ps = 300 V on channel 0 (within vps_range 1000): −300 → −200.
+        let cmd = c.step(Some(&meas(1, 0.0, 0.0, 0.0, [300.0, 0.0, 0.0, 0.0])), 0.0);
+        assert_eq!(cmd.v_pa[0], -200.0);
+        assert_eq!(cmd.mode, mode::APPROACH);
+        // θ = −0.3 rad behind the reference: τ = 20·0.3 = 6 → 5 N·m.
+        let cmd = c.step(Some(&meas(2, -0.3, 0.0, 0.0, [300.0, 0.0, 0.0, 0.0])), 0.0);
+        assert_eq!(cmd.torque, 5.0);
+        let n = c.counters();
+        assert_eq!(
+            (
+                n.saturation_cycles,
+                n.torque_saturation_cycles,
+                n.voltage_saturation_cycles
+            ),
+            (2, 1, 2)
+        );
+        assert_eq!(n.cycles, 2);
+    }
+
+    #[test]
+    fn faults_give_safe_outputs() {
+        // Force over the limit.
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        let cmd = c.step(Some(&meas(2, 0.0, 0.0, 70.0, V)), T);
+        assert_safe(&cmd);
+        assert_eq!((cmd.mode, cmd.faults), (mode::FAULT, fault::FORCE_LIMIT));
+        // Stays safe with good data.
+        let cmd = c.step(Some(&meas(3, 0.0, 0.0, 0.0, V)), 2.0 * T);
+        assert_safe(&cmd);
+        assert_eq!(cmd.faults, fault::FORCE_LIMIT);
+        // Torque request over torque_fault (50 N·m): θ = −3 rad →
+        // τ = 20·3 = 60 N·m before saturation → TORQUE_LIMIT, safe output.
+        let mut c = controller();
+        let cmd = c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        assert_eq!(cmd.enable, 1);
+        let cmd = c.step(Some(&meas(2, -3.0, 0.0, 0.0, V)), T);
+        assert_safe(&cmd);
+        assert_eq!(cmd.faults, fault::TORQUE_LIMIT);
+        // Voltage request over voltage_fault (here 500 V): v_ps = 600.
+        let mut c = controller_with(true, |cfg| cfg.supervisor.voltage_fault = 500.0);
+        let cmd = c.step(Some(&meas(1, 0.0, 0.0, 0.0, [600.0, 0.0, 0.0, 0.0])), 0.0);
+        assert_safe(&cmd);
+        assert_eq!(cmd.faults, fault::VOLTAGE_LIMIT);
+        assert_eq!(c.first_fault(), fault::VOLTAGE_LIMIT);
+    }
+
+    #[test]
+    fn nan_measurement_never_reaches_the_command() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 1.0, V)), 0.0);
+        let good = c.step(Some(&meas(2, 0.0, 0.0, 1.0, V)), T);
+        assert_eq!(good.mode, mode::CONTACT);
+        let mut m = meas(3, f64::NAN, f64::NAN, f64::NAN, [f64::NAN; 4]);
+        m.v_ps = [f64::NAN; MAX_CHANNELS];
+        let cmd = c.step(Some(&m), 2.0 * T);
+        // Rejected: the held sample (seq 2) drives the same Eq. 9 torque.
+        assert_eq!(cmd.measurement_seq, 2);
+        assert_eq!(cmd.torque, good.torque);
+        assert!(cmd.v_pa.iter().all(|v| v.is_finite()));
+        assert_eq!(c.counters().rejections, 1);
+        // Two more: INVALID_MEASUREMENT (and STALE) latch, outputs safe.
+        for k in 0..2 {
+            m.seq = 4 + k;
+            m.stamp_ns = m.seq * 100_000;
+            let cmd = c.step(Some(&m), (3 + k) as f64 * T);
+            assert!(cmd.torque.is_finite());
+        }
+        assert_eq!(c.mode(), Mode::Fault);
+        assert_eq!(c.first_fault(), fault::INVALID_MEASUREMENT);
+    }
+
+    #[test]
+    fn nan_time_is_a_fault_not_a_nan_command() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        let cmd = c.step(Some(&meas(2, 0.0, 0.0, 0.0, V)), f64::NAN);
+        assert_safe(&cmd);
+        assert_eq!(cmd.faults, fault::NON_FINITE_OUTPUT);
+        assert_eq!(cmd.stamp_ns, 0);
+    }
+
+    #[test]
+    fn watchdog_and_stale_latch() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        let mut m = meas(2, 0.0, 0.0, 0.0, V);
+        m.status = plant_status::WATCHDOG_TRIPPED;
+        m.command_seq = 1;
+        let cmd = c.step(Some(&m), T);
+        assert_safe(&cmd);
+        assert_eq!(cmd.faults, fault::PLANT_WATCHDOG);
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        assert_eq!(c.step(None, T).enable, 1);
+        assert_eq!(c.step(None, 2.0 * T).enable, 1);
+        let cmd = c.step(None, 3.0 * T);
+        assert_safe(&cmd);
+        assert_eq!(cmd.faults, fault::STALE_MEASUREMENT);
+    }
+
+    #[test]
+    fn operator_cycle() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        assert_eq!(
+            c.operator(request_kind::START),
+            Err(Refusal::Operator(OperatorRefusal::WrongMode {
+                request: Operator::Start,
+                mode: Mode::Approach
+            }))
+        );
+        assert_eq!(
+            c.operator(request_kind::SET),
+            Err(Refusal::UnknownRequest {
+                kind: request_kind::SET
+            })
+        );
+        c.operator(request_kind::STOP).unwrap();
+        let cmd = c.step(Some(&meas(2, 0.2, 0.0, 0.0, V)), 1.0);
+        assert_safe(&cmd);
+        assert_eq!(cmd.mode, mode::STOPPED);
+        assert!(matches!(
+            c.events(),
+            [Event::ModeChanged {
+                to: Mode::Stopped,
+                ..
+            }]
+        ));
+        // Restart from the pose reached: θ₀ = 0.2, t₀ = 1.5; at t₀ the
+        // torque is only −K_d·θ̇ = −2.8·0.05 = −0.14 N·m.
+        c.operator(request_kind::START).unwrap();
+        let cmd = c.step(Some(&meas(3, 0.2, 0.05, 0.0, V)), 1.5);
+        assert_eq!(cmd.mode, mode::APPROACH);
+        assert!((cmd.torque + 0.14).abs() < 1e-15, "{}", cmd.torque);
+        c.operator(request_kind::STOP).unwrap();
+        c.operator(request_kind::RESET).unwrap();
+        assert_eq!(c.mode(), Mode::Idle);
+        let cmd = c.step(Some(&meas(4, 0.2, 0.0, 0.0, V)), 2.0);
+        assert_safe(&cmd);
+        assert_eq!(c.events().len(), 2);
+    }
+
+    #[test]
+    fn staged_parameters_apply_at_the_next_step() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 1.0, V)), 0.0);
+        c.step(Some(&meas(2, 0.0, 0.0, 1.0, V)), T);
+        assert_eq!(c.mode(), Mode::Contact);
+        // f_d = 3, K_pf = 0.3 staged: τ = 0.5·[0.3·(3 − 1) + 3] = 1.8 N·m.
+        c.stage(ParamUpdate::DesiredForce(3.0)).unwrap();
+        c.stage(ParamUpdate::Kpf(0.3)).unwrap();
+        assert_eq!(c.live().kpf, 0.2);
+        let cmd = c.step(Some(&meas(3, 0.0, 0.0, 1.0, V)), 2.0 * T);
+        assert!((cmd.torque - 1.8).abs() < 1e-15, "{}", cmd.torque);
+        assert_eq!(
+            c.live(),
+            LiveParams {
+                desired_force: 3.0,
+                kpf: 0.3,
+                structural: true
+            }
+        );
+        // Refusals name the key and change nothing.
+        let e = c.stage(ParamUpdate::Kpf(0.4)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "control.force.kpf = 0.4: the force loop would be unstable; must be < 0.4000 at \
+             control.force.desired = 3 N"
+        );
+        let e = c.stage(ParamUpdate::DesiredForce(60.0)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "control.force.desired = 60: must be > 0.05 and < 60"
+        );
+        assert!(c.stage(ParamUpdate::DesiredForce(f64::NAN)).is_err());
+        assert!(c.stage(ParamUpdate::Kpf(-0.1)).is_err());
+        assert_eq!(
+            ParamUpdate::from_wire(99, 1.0),
+            Err(Refusal::UnknownParam { param: 99 })
+        );
+        assert!(ParamUpdate::from_wire(param::STRUCTURAL, 0.5).is_err());
+        assert_eq!(
+            ParamUpdate::from_wire(param::KPF, 0.1),
+            Ok(ParamUpdate::Kpf(0.1))
+        );
+        let cmd = c.step(Some(&meas(4, 0.0, 0.0, 1.0, V)), 3.0 * T);
+        assert!((cmd.torque - 1.8).abs() < 1e-15);
+    }
+
+    #[test]
+    fn force_limit_table_tracks_desired_force() {
+        // A falling limit: 0.4 at 2 N, 0.25 at 10 N. K_pf 0.3 is fine at
+        // f_d = 2 but not at 10 (between 2 and 10 the smaller, 0.25, holds).
+        let mut cfg = Config::embedded_default().unwrap();
+        cfg.supervisor.autostart = false;
+        let p = ControllerParams::from_config(&cfg, &gains(0.0, 0.0), false)
+            .unwrap()
+            .with_kpf_limits(KpfLimits::from_points(&[(2.0, 0.4), (10.0, 0.25)]).unwrap())
+            .unwrap();
+        let mut c = Controller::new(p);
+        c.stage(ParamUpdate::Kpf(0.3)).unwrap();
+        assert!(matches!(
+            c.stage(ParamUpdate::DesiredForce(5.0)),
+            Err(Refusal::UnstableKpf { limit, .. }) if limit == 0.25
+        ));
+        // Outside the table no limit is known.
+        assert!(matches!(
+            c.stage(ParamUpdate::DesiredForce(1.0)),
+            Err(Refusal::NoStabilityLimit { .. })
+        ));
+        // With K_pf = 0 (feed-forward only) any f_d in range is accepted.
+        c.stage(ParamUpdate::Kpf(0.0)).unwrap();
+        c.stage(ParamUpdate::DesiredForce(1.0)).unwrap();
+    }
+
+    #[test]
+    fn command_sequence_increments_in_every_mode() {
+        let mut c = controller();
+        let mut seqs = Vec::new();
+        seqs.push(c.step(None, 0.0).seq);
+        seqs.push(c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), T).seq);
+        for k in 0..5 {
+            seqs.push(c.step(None, (2 + k) as f64 * T).seq); // faults on the 3rd
+        }
+        assert_eq!(c.mode(), Mode::Fault);
+        assert_eq!(seqs, (1..=7).collect::<Vec<u64>>());
+    }
+
+    mod props {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn any_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                4 => -100.0..100.0f64,
+                1 => Just(f64::NAN),
+                1 => Just(f64::INFINITY),
+                1 => Just(f64::NEG_INFINITY),
+                1 => -1e6..1e6f64,
+            ]
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(64))]
+            /// Whatever arrives, every command is finite, within the
+            /// limits, safe when not enabled, and numbered in sequence.
+            #[test]
+            fn commands_are_always_finite_and_bounded(
+                samples in proptest::collection::vec(
+                    (any_f64(), any_f64(), any_f64(), any_f64(), any_f64(), 0u8..10),
+                    1..200,
+                )
+            ) {
+                let mut c = controller();
+                let mut k = 0u64;
+                for (i, (th, thd, f, v0, v1, skip)) in samples.into_iter().enumerate() {
+                    let fresh = if skip == 0 { None } else {
+                        k += if skip == 9 { 2 } else { 1 };
+                        Some(meas(k, th * 0.01, thd, f.abs() * 0.05, [v0, v1, 0.1, -0.1]))
+                    };
+                    let cmd = c.step(fresh.as_ref(), i as f64 * T);
+                    prop_assert_eq!(cmd.seq, i as u64 + 1);
+                    prop_assert!(cmd.torque.is_finite() && cmd.torque.abs() <= 5.0);
+                    for v in cmd.v_pa {
+                        prop_assert!(v.is_finite() && v.abs() <= 200.0);
+                    }
+                    if cmd.enable == 0 {
+                        prop_assert_eq!(cmd.torque, 0.0);
+                        prop_assert!(cmd.v_pa.iter().all(|&v| v == 0.0));
+                    }
+                    prop_assert_eq!(cmd.enable == 1, Mode::from_wire(cmd.mode).unwrap().is_active());
+                }
+            }
+        }
+    }
+}

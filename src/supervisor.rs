@@ -1,0 +1,1410 @@
+//! The supervisor: the controller's modes, its interlocks, and the operator
+//! requests that move it between them.
+//!
+//! ```text
+//!            start / autostart        force > contact_threshold     |f − f_d| ≤ band·f_d for 50 ms
+//!   Idle ───────────────────► Approach ─────────────────────► Contact ─────────────────────► Regulate
+//!    ▲                          │            any interlock (in any active mode)                 │
+//!    │ reset                    └──────────────────────────► Fault ◄────────────────────────────┘
+//!    ├──────────────────────────────────────────────────────── │            (latched)
+//!    │ reset                     stop (from Idle or any active mode), plant FINISHED
+//!    └──────────────── Stopped ◄────────────────────────────────
+//! ```
+//!
+//! It is a pure state machine fed once per control cycle, in two phases:
+//! [`Supervisor::observe`] screens this cycle's measurement (if any) and
+//! makes the measurement-driven transitions, then the controller runs the
+//! law for the resulting mode and hands its request to
+//! [`Supervisor::check_request`], which may still fault. It never reads a
+//! clock (time is passed in), never allocates and never formats: what
+//! happened is reported as small `Copy` [`Event`]s in a fixed [`Events`]
+//! buffer that the loop forwards to a logger thread.
+//!
+//! # Active and passive modes
+//! Approach, Contact and Regulate are *active*: the controller commands
+//! motion (`enable = 1`), and every interlock below is armed. Idle, Fault
+//! and Stopped are *passive*: outputs are safe (`enable = 0`, zero torque,
+//! zero voltages), measurements are still screened and rejections counted,
+//! but nothing latches — there is nothing to protect, and a plant that is
+//! not running yet must not fault an idle controller.
+//!
+//! # Counted rejections (not faults by themselves)
+//! A measurement is *rejected* — counted, reported as
+//! [`Event::Rejected`], and treated exactly as if nothing had arrived this
+//! cycle (the laws run on the last accepted sample, held) — when:
+//! - a field is NaN or ±∞, or out of range: |θ| > `supervisor.theta_range`,
+//!   |θ̇| > `theta_dot_range`, |v_ps,i| > `vps_range` (valid channels only),
+//!   force below −`control.force.contact_threshold` (a reading that
+//!   negative is beyond sensor noise; slightly negative readings out of
+//!   contact are accepted as they come), or `channels` > 8;
+//! - its sequence number is 0, repeats the last one, runs backwards, or
+//!   jumps (skips one or more); a jump re-anchors the expected sequence at
+//!   the new value, so one lost sample costs one rejection; running
+//!   backwards re-anchors only in a passive mode (a restarted plant);
+//! - its time stamp does not increase;
+//! - its channel count differs from the configured one, in a passive mode.
+//!
+//! `supervisor.max_consecutive_rejects` rejections in a row, in an active
+//! mode, latch [`fault::INVALID_MEASUREMENT`] or [`fault::SEQUENCE`]
+//! (after the kind of the last one). A rejected cycle also counts towards
+//! the stale interlock.
+//!
+//! # Faults (latched at once, in an active mode)
+//! - [`fault::STALE_MEASUREMENT`]: `supervisor.stale_cycles` cycles in a row
+//!   without an accepted measurement;
+//! - [`fault::INVALID_MEASUREMENT`], [`fault::SEQUENCE`]: as above;
+//! - [`fault::FORCE_LIMIT`]: an accepted force above `supervisor.force_limit`;
+//! - [`fault::TORQUE_LIMIT`], [`fault::VOLTAGE_LIMIT`]: a law's request,
+//!   before saturation, above `supervisor.torque_fault` or `voltage_fault`;
+//! - [`fault::NON_FINITE_OUTPUT`]: a law produced NaN or ±∞ (a bug guard);
+//! - [`fault::CHANNEL_MISMATCH`]: a measurement with a channel count other
+//!   than the configured one;
+//! - [`fault::PLANT_WATCHDOG`]: the plant reports its watchdog tripped on a
+//!   measurement that acknowledges a command sent in this activation (so a
+//!   trip left over from before `start` does not count).
+//!
+//! A fault moves to Fault and stays there; only `reset` leaves it.
+//! Several bits may latch in one cycle; the first is kept apart.
+//!
+//! # Operator requests
+//! - `start`: Idle or Stopped → Approach; refused unless the last accepted
+//!   measurement is fresh (fewer than `stale_cycles` cycles old).
+//! - `stop`: Idle or any active mode → Stopped (Stopped: accepted, no
+//!   change). Refused in Fault: a latched fault is left only by `reset`,
+//!   so that `stop` followed by `start` cannot bypass it.
+//! - `reset`: Fault or Stopped → Idle; clears the faults and re-anchors the
+//!   measurement sequence.
+//!
+//! `supervisor.autostart` starts the approach on the first accepted
+//! measurement after construction, once; after a `reset` the operator
+//! starts again explicitly.
+//!
+//! The plant's FINISHED flag in an active mode moves to Stopped (the end of
+//! the run).
+
+use core::fmt;
+
+use crate::config::Config;
+use crate::law::{ChannelVector, MAX_CHANNELS, mask};
+use crate::protocol::{Measurement, fault, mode, plant_status};
+
+/// How long |f − f_d| ≤ band·f_d must hold before Contact → Regulate [s].
+/// 50 ms is several periods of the first contact mode (≈ 30 Hz) and far
+/// beyond the impact transients of the higher ones.
+pub const SETTLE_DWELL_S: f64 = 0.05;
+
+/// The capacity of an [`Events`] buffer; enough for the worst cycle (a
+/// rejection, every fault bit and two mode changes).
+pub const EVENT_CAPACITY: usize = 16;
+
+/// The controller's modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Outputs safe, waiting for `start`.
+    Idle,
+    /// Free motion: the joint PD tracks the tip-speed ramp.
+    Approach,
+    /// Contact seen: the force law runs, the force has not settled.
+    Contact,
+    /// The force has settled inside the band.
+    Regulate,
+    /// A fault latched; outputs safe until `reset`.
+    Fault,
+    /// Stopped by the operator or at the end of the run; outputs safe.
+    Stopped,
+}
+
+impl Mode {
+    /// The wire value ([`crate::protocol::mode`]).
+    pub const fn wire(self) -> u32 {
+        match self {
+            Self::Idle => mode::IDLE,
+            Self::Approach => mode::APPROACH,
+            Self::Contact => mode::CONTACT,
+            Self::Regulate => mode::REGULATE,
+            Self::Fault => mode::FAULT,
+            Self::Stopped => mode::STOPPED,
+        }
+    }
+
+    /// The mode for a wire value, if it is one.
+    pub const fn from_wire(value: u32) -> Option<Self> {
+        match value {
+            mode::IDLE => Some(Self::Idle),
+            mode::APPROACH => Some(Self::Approach),
+            mode::CONTACT => Some(Self::Contact),
+            mode::REGULATE => Some(Self::Regulate),
+            mode::FAULT => Some(Self::Fault),
+            mode::STOPPED => Some(Self::Stopped),
+            _ => None,
+        }
+    }
+
+    /// True in Approach, Contact and Regulate: the controller commands
+    /// motion and the interlocks are armed.
+    pub const fn is_active(self) -> bool {
+        matches!(self, Self::Approach | Self::Contact | Self::Regulate)
+    }
+
+    /// The mode's name in lower case.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Idle => "idle",
+            Self::Approach => "approach",
+            Self::Contact => "contact",
+            Self::Regulate => "regulate",
+            Self::Fault => "fault",
+            Self::Stopped => "stopped",
+        }
+    }
+}
+
+impl fmt::Display for Mode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// An operator request that changes the mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Operator {
+    /// Idle or Stopped → Approach.
+    Start,
+    /// → Stopped.
+    Stop,
+    /// Fault or Stopped → Idle, clearing faults.
+    Reset,
+}
+
+impl Operator {
+    /// The request for a [`crate::protocol::request_kind`] value (only
+    /// START, STOP and RESET are operator requests).
+    pub const fn from_wire(kind: u32) -> Option<Self> {
+        use crate::protocol::request_kind;
+        match kind {
+            request_kind::START => Some(Self::Start),
+            request_kind::STOP => Some(Self::Stop),
+            request_kind::RESET => Some(Self::Reset),
+            _ => None,
+        }
+    }
+
+    /// The request's name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Start => "start",
+            Self::Stop => "stop",
+            Self::Reset => "reset",
+        }
+    }
+}
+
+/// Why the mode changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cause {
+    /// An operator request.
+    Operator(Operator),
+    /// `supervisor.autostart` on the first accepted measurement.
+    Autostart,
+    /// The measured force exceeded `control.force.contact_threshold`.
+    ContactDetected,
+    /// The force stayed in the settle band for [`SETTLE_DWELL_S`].
+    Settled,
+    /// A fault latched.
+    Fault,
+    /// The plant reported the end of its run.
+    RunFinished,
+}
+
+/// A measurement field, for rejection reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Field {
+    /// θ.
+    Theta,
+    /// θ̇.
+    ThetaDot,
+    /// The contact force.
+    Force,
+    /// v_ps of a channel.
+    VPs(u8),
+}
+
+impl fmt::Display for Field {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Theta => f.write_str("theta"),
+            Self::ThetaDot => f.write_str("theta_dot"),
+            Self::Force => f.write_str("force"),
+            Self::VPs(i) => write!(f, "v_ps[{i}]"),
+        }
+    }
+}
+
+/// Why a measurement was rejected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Rejection {
+    /// A field was NaN or ±∞.
+    NonFinite(Field),
+    /// A field was beyond its configured range.
+    OutOfRange(Field),
+    /// The force was below −`control.force.contact_threshold`.
+    NegativeForce,
+    /// `channels` exceeded [`MAX_CHANNELS`].
+    ChannelCount {
+        /// The value received.
+        got: u32,
+    },
+    /// `channels` differed from the configured count.
+    ChannelMismatch {
+        /// The configured count.
+        expected: u32,
+        /// The value received.
+        got: u32,
+    },
+    /// `seq` was 0 (sequences start at 1).
+    ZeroSequence,
+    /// `seq` repeated the last one.
+    Repeated {
+        /// The repeated value.
+        seq: u64,
+    },
+    /// `seq` ran backwards.
+    Backwards {
+        /// The last accepted sequence.
+        last: u64,
+        /// The value received.
+        got: u64,
+    },
+    /// `seq` skipped ahead.
+    Jumped {
+        /// The value expected.
+        expected: u64,
+        /// The value received.
+        got: u64,
+    },
+    /// `stamp_ns` did not increase.
+    StampNotIncreasing {
+        /// The last stamp [ns].
+        last_ns: u64,
+        /// The stamp received [ns].
+        got_ns: u64,
+    },
+}
+
+impl Rejection {
+    /// The [`fault`] bit that repeated rejections of this kind latch.
+    pub const fn fault_bit(&self) -> u32 {
+        match self {
+            Self::ZeroSequence
+            | Self::Repeated { .. }
+            | Self::Backwards { .. }
+            | Self::Jumped { .. }
+            | Self::StampNotIncreasing { .. } => fault::SEQUENCE,
+            Self::ChannelMismatch { .. } => fault::CHANNEL_MISMATCH,
+            Self::NonFinite(_)
+            | Self::OutOfRange(_)
+            | Self::NegativeForce
+            | Self::ChannelCount { .. } => fault::INVALID_MEASUREMENT,
+        }
+    }
+}
+
+impl fmt::Display for Rejection {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NonFinite(field) => write!(f, "{field} is not finite"),
+            Self::OutOfRange(field) => write!(f, "{field} is out of its supervisor range"),
+            Self::NegativeForce => write!(
+                f,
+                "force is below -control.force.contact_threshold: expected >= 0 within noise"
+            ),
+            Self::ChannelCount { got } => {
+                write!(f, "channels = {got}: expected at most {MAX_CHANNELS}")
+            }
+            Self::ChannelMismatch { expected, got } => {
+                write!(f, "channels = {got}: expected {expected} (piezo.stations)")
+            }
+            Self::ZeroSequence => write!(f, "seq = 0: sequences start at 1"),
+            Self::Repeated { seq } => write!(f, "seq = {seq} repeated"),
+            Self::Backwards { last, got } => {
+                write!(f, "seq = {got} ran backwards: expected {}", last + 1)
+            }
+            Self::Jumped { expected, got } => write!(f, "seq = {got} jumped: expected {expected}"),
+            Self::StampNotIncreasing { last_ns, got_ns } => write!(
+                f,
+                "stamp_ns = {got_ns} did not increase: expected > {last_ns}"
+            ),
+        }
+    }
+}
+
+/// Something the loop should log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// The mode changed.
+    ModeChanged {
+        /// The old mode.
+        from: Mode,
+        /// The new mode.
+        to: Mode,
+        /// Why.
+        cause: Cause,
+    },
+    /// A fault bit latched (reported once per bit).
+    FaultLatched {
+        /// The [`fault`] bit.
+        bit: u32,
+    },
+    /// A measurement was rejected.
+    Rejected {
+        /// Its sequence number.
+        seq: u64,
+        /// Why.
+        reason: Rejection,
+    },
+}
+
+/// A fixed-capacity event buffer; overflow is counted, never allocated.
+#[derive(Debug, Clone, Default)]
+pub struct Events {
+    buf: heapless::Vec<Event, EVENT_CAPACITY>,
+    dropped: u64,
+}
+
+impl Events {
+    /// An empty buffer.
+    pub const fn new() -> Self {
+        Self {
+            buf: heapless::Vec::new(),
+            dropped: 0,
+        }
+    }
+
+    /// Appends `event`, or counts it as dropped if the buffer is full.
+    #[inline]
+    pub fn push(&mut self, event: Event) {
+        if self.buf.push(event).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// The events held.
+    pub fn as_slice(&self) -> &[Event] {
+        &self.buf
+    }
+
+    /// Forgets the events held (the drop count stays).
+    pub fn clear(&mut self) {
+        self.buf.clear();
+    }
+
+    /// Events dropped for lack of room since construction.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+/// The supervisor's limits and thresholds, from `[supervisor]` and
+/// `[control.force]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorParams {
+    /// The configured piezo channel count m.
+    pub channels: u32,
+    /// `supervisor.stale_cycles` [-], ≥ 1.
+    pub stale_cycles: u32,
+    /// `supervisor.max_consecutive_rejects` [-], ≥ 1.
+    pub max_consecutive_rejects: u32,
+    /// `supervisor.force_limit` [N].
+    pub force_limit: f64,
+    /// `supervisor.torque_fault` [N·m].
+    pub torque_fault: f64,
+    /// `supervisor.voltage_fault` [V].
+    pub voltage_fault: f64,
+    /// `supervisor.theta_range` [rad].
+    pub theta_range: f64,
+    /// `supervisor.theta_dot_range` [rad/s].
+    pub theta_dot_range: f64,
+    /// `supervisor.vps_range` [V].
+    pub vps_range: f64,
+    /// Forces below −this are invalid [N] (`control.force.contact_threshold`).
+    pub negative_force_tolerance: f64,
+    /// `control.force.contact_threshold` [N].
+    pub contact_threshold: f64,
+    /// `control.force.settle_band` [-].
+    pub settle_band: f64,
+    /// The desired force f_d at start-up [N] (`control.force.desired`).
+    pub desired_force: f64,
+    /// The settle dwell [s] ([`SETTLE_DWELL_S`]).
+    pub settle_dwell: f64,
+    /// `supervisor.autostart`.
+    pub autostart: bool,
+}
+
+impl SupervisorParams {
+    /// The parameters of a (validated) configuration.
+    pub fn from_config(config: &Config) -> Self {
+        let s = &config.supervisor;
+        let f = &config.control.force;
+        Self {
+            channels: config.channels() as u32,
+            stale_cycles: s.stale_cycles,
+            max_consecutive_rejects: s.max_consecutive_rejects,
+            force_limit: s.force_limit,
+            torque_fault: s.torque_fault,
+            voltage_fault: s.voltage_fault,
+            theta_range: s.theta_range,
+            theta_dot_range: s.theta_dot_range,
+            vps_range: s.vps_range,
+            negative_force_tolerance: f.contact_threshold,
+            contact_threshold: f.contact_threshold,
+            settle_band: f.settle_band,
+            desired_force: f.desired,
+            settle_dwell: SETTLE_DWELL_S,
+            autostart: s.autostart,
+        }
+    }
+}
+
+/// An accepted measurement, reduced to what the laws use.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Its sequence number.
+    pub seq: u64,
+    /// Its plant time stamp [ns].
+    pub stamp_ns: u64,
+    /// θ [rad], + towards the surface.
+    pub theta: f64,
+    /// θ̇ [rad/s].
+    pub theta_dot: f64,
+    /// Contact force [N], + in compression.
+    pub force: f64,
+    /// v_ps [V], zero beyond the channel count.
+    pub v_ps: ChannelVector,
+    /// [`plant_status`] flags.
+    pub status: u32,
+}
+
+/// What [`Supervisor::observe`] decided.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    /// The mode for this cycle's law.
+    pub mode: Mode,
+    /// True if this cycle's measurement was accepted.
+    pub fresh: bool,
+    /// The last accepted sample (this cycle's if `fresh`), held.
+    pub sample: Option<Sample>,
+}
+
+/// Why an operator request was refused; nothing changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OperatorRefusal {
+    /// The request does not apply in this mode.
+    WrongMode {
+        /// The request.
+        request: Operator,
+        /// The current mode.
+        mode: Mode,
+    },
+    /// A fault is latched: only `reset` clears it.
+    FaultLatched {
+        /// The latched [`fault`] bits.
+        faults: u32,
+    },
+    /// `start` needs an accepted measurement fewer than
+    /// `supervisor.stale_cycles` cycles old.
+    NoFreshMeasurement,
+}
+
+impl fmt::Display for OperatorRefusal {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::WrongMode { request, mode } => {
+                let allowed = match request {
+                    Operator::Start => "idle or stopped",
+                    Operator::Stop => "idle, approach, contact, regulate or stopped",
+                    Operator::Reset => "fault or stopped",
+                };
+                write!(
+                    f,
+                    "{} refused in mode {mode}: expected {allowed}",
+                    request.name()
+                )
+            }
+            Self::FaultLatched { faults } => write!(
+                f,
+                "refused: faults 0x{faults:x} are latched; reset clears them"
+            ),
+            Self::NoFreshMeasurement => write!(
+                f,
+                "start refused: no fresh valid measurement (the plant is not publishing, or its samples are rejected)"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for OperatorRefusal {}
+
+/// The supervisor state machine.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    params: SupervisorParams,
+    mode: Mode,
+    faults: u32,
+    first_fault: u32,
+    autostart_pending: bool,
+    last_seq: Option<u64>,
+    last_stamp: Option<u64>,
+    last_good: Option<Sample>,
+    cycles_since_accept: u32,
+    consecutive_rejects: u32,
+    rejections: u64,
+    settle_since: Option<f64>,
+    /// Seq of the first command sent in this activation, 0 if none yet.
+    armed_seq: u64,
+    desired_force: f64,
+}
+
+impl Supervisor {
+    /// A supervisor in Idle with no measurement yet.
+    pub fn new(params: SupervisorParams) -> Self {
+        Self {
+            params,
+            mode: Mode::Idle,
+            faults: 0,
+            first_fault: 0,
+            autostart_pending: params.autostart,
+            last_seq: None,
+            last_stamp: None,
+            last_good: None,
+            cycles_since_accept: u32::MAX,
+            consecutive_rejects: 0,
+            rejections: 0,
+            settle_since: None,
+            armed_seq: 0,
+            desired_force: params.desired_force,
+        }
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The latched [`fault`] bits.
+    pub fn faults(&self) -> u32 {
+        self.faults
+    }
+
+    /// The fault bit that latched first, 0 if none.
+    pub fn first_fault(&self) -> u32 {
+        self.first_fault
+    }
+
+    /// Measurements rejected since construction.
+    pub fn rejections(&self) -> u64 {
+        self.rejections
+    }
+
+    /// The last accepted sample.
+    pub fn last_sample(&self) -> Option<&Sample> {
+        self.last_good.as_ref()
+    }
+
+    /// Its parameters.
+    pub fn params(&self) -> &SupervisorParams {
+        &self.params
+    }
+
+    /// The desired force [N] used for the settle band.
+    pub fn desired_force(&self) -> f64 {
+        self.desired_force
+    }
+
+    /// Sets the desired force [N] used for the settle band (a live f_d
+    /// change, applied by the controller at a cycle boundary).
+    pub fn set_desired_force(&mut self, f_d: f64) {
+        self.desired_force = f_d;
+        self.settle_since = None;
+    }
+
+    fn transition(&mut self, to: Mode, cause: Cause, events: &mut Events) {
+        if to == self.mode {
+            return;
+        }
+        events.push(Event::ModeChanged {
+            from: self.mode,
+            to,
+            cause,
+        });
+        if !to.is_active() {
+            self.armed_seq = 0;
+        }
+        if self.mode == Mode::Idle {
+            self.autostart_pending = false;
+        }
+        self.settle_since = None;
+        self.mode = to;
+    }
+
+    fn latch(&mut self, bit: u32, events: &mut Events) {
+        if self.faults & bit == 0 {
+            self.faults |= bit;
+            if self.first_fault == 0 {
+                self.first_fault = bit;
+            }
+            events.push(Event::FaultLatched { bit });
+        }
+        self.transition(Mode::Fault, Cause::Fault, events);
+    }
+
+    /// Checks sequence, stamp and fields; updates the sequence anchor.
+    fn screen(&mut self, m: &Measurement) -> Result<Sample, Rejection> {
+        if m.seq == 0 {
+            return Err(Rejection::ZeroSequence);
+        }
+        if let Some(last) = self.last_seq {
+            if m.seq == last {
+                return Err(Rejection::Repeated { seq: m.seq });
+            }
+            if m.seq < last {
+                if !self.mode.is_active() {
+                    self.last_seq = Some(m.seq);
+                    self.last_stamp = Some(m.stamp_ns);
+                }
+                return Err(Rejection::Backwards { last, got: m.seq });
+            }
+            if last.checked_add(1) != Some(m.seq) {
+                self.last_seq = Some(m.seq);
+                self.last_stamp = Some(m.stamp_ns);
+                return Err(Rejection::Jumped {
+                    expected: last + 1,
+                    got: m.seq,
+                });
+            }
+        }
+        self.last_seq = Some(m.seq);
+        if let Some(last_ns) = self.last_stamp
+            && m.stamp_ns <= last_ns
+        {
+            return Err(Rejection::StampNotIncreasing {
+                last_ns,
+                got_ns: m.stamp_ns,
+            });
+        }
+        self.last_stamp = Some(m.stamp_ns);
+        let p = &self.params;
+        if m.channels as usize > MAX_CHANNELS {
+            return Err(Rejection::ChannelCount { got: m.channels });
+        }
+        if m.channels != p.channels {
+            return Err(Rejection::ChannelMismatch {
+                expected: p.channels,
+                got: m.channels,
+            });
+        }
+        let check = |x: f64, range: f64, field: Field| {
+            if !x.is_finite() {
+                Err(Rejection::NonFinite(field))
+            } else if x.abs() > range {
+                Err(Rejection::OutOfRange(field))
+            } else {
+                Ok(())
+            }
+        };
+        check(m.theta, p.theta_range, Field::Theta)?;
+        check(m.theta_dot, p.theta_dot_range, Field::ThetaDot)?;
+        if !m.force.is_finite() {
+            return Err(Rejection::NonFinite(Field::Force));
+        }
+        if m.force < -p.negative_force_tolerance {
+            return Err(Rejection::NegativeForce);
+        }
+        for i in 0..m.channels as usize {
+            check(m.v_ps[i], p.vps_range, Field::VPs(i as u8))?;
+        }
+        Ok(Sample {
+            seq: m.seq,
+            stamp_ns: m.stamp_ns,
+            theta: m.theta,
+            theta_dot: m.theta_dot,
+            force: m.force,
+            v_ps: mask(&m.v_ps, m.channels as usize),
+            status: m.status,
+        })
+    }
+
+    /// Phase 1 of a cycle: screens `fresh` (the measurement that arrived
+    /// this cycle, if any) at controller time `now_s` [s], runs the
+    /// measurement interlocks and transitions, and reports what happened
+    /// into `events`.
+    pub fn observe(
+        &mut self,
+        fresh: Option<&Measurement>,
+        now_s: f64,
+        events: &mut Events,
+    ) -> Observation {
+        let mut accepted = None;
+        let mut rejection = None;
+        if let Some(m) = fresh {
+            match self.screen(m) {
+                Ok(s) => {
+                    self.last_good = Some(s);
+                    self.cycles_since_accept = 0;
+                    self.consecutive_rejects = 0;
+                    accepted = Some((s, m.command_seq));
+                }
+                Err(r) => {
+                    self.rejections += 1;
+                    self.consecutive_rejects = self.consecutive_rejects.saturating_add(1);
+                    events.push(Event::Rejected {
+                        seq: m.seq,
+                        reason: r,
+                    });
+                    rejection = Some(r);
+                }
+            }
+        }
+        if accepted.is_none() {
+            self.cycles_since_accept = self.cycles_since_accept.saturating_add(1);
+        }
+        if self.mode.is_active() {
+            let p = self.params;
+            if let Some(r) = rejection {
+                if matches!(r, Rejection::ChannelMismatch { .. }) {
+                    self.latch(fault::CHANNEL_MISMATCH, events);
+                } else if self.consecutive_rejects >= p.max_consecutive_rejects {
+                    self.latch(r.fault_bit(), events);
+                }
+            }
+            if self.cycles_since_accept >= p.stale_cycles {
+                self.latch(fault::STALE_MEASUREMENT, events);
+            }
+            if let Some((s, command_seq)) = accepted {
+                if s.force > p.force_limit {
+                    self.latch(fault::FORCE_LIMIT, events);
+                }
+                if s.status & plant_status::WATCHDOG_TRIPPED != 0
+                    && self.armed_seq != 0
+                    && command_seq >= self.armed_seq
+                {
+                    self.latch(fault::PLANT_WATCHDOG, events);
+                }
+                if self.mode.is_active() && s.status & plant_status::FINISHED != 0 {
+                    self.transition(Mode::Stopped, Cause::RunFinished, events);
+                }
+            }
+        }
+        if let Some((s, _)) = accepted {
+            if self.mode == Mode::Idle && self.autostart_pending {
+                self.transition(Mode::Approach, Cause::Autostart, events);
+            }
+            if self.mode == Mode::Approach && s.force > self.params.contact_threshold {
+                self.transition(Mode::Contact, Cause::ContactDetected, events);
+            }
+            if self.mode == Mode::Contact {
+                let band = self.params.settle_band * self.desired_force;
+                if (s.force - self.desired_force).abs() <= band {
+                    let since = *self.settle_since.get_or_insert(now_s);
+                    if now_s - since >= self.params.settle_dwell {
+                        self.transition(Mode::Regulate, Cause::Settled, events);
+                    }
+                } else {
+                    self.settle_since = None;
+                }
+            }
+        }
+        Observation {
+            mode: self.mode,
+            fresh: accepted.is_some(),
+            sample: self.last_good,
+        }
+    }
+
+    /// Phase 2 of a cycle: checks the law's request — torque `torque`
+    /// [N·m] and voltages `v_pa` [V], before saturation — against the fault
+    /// limits, and notes `command_seq`, the seq of the command about to be
+    /// sent. Returns the mode the command must carry (Fault if this request
+    /// latched one; outputs are then safe).
+    pub fn check_request(
+        &mut self,
+        torque: f64,
+        v_pa: &ChannelVector,
+        command_seq: u64,
+        events: &mut Events,
+    ) -> Mode {
+        if !self.mode.is_active() {
+            return self.mode;
+        }
+        let p = self.params;
+        if !torque.is_finite() || v_pa.iter().any(|v| !v.is_finite()) {
+            self.latch(fault::NON_FINITE_OUTPUT, events);
+        } else {
+            if torque.abs() > p.torque_fault {
+                self.latch(fault::TORQUE_LIMIT, events);
+            }
+            if v_pa.iter().any(|v| v.abs() > p.voltage_fault) {
+                self.latch(fault::VOLTAGE_LIMIT, events);
+            }
+        }
+        if self.mode.is_active() && self.armed_seq == 0 {
+            self.armed_seq = command_seq;
+        }
+        self.mode
+    }
+
+    /// Applies an operator request, reporting the mode change into
+    /// `events`; refused requests change nothing.
+    pub fn operator(
+        &mut self,
+        request: Operator,
+        events: &mut Events,
+    ) -> Result<(), OperatorRefusal> {
+        match request {
+            Operator::Start => {
+                if !matches!(self.mode, Mode::Idle | Mode::Stopped) {
+                    return Err(OperatorRefusal::WrongMode {
+                        request,
+                        mode: self.mode,
+                    });
+                }
+                if self.faults != 0 {
+                    return Err(OperatorRefusal::FaultLatched {
+                        faults: self.faults,
+                    });
+                }
+                if self.last_good.is_none() || self.cycles_since_accept >= self.params.stale_cycles
+                {
+                    return Err(OperatorRefusal::NoFreshMeasurement);
+                }
+                self.transition(Mode::Approach, Cause::Operator(request), events);
+            }
+            Operator::Stop => {
+                if self.mode == Mode::Fault {
+                    return Err(OperatorRefusal::FaultLatched {
+                        faults: self.faults,
+                    });
+                }
+                self.transition(Mode::Stopped, Cause::Operator(request), events);
+            }
+            Operator::Reset => {
+                if !matches!(self.mode, Mode::Fault | Mode::Stopped) {
+                    return Err(OperatorRefusal::WrongMode {
+                        request,
+                        mode: self.mode,
+                    });
+                }
+                self.faults = 0;
+                self.first_fault = 0;
+                self.consecutive_rejects = 0;
+                self.last_seq = None;
+                self.last_stamp = None;
+                // Autostart is for the first start after construction only.
+                self.autostart_pending = false;
+                self.transition(Mode::Idle, Cause::Operator(request), events);
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> SupervisorParams {
+        SupervisorParams::from_config(&Config::embedded_default().unwrap())
+    }
+
+    /// A valid measurement: seq k, stamp k·100 µs, 4 channels.
+    fn meas(k: u64, force: f64) -> Measurement {
+        Measurement {
+            seq: k,
+            stamp_ns: k * 100_000,
+            command_seq: k.saturating_sub(1),
+            theta: 0.01,
+            theta_dot: 0.1,
+            force,
+            v_ps: [0.5, -0.5, 0.25, 0.0, 9e9, 9e9, 9e9, 9e9],
+            channels: 4,
+            status: 0,
+            ..Default::default()
+        }
+    }
+
+    /// Feeds one cycle and returns its observation and events.
+    fn cycle(s: &mut Supervisor, m: Option<&Measurement>, t: f64) -> (Observation, Vec<Event>) {
+        let mut ev = Events::new();
+        let o = s.observe(m, t, &mut ev);
+        if o.mode.is_active() {
+            s.check_request(0.0, &ChannelVector::zeros(), 1, &mut ev);
+        }
+        (
+            Observation {
+                mode: s.mode(),
+                ..o
+            },
+            ev.as_slice().to_vec(),
+        )
+    }
+
+    /// A supervisor already in Approach after measurement 1.
+    fn approaching() -> Supervisor {
+        let mut s = Supervisor::new(params());
+        let (o, ev) = cycle(&mut s, Some(&meas(1, 0.0)), 0.0);
+        assert_eq!(o.mode, Mode::Approach);
+        assert_eq!(
+            ev,
+            vec![Event::ModeChanged {
+                from: Mode::Idle,
+                to: Mode::Approach,
+                cause: Cause::Autostart
+            }]
+        );
+        s
+    }
+
+    #[test]
+    fn wire_values_round_trip() {
+        for m in [
+            Mode::Idle,
+            Mode::Approach,
+            Mode::Contact,
+            Mode::Regulate,
+            Mode::Fault,
+            Mode::Stopped,
+        ] {
+            assert_eq!(Mode::from_wire(m.wire()), Some(m));
+        }
+        assert_eq!(Mode::from_wire(99), None);
+        assert_eq!(Mode::Contact.wire(), mode::CONTACT);
+        assert_eq!(
+            Operator::from_wire(crate::protocol::request_kind::SET),
+            None
+        );
+    }
+
+    #[test]
+    fn sample_is_masked_and_held() {
+        let mut s = approaching();
+        let o = cycle(&mut s, Some(&meas(2, 0.0)), 1e-4).0;
+        let sample = o.sample.unwrap();
+        assert!(o.fresh);
+        assert_eq!(sample.seq, 2);
+        assert_eq!(sample.v_ps[0], 0.5);
+        assert!(sample.v_ps.iter().skip(4).all(|&v| v == 0.0));
+        // Nothing new: the same sample is held, not fresh.
+        let o = cycle(&mut s, None, 2e-4).0;
+        assert!(!o.fresh);
+        assert_eq!(o.sample.unwrap().seq, 2);
+        assert_eq!(o.mode, Mode::Approach);
+    }
+
+    #[test]
+    fn contact_then_regulate_after_dwell() {
+        let mut s = approaching();
+        // 0.05 N is not above the threshold: still Approach.
+        assert_eq!(
+            cycle(&mut s, Some(&meas(2, 0.05)), 0.1).0.mode,
+            Mode::Approach
+        );
+        let (o, ev) = cycle(&mut s, Some(&meas(3, 0.06)), 0.1001);
+        assert_eq!(o.mode, Mode::Contact);
+        assert!(ev.contains(&Event::ModeChanged {
+            from: Mode::Approach,
+            to: Mode::Contact,
+            cause: Cause::ContactDetected
+        }));
+        // In band (|2.09 − 2| ≤ 0.1) from t = 0.2; out of band at 0.22 resets.
+        assert_eq!(
+            cycle(&mut s, Some(&meas(4, 2.09)), 0.2).0.mode,
+            Mode::Contact
+        );
+        assert_eq!(
+            cycle(&mut s, Some(&meas(5, 2.2)), 0.22).0.mode,
+            Mode::Contact
+        );
+        assert_eq!(
+            cycle(&mut s, Some(&meas(6, 1.95)), 0.23).0.mode,
+            Mode::Contact
+        );
+        assert_eq!(
+            cycle(&mut s, Some(&meas(7, 1.95)), 0.2799).0.mode,
+            Mode::Contact
+        );
+        // 0.28 − 0.23 = 0.05 s = dwell: Regulate.
+        let (o, ev) = cycle(&mut s, Some(&meas(8, 2.0)), 0.28);
+        assert_eq!(o.mode, Mode::Regulate);
+        assert_eq!(
+            ev,
+            vec![Event::ModeChanged {
+                from: Mode::Contact,
+                to: Mode::Regulate,
+                cause: Cause::Settled
+            }]
+        );
+        // Regulate holds through a contact loss (the force law handles it).
+        assert_eq!(
+            cycle(&mut s, Some(&meas(9, 0.0)), 0.3).0.mode,
+            Mode::Regulate
+        );
+    }
+
+    #[test]
+    fn invalid_fields_are_rejected_then_fault() {
+        let mut s = approaching();
+        let mut m = meas(2, 0.0);
+        m.theta = f64::NAN;
+        let (o, ev) = cycle(&mut s, Some(&m), 1e-4);
+        assert_eq!(o.mode, Mode::Approach);
+        assert!(!o.fresh);
+        assert_eq!(o.sample.unwrap().seq, 1, "the last good sample is held");
+        assert_eq!(
+            ev,
+            vec![Event::Rejected {
+                seq: 2,
+                reason: Rejection::NonFinite(Field::Theta)
+            }]
+        );
+        // Another good one resets the run of rejections.
+        assert!(cycle(&mut s, Some(&meas(3, 0.0)), 2e-4).0.fresh);
+        type Edit = fn(&mut Measurement);
+        let cases: [(Edit, Rejection); 3] = [
+            (|m| m.v_ps[2] = 1e4, Rejection::OutOfRange(Field::VPs(2))),
+            (|m| m.force = -1.0, Rejection::NegativeForce),
+            (
+                |m| m.theta_dot = f64::INFINITY,
+                Rejection::NonFinite(Field::ThetaDot),
+            ),
+        ];
+        for (k, (edit, why)) in cases.iter().enumerate() {
+            let mut m = meas(4 + k as u64, 0.0);
+            edit(&mut m);
+            let (o, ev) = cycle(&mut s, Some(&m), 3e-4 + k as f64 * 1e-4);
+            assert!(ev.contains(&Event::Rejected {
+                seq: m.seq,
+                reason: *why
+            }));
+            assert_eq!(o.mode == Mode::Fault, k == 2, "{k}");
+        }
+        // Three in a row: INVALID_MEASUREMENT first, and the same three
+        // cycles had no accepted sample, so STALE too.
+        assert_eq!(s.first_fault(), fault::INVALID_MEASUREMENT);
+        assert_eq!(
+            s.faults(),
+            fault::INVALID_MEASUREMENT | fault::STALE_MEASUREMENT
+        );
+        assert_eq!(s.rejections(), 4);
+    }
+
+    #[test]
+    fn small_negative_force_and_unused_channels_are_accepted() {
+        let mut s = approaching();
+        let mut m = meas(2, -0.04); // within the 0.05 N tolerance
+        m.v_ps[6] = f64::NAN; // channel 6 is unused (m = 4)
+        assert!(cycle(&mut s, Some(&m), 1e-4).0.fresh);
+    }
+
+    #[test]
+    fn sequence_rules() {
+        let mut s = approaching();
+        // Repeat of 1.
+        let (o, ev) = cycle(&mut s, Some(&meas(1, 0.0)), 1e-4);
+        assert!(!o.fresh);
+        assert_eq!(
+            ev[0],
+            Event::Rejected {
+                seq: 1,
+                reason: Rejection::Repeated { seq: 1 }
+            }
+        );
+        // 2 is accepted, then 5 jumps (rejected, re-anchored) and 6 is fine.
+        assert!(cycle(&mut s, Some(&meas(2, 0.0)), 2e-4).0.fresh);
+        let (o, ev) = cycle(&mut s, Some(&meas(5, 0.0)), 3e-4);
+        assert!(!o.fresh);
+        assert_eq!(
+            ev[0],
+            Event::Rejected {
+                seq: 5,
+                reason: Rejection::Jumped {
+                    expected: 3,
+                    got: 5
+                }
+            }
+        );
+        assert!(cycle(&mut s, Some(&meas(6, 0.0)), 4e-4).0.fresh);
+        // Backwards in an active mode never re-anchors: three in a row fault.
+        for k in 0..3 {
+            let (o, _) = cycle(&mut s, Some(&meas(3, 0.0)), 5e-4 + k as f64 * 1e-4);
+            assert_eq!(o.mode == Mode::Fault, k == 2);
+        }
+        assert_eq!(s.first_fault(), fault::SEQUENCE);
+        // Stamps must increase.
+        let mut s = approaching();
+        let mut m = meas(2, 0.0);
+        m.stamp_ns = 100_000;
+        let (_, ev) = cycle(&mut s, Some(&m), 1e-4);
+        assert_eq!(
+            ev[0],
+            Event::Rejected {
+                seq: 2,
+                reason: Rejection::StampNotIncreasing {
+                    last_ns: 100_000,
+                    got_ns: 100_000
+                }
+            }
+        );
+        assert!(cycle(&mut s, Some(&meas(3, 0.0)), 2e-4).0.fresh);
+        let (_, ev) = cycle(&mut s, Some(&meas(0, 0.0)), 3e-4);
+        assert_eq!(
+            ev[0],
+            Event::Rejected {
+                seq: 0,
+                reason: Rejection::ZeroSequence
+            }
+        );
+    }
+
+    #[test]
+    fn stale_latches_after_configured_cycles() {
+        let mut s = approaching();
+        assert_eq!(cycle(&mut s, None, 1e-4).0.mode, Mode::Approach);
+        assert_eq!(cycle(&mut s, None, 2e-4).0.mode, Mode::Approach);
+        let (o, ev) = cycle(&mut s, None, 3e-4);
+        assert_eq!(o.mode, Mode::Fault);
+        assert_eq!(
+            ev,
+            vec![
+                Event::FaultLatched {
+                    bit: fault::STALE_MEASUREMENT
+                },
+                Event::ModeChanged {
+                    from: Mode::Approach,
+                    to: Mode::Fault,
+                    cause: Cause::Fault
+                }
+            ]
+        );
+        // A fault latches: good measurements do not leave it.
+        assert_eq!(cycle(&mut s, Some(&meas(2, 0.0)), 4e-4).0.mode, Mode::Fault);
+    }
+
+    #[test]
+    fn idle_never_faults_on_missing_measurements() {
+        let mut p = params();
+        p.autostart = false;
+        let mut s = Supervisor::new(p);
+        for k in 0..100 {
+            assert_eq!(cycle(&mut s, None, k as f64 * 1e-4).0.mode, Mode::Idle);
+        }
+        let mut m = meas(1, 100.0); // over the force limit, but passive
+        m.theta = f64::NAN;
+        assert_eq!(cycle(&mut s, Some(&m), 0.1).0.mode, Mode::Idle);
+        assert_eq!(cycle(&mut s, Some(&meas(2, 100.0)), 0.1).0.mode, Mode::Idle);
+        assert_eq!(s.faults(), 0);
+    }
+
+    #[test]
+    fn force_limit_and_channel_mismatch_fault() {
+        let mut s = approaching();
+        let (o, _) = cycle(&mut s, Some(&meas(2, 60.5)), 1e-4);
+        assert_eq!(o.mode, Mode::Fault);
+        assert_eq!(s.faults(), fault::FORCE_LIMIT);
+        let mut s = approaching();
+        let mut m = meas(2, 0.0);
+        m.channels = 3;
+        let (o, ev) = cycle(&mut s, Some(&m), 1e-4);
+        assert_eq!(o.mode, Mode::Fault);
+        assert_eq!(s.faults(), fault::CHANNEL_MISMATCH);
+        assert_eq!(
+            ev[0],
+            Event::Rejected {
+                seq: 2,
+                reason: Rejection::ChannelMismatch {
+                    expected: 4,
+                    got: 3
+                }
+            }
+        );
+    }
+
+    #[test]
+    fn request_limits_fault_before_saturation() {
+        let mut ev = Events::new();
+        let mut s = approaching();
+        s.observe(Some(&meas(2, 0.0)), 1e-4, &mut ev);
+        assert_eq!(
+            s.check_request(49.9, &ChannelVector::zeros(), 2, &mut ev),
+            Mode::Approach
+        );
+        assert_eq!(
+            s.check_request(-50.1, &ChannelVector::zeros(), 3, &mut ev),
+            Mode::Fault
+        );
+        assert_eq!(s.faults(), fault::TORQUE_LIMIT);
+        let mut s = approaching();
+        let mut v = ChannelVector::zeros();
+        v[3] = -1.0e5 - 1.0;
+        assert_eq!(s.check_request(0.0, &v, 2, &mut ev), Mode::Fault);
+        assert_eq!(s.faults(), fault::VOLTAGE_LIMIT);
+        let mut s = approaching();
+        v[3] = f64::NAN;
+        assert_eq!(s.check_request(0.0, &v, 2, &mut ev), Mode::Fault);
+        assert_eq!(s.faults(), fault::NON_FINITE_OUTPUT);
+    }
+
+    #[test]
+    fn plant_watchdog_counts_only_after_arming() {
+        let mut ev = Events::new();
+        let mut s = Supervisor::new(params());
+        // Measurement 1 carries a stale trip from before the start; it
+        // starts the approach (autostart), then command 1 arms.
+        let mut m = meas(1, 0.0);
+        m.status = plant_status::WATCHDOG_TRIPPED;
+        m.command_seq = 0;
+        assert_eq!(s.observe(Some(&m), 0.0, &mut ev).mode, Mode::Approach);
+        s.check_request(0.0, &ChannelVector::zeros(), 1, &mut ev);
+        // Measurement 2 still acknowledges command 0: ignored.
+        let mut m = meas(2, 0.0);
+        m.status = plant_status::WATCHDOG_TRIPPED;
+        m.command_seq = 0;
+        assert_eq!(s.observe(Some(&m), 1e-4, &mut ev).mode, Mode::Approach);
+        s.check_request(0.0, &ChannelVector::zeros(), 2, &mut ev);
+        // Measurement 3 acknowledges command 1 and is still tripped: fault.
+        let mut m = meas(3, 0.0);
+        m.status = plant_status::WATCHDOG_TRIPPED;
+        m.command_seq = 1;
+        assert_eq!(s.observe(Some(&m), 2e-4, &mut ev).mode, Mode::Fault);
+        assert_eq!(s.faults(), fault::PLANT_WATCHDOG);
+    }
+
+    #[test]
+    fn plant_finished_stops() {
+        let mut s = approaching();
+        let mut m = meas(2, 0.0);
+        m.status = plant_status::FINISHED;
+        let (o, ev) = cycle(&mut s, Some(&m), 1e-4);
+        assert_eq!(o.mode, Mode::Stopped);
+        assert_eq!(
+            ev,
+            vec![Event::ModeChanged {
+                from: Mode::Approach,
+                to: Mode::Stopped,
+                cause: Cause::RunFinished
+            }]
+        );
+    }
+
+    #[test]
+    fn operator_requests_and_refusals() {
+        let mut p = params();
+        p.autostart = false;
+        let mut s = Supervisor::new(p);
+        let mut ev = Events::new();
+        // No measurement yet: start refused.
+        assert_eq!(
+            s.operator(Operator::Start, &mut ev),
+            Err(OperatorRefusal::NoFreshMeasurement)
+        );
+        assert_eq!(
+            s.operator(Operator::Reset, &mut ev),
+            Err(OperatorRefusal::WrongMode {
+                request: Operator::Reset,
+                mode: Mode::Idle
+            })
+        );
+        cycle(&mut s, Some(&meas(1, 0.0)), 0.0);
+        assert_eq!(s.mode(), Mode::Idle, "no autostart");
+        s.operator(Operator::Start, &mut ev).unwrap();
+        assert_eq!(s.mode(), Mode::Approach);
+        let e = s.operator(Operator::Start, &mut ev).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "start refused in mode approach: expected idle or stopped"
+        );
+        s.operator(Operator::Stop, &mut ev).unwrap();
+        assert_eq!(s.mode(), Mode::Stopped);
+        s.operator(Operator::Stop, &mut ev).unwrap();
+        assert_eq!(
+            ev.as_slice(),
+            &[
+                Event::ModeChanged {
+                    from: Mode::Idle,
+                    to: Mode::Approach,
+                    cause: Cause::Operator(Operator::Start)
+                },
+                Event::ModeChanged {
+                    from: Mode::Approach,
+                    to: Mode::Stopped,
+                    cause: Cause::Operator(Operator::Stop)
+                }
+            ]
+        );
+        // Stopped → Approach again while the sample is fresh.
+        s.operator(Operator::Start, &mut ev).unwrap();
+        // Fault: stop refused, start refused, reset clears.
+        cycle(&mut s, None, 1e-4);
+        cycle(&mut s, None, 2e-4);
+        cycle(&mut s, None, 3e-4);
+        assert_eq!(s.mode(), Mode::Fault);
+        assert_eq!(
+            s.operator(Operator::Stop, &mut ev),
+            Err(OperatorRefusal::FaultLatched {
+                faults: fault::STALE_MEASUREMENT
+            })
+        );
+        assert!(s.operator(Operator::Start, &mut ev).is_err());
+        s.operator(Operator::Reset, &mut ev).unwrap();
+        assert_eq!((s.mode(), s.faults(), s.first_fault()), (Mode::Idle, 0, 0));
+        // The sequence re-anchors: a restarted plant at seq 1 is accepted.
+        assert!(cycle(&mut s, Some(&meas(1, 0.0)), 4e-4).0.fresh);
+        assert_eq!(s.mode(), Mode::Idle);
+    }
+
+    #[test]
+    fn autostart_does_not_re_arm_after_reset() {
+        let mut s = approaching();
+        let mut ev = Events::new();
+        s.operator(Operator::Stop, &mut ev).unwrap();
+        s.operator(Operator::Reset, &mut ev).unwrap();
+        assert_eq!(cycle(&mut s, Some(&meas(2, 0.0)), 1e-4).0.mode, Mode::Idle);
+    }
+
+    #[test]
+    fn passive_backwards_sequence_re_anchors() {
+        let mut p = params();
+        p.autostart = false;
+        let mut s = Supervisor::new(p);
+        cycle(&mut s, Some(&meas(10, 0.0)), 0.0);
+        // The plant restarted at 1: one rejection, then 2 is accepted.
+        assert!(!cycle(&mut s, Some(&meas(1, 0.0)), 1e-4).0.fresh);
+        assert!(cycle(&mut s, Some(&meas(2, 0.0)), 2e-4).0.fresh);
+    }
+
+    #[test]
+    fn events_overflow_is_counted() {
+        let mut ev = Events::new();
+        for _ in 0..EVENT_CAPACITY + 3 {
+            ev.push(Event::FaultLatched { bit: 1 });
+        }
+        assert_eq!(ev.as_slice().len(), EVENT_CAPACITY);
+        assert_eq!(ev.dropped(), 3);
+        ev.clear();
+        assert!(ev.as_slice().is_empty());
+    }
+
+    #[test]
+    fn rejection_text_names_the_field() {
+        assert_eq!(
+            Rejection::OutOfRange(Field::VPs(3)).to_string(),
+            "v_ps[3] is out of its supervisor range"
+        );
+        assert_eq!(
+            Rejection::Jumped {
+                expected: 3,
+                got: 5
+            }
+            .to_string(),
+            "seq = 5 jumped: expected 3"
+        );
+    }
+}

@@ -1,0 +1,200 @@
+//! `Controller::step` (and the calls the RT loop makes around it: `stage`,
+//! `operator`, `events`, `counters`) must never allocate. A counting global
+//! allocator records every allocation made on this thread while armed, and
+//! the test drives ≥ 100 000 cycles through every mode, with dropped,
+//! invalid and out-of-sequence measurements, live parameter changes,
+//! operator requests, refusals and a fault, against a small rigid-link
+//! plant with Hertz contact. Zero allocations are allowed.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use flexlink::config::{Config, Gains};
+use flexlink::controller::{Controller, ControllerParams, ParamUpdate};
+use flexlink::law::force_margin::KpfLimits;
+use flexlink::protocol::{MAX_CHANNELS, Measurement, request_kind};
+use flexlink::supervisor::{Event, Mode};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn note() {
+    // try_with: never touch a thread-local that is being torn down.
+    if ARMED.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: forwards every call to the system allocator unchanged.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// A rigid link against a Hertz surface: J θ̈ = τ − b θ̇ − ℓ f,
+/// f = K_e·max(ℓθ − y_s, 0)^1.5, ten semi-implicit Euler sub-steps per
+/// period. Extra joint damping lets the force settle within the run.
+struct Plant {
+    theta: f64,
+    theta_dot: f64,
+    t: f64,
+}
+
+impl Plant {
+    const J: f64 = 0.175;
+    const B: f64 = 5.0;
+    const LEVER: f64 = 0.5;
+    const KE: f64 = 1.0e6;
+    const SURFACE: f64 = 0.05;
+
+    fn force(&self) -> f64 {
+        let d = Self::LEVER * self.theta - Self::SURFACE;
+        if d > 0.0 {
+            Self::KE * d * d.sqrt()
+        } else {
+            0.0
+        }
+    }
+
+    fn advance(&mut self, torque: f64, period: f64) {
+        let h = period / 10.0;
+        for _ in 0..10 {
+            let acc = (torque - Self::B * self.theta_dot - Self::LEVER * self.force()) / Self::J;
+            self.theta_dot += h * acc;
+            self.theta += h * self.theta_dot;
+        }
+        self.t += period;
+    }
+}
+
+#[test]
+fn step_never_allocates() {
+    let cfg = Config::embedded_default().unwrap();
+    let m = cfg.channels();
+    let diag = |x: f64| -> Vec<Vec<f64>> {
+        (0..m)
+            .map(|i| (0..m).map(|j| if i == j { x } else { 0.0 }).collect())
+            .collect()
+    };
+    let gains = Gains {
+        source: "test".into(),
+        g1: diag(2.0),
+        g2: diag(1e-3),
+    };
+    let params = ControllerParams::from_config(&cfg, &gains, true)
+        .unwrap()
+        .with_kpf_limits(KpfLimits::from_points(&[(0.1, 0.38), (10.0, 0.3), (59.0, 0.2)]).unwrap())
+        .unwrap();
+    let period = params.period;
+    let mut c = Controller::new(params);
+    let mut plant = Plant {
+        theta: 0.0,
+        theta_dot: 0.0,
+        t: 0.0,
+    };
+    let mut seen = [false; 6];
+    let mut events = [None::<Event>; 64];
+    let mut n_events = 0usize;
+    let mut refusals = 0u32;
+    let mut seq = 0u64;
+    let mut checksum = 0.0f64;
+    const STEPS: u64 = 120_000;
+
+    ARMED.with(|a| a.set(true));
+    for k in 0..STEPS {
+        seq += 1;
+        let mut meas = Measurement {
+            seq,
+            stamp_ns: seq * 100_000,
+            command_seq: seq - 1,
+            theta: plant.theta,
+            theta_dot: plant.theta_dot,
+            force: plant.force(),
+            v_ps: [0.0; MAX_CHANNELS],
+            channels: m as u32,
+            ..Default::default()
+        };
+        for i in 0..m {
+            meas.v_ps[i] = 0.01 * (plant.t * (40.0 + 10.0 * i as f64)).sin();
+        }
+        if k == 60_000 {
+            meas.force = 100.0; // over supervisor.force_limit: Fault
+        }
+        if k % 1999 == 7 {
+            meas.theta = f64::NAN; // one rejection, no fault
+        }
+        if k % 4001 == 11 {
+            seq += 1; // a jump: one rejection, re-anchored
+        }
+        let fresh = if k % 997 == 3 { None } else { Some(&meas) };
+        match k {
+            30_000 => {
+                c.stage(ParamUpdate::DesiredForce(2.5)).unwrap();
+                c.stage(ParamUpdate::Kpf(0.25)).unwrap();
+            }
+            35_000 => c.stage(ParamUpdate::Structural(false)).unwrap(),
+            36_000 => c.stage(ParamUpdate::Structural(true)).unwrap(),
+            40_000 => c.operator(request_kind::STOP).unwrap(),
+            40_100 | 60_100 => c.operator(request_kind::RESET).unwrap(),
+            40_200 | 60_200 => c.operator(request_kind::START).unwrap(),
+            80_000 => {
+                refusals += c.operator(request_kind::START).is_err() as u32;
+                refusals += c.operator(99).is_err() as u32;
+                refusals += c.stage(ParamUpdate::Kpf(5.0)).is_err() as u32;
+                refusals += c.stage(ParamUpdate::DesiredForce(f64::NAN)).is_err() as u32;
+                refusals += ParamUpdate::from_wire(77, 0.0).is_err() as u32;
+            }
+            _ => {}
+        }
+        let cmd = c.step(fresh, k as f64 * period);
+        for e in c.events() {
+            events[n_events % events.len()] = Some(*e);
+            n_events += 1;
+        }
+        seen[Mode::from_wire(cmd.mode).unwrap().wire() as usize] = true;
+        checksum += cmd.torque + cmd.v_pa[0];
+        let applied = if cmd.enable == 1 { cmd.torque } else { 0.0 };
+        plant.advance(applied, period);
+    }
+    let counters = c.counters();
+    ARMED.with(|a| a.set(false));
+
+    assert_eq!(
+        ALLOCATIONS.load(Ordering::Relaxed),
+        0,
+        "allocations in the RT path"
+    );
+    assert!(checksum.is_finite());
+    assert_eq!(counters.cycles, STEPS);
+    assert!(counters.rejections >= 60, "{counters:?}");
+    assert_eq!(refusals, 5);
+    assert!(n_events > 10, "{n_events}");
+    let names = [
+        "idle", "approach", "contact", "regulate", "fault", "stopped",
+    ];
+    for (i, s) in seen.iter().enumerate() {
+        assert!(s, "mode {} never reached", names[i]);
+    }
+}
