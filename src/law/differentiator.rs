@@ -20,8 +20,8 @@
 //!   low-frequency slope (H ≈ jω as ω → 0, i.e. b₀·T/(1 − p) = 1) and
 //!   **exactly** the configured cut-off (|H(e^{jω_cT})| = ω_c/√2). The
 //!   magnitude condition is a quadratic in p, solved in closed form in
-//!   [`Coefficients::design`]. The pole lands within a fraction of a
-//!   percent of the matched pole e^{−ω_cT}. Its phase at ω_c lags the
+//!   [`Coefficients::design`]. The pole lands within about 1.5 % of the
+//!   matched pole e^{−ω_cT} (0.2808 against 0.2846 at the defaults). Its phase at ω_c lags the
 //!   continuous +45° by the inherent sampling delay (37.7° at the default
 //!   2 kHz cut-off and 10 kHz rate).
 //! - [`Discretisation::TustinPrewarped`]: the bilinear map
