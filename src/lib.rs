@@ -6,6 +6,7 @@
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod controller;
 pub mod design;
 pub mod io;
 pub mod law;
@@ -15,4 +16,5 @@ pub mod model;
 pub mod protocol;
 pub mod report;
 pub mod rt;
+pub mod supervisor;
 pub mod telemetry;
