@@ -16,5 +16,6 @@ pub mod model;
 pub mod protocol;
 pub mod report;
 pub mod rt;
+pub mod runtime;
 pub mod supervisor;
 pub mod telemetry;

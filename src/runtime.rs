@@ -1,0 +1,444 @@
+//! The control loop: one thread, one fixed-rate cycle, read → laws → write.
+//!
+//! [`run`] is the RT thread's whole life after start-up. It is generic over
+//! [`PlantIo`], so the same loop drives the iceoryx2 backend in `flexlinkd`
+//! and the in-process backend in tests and benchmarks. Everything it touches
+//! was sized before it starts: the controller's static matrices, the
+//! pre-allocated histograms, and lock-free SPSC rings ([`rtrb`]) to the
+//! non-RT threads (events → logger, cycle records → recorder, status
+//! snapshots → status publisher, operator requests in and replies out).
+//! It never allocates, locks, formats or touches the disk; a test over
+//! 100 000 cycles with a counting allocator holds it to that, and
+//! `flexlinkd --strict-rt` aborts on any allocation inside it.
+//!
+//! Pacing:
+//! - [`Pacing::Periodic`] sleeps to absolute deadlines (`clock_nanosleep`,
+//!   `TIMER_ABSTIME`) and reads the newest measurement; an overrun skips
+//!   whole periods and keeps the phase. Controller time is the deadline.
+//! - [`Pacing::Lockstep`] follows a lockstep plant: each cycle waits for the
+//!   measurement that answers the previous command, so a run is exactly
+//!   reproducible. Controller time is the plant's time stamp. A plant that
+//!   stays silent for `timeout_ns` counts as a stale cycle.
+//!
+//! Operator requests are applied at the cycle boundary, before the laws run,
+//! so a change never takes effect mid-cycle (ros2_control's rule).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use crate::controller::{Controller, LiveParams, ParamUpdate, Refusal};
+use crate::io::PlantIo;
+use crate::protocol::{Command, ControlRequest, ControllerStatus, Measurement, mode, request_kind};
+use crate::rt::alloc;
+use crate::rt::clock::{PeriodicClock, Tick, now_ns};
+use crate::rt::events::{EventCode, EventLevel, EventQueue};
+use crate::rt::stats::{PhaseTimes, RtStats};
+use crate::supervisor::Event;
+use crate::telemetry::{CycleRecord, CycleTiming, RecordSink};
+
+/// How the loop is paced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// Absolute deadlines every `period_ns`.
+    Periodic {
+        /// The control period [ns].
+        period_ns: u64,
+    },
+    /// One cycle per plant measurement (a lockstep plant).
+    Lockstep {
+        /// The control period the plant advances per command [ns].
+        period_ns: u64,
+        /// How long to wait for the plant's answer before the cycle runs
+        /// without a fresh measurement [ns, wall clock].
+        timeout_ns: u64,
+    },
+}
+
+/// What the loop is asked to do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopOptions {
+    /// The pacing.
+    pub pacing: Pacing,
+    /// Stop once controller time reaches this [s] (None: run until stopped).
+    pub duration_s: Option<f64>,
+    /// Publish a status snapshot every this many cycles (and on every mode
+    /// change).
+    pub status_every: u64,
+    /// Cycles before the RT section is entered; iceoryx2 and the caches may
+    /// allocate lazily on the very first calls.
+    pub warmup_cycles: u64,
+    /// Stop after this many cycles (None: no limit); for tests and benches.
+    pub max_cycles: Option<u64>,
+}
+
+/// State shared with the non-RT threads (atomics only).
+#[derive(Debug, Default)]
+pub struct LoopShared {
+    /// Set by a signal handler or the operator thread: leave the loop.
+    pub stop: AtomicBool,
+    /// Cycles completed; the systemd watchdog thread pets only while this
+    /// advances.
+    pub progress: AtomicU64,
+    /// The current mode ([`mode`] wire value).
+    pub mode: AtomicU64,
+}
+
+/// An operator request handed to the RT thread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OperatorRequest {
+    /// Matches the reply to the request.
+    pub id: u64,
+    /// The request as received.
+    pub request: ControlRequest,
+}
+
+/// The RT thread's answer; the non-RT thread formats it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OperatorReply {
+    /// The request's id.
+    pub id: u64,
+    /// Applied (at this cycle boundary) or refused with a reason.
+    pub result: Result<(), Refusal>,
+    /// The mode after the request.
+    pub mode: u32,
+    /// The live parameters after the request (staged ones show from the
+    /// next cycle; `live` reports what will be in effect).
+    pub live: LiveParams,
+}
+
+/// The loop's ports to the non-RT threads.
+pub struct LoopPorts {
+    /// Cycle records for the recorder (optional).
+    pub record: Option<RecordSink>,
+    /// Events for the logger thread.
+    pub events: EventQueue,
+    /// Status snapshots for the status publisher.
+    pub status: rtrb::Producer<ControllerStatus>,
+    /// Operator requests from the control server.
+    pub requests: rtrb::Consumer<OperatorRequest>,
+    /// Replies to the control server.
+    pub replies: rtrb::Producer<OperatorReply>,
+}
+
+/// What the loop did, for the exit summary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopReport {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Read or write errors from the I/O backend.
+    pub io_errors: u64,
+    /// Cycles in lockstep whose measurement did not arrive in time.
+    pub lockstep_timeouts: u64,
+    /// Allocations and frees counted inside the RT section (0 unless the
+    /// counting allocator is installed and something allocated).
+    pub rt_allocations: (u64, u64),
+    /// The final mode.
+    pub mode: u32,
+    /// Latched fault bits at exit.
+    pub faults: u32,
+    /// Controller time at exit [s].
+    pub time_s: f64,
+}
+
+/// Event codes the loop sends through the [`EventQueue`]; the logger
+/// decodes `arg` per code (see [`describe_event`]).
+pub mod codes {
+    /// A mode change; arg = from << 8 | to | cause << 16.
+    pub const MODE_CHANGED: u32 = 100;
+    /// A fault latched; arg = the fault bit.
+    pub const FAULT_LATCHED: u32 = 101;
+    /// A measurement was rejected; arg = the fault bit of the reason.
+    pub const REJECTED: u32 = 102;
+    /// An I/O error; arg = 0 read, 1 write.
+    pub const IO_ERROR: u32 = 103;
+    /// Lockstep: the plant did not answer in time.
+    pub const LOCKSTEP_TIMEOUT: u32 = 104;
+    /// The supervisor's event buffer overflowed; arg = events lost.
+    pub const EVENTS_LOST: u32 = 105;
+}
+
+/// The loop's event catalogue for [`crate::rt::events::EventLogger`].
+pub const EVENT_CATALOG: &[EventCode] = &[
+    EventCode { code: codes::MODE_CHANGED, name: "mode changed", level: EventLevel::Info, throttle: false },
+    EventCode { code: codes::FAULT_LATCHED, name: "fault latched", level: EventLevel::Error, throttle: false },
+    EventCode { code: codes::REJECTED, name: "measurement rejected", level: EventLevel::Warn, throttle: true },
+    EventCode { code: codes::IO_ERROR, name: "I/O error", level: EventLevel::Warn, throttle: true },
+    EventCode { code: codes::LOCKSTEP_TIMEOUT, name: "lockstep plant silent", level: EventLevel::Warn, throttle: true },
+    EventCode { code: codes::EVENTS_LOST, name: "supervisor events lost", level: EventLevel::Warn, throttle: true },
+];
+
+/// A mode's name for logs.
+pub fn mode_name(m: u32) -> &'static str {
+    match m {
+        mode::IDLE => "Idle",
+        mode::APPROACH => "Approach",
+        mode::CONTACT => "Contact",
+        mode::REGULATE => "Regulate",
+        mode::FAULT => "Fault",
+        mode::STOPPED => "Stopped",
+        _ => "unknown",
+    }
+}
+
+/// A fault bit's name for logs.
+pub fn fault_name(bit: u32) -> &'static str {
+    use crate::protocol::fault::*;
+    match bit {
+        STALE_MEASUREMENT => "stale measurement",
+        INVALID_MEASUREMENT => "invalid measurement",
+        SEQUENCE => "sequence error",
+        FORCE_LIMIT => "contact force over its limit",
+        TORQUE_LIMIT => "torque request over its limit",
+        VOLTAGE_LIMIT => "voltage request over its limit",
+        CHANNEL_MISMATCH => "piezo channel count differs from config",
+        PLANT_WATCHDOG => "plant watchdog tripped",
+        NON_FINITE_OUTPUT => "non-finite law output",
+        _ => "unknown fault",
+    }
+}
+
+/// Formats one loop event for the log (non-RT side).
+pub fn describe_event(code: u32, arg: u64, value: f64) -> String {
+    match code {
+        codes::MODE_CHANGED => format!(
+            "mode {} -> {} (cause {})",
+            mode_name((arg >> 8 & 0xff) as u32),
+            mode_name((arg & 0xff) as u32),
+            arg >> 16
+        ),
+        codes::FAULT_LATCHED => format!("fault: {} (t = {value:.4} s); outputs safe until reset", fault_name(arg as u32)),
+        codes::REJECTED => format!("measurement rejected: {} (t = {value:.4} s)", fault_name(arg as u32)),
+        codes::IO_ERROR => format!("I/O {} error", if arg == 0 { "read" } else { "write" }),
+        codes::LOCKSTEP_TIMEOUT => "lockstep plant did not answer within the timeout".to_string(),
+        codes::EVENTS_LOST => format!("{arg} supervisor events lost"),
+        _ => format!("event {code} arg {arg} value {value}"),
+    }
+}
+
+fn forward_events(events: &[Event], q: &mut EventQueue, cycle: u64, t: f64) {
+    for e in events {
+        match *e {
+            Event::ModeChanged { from, to, cause } => {
+                let arg = (from.wire() as u64) << 8 | to.wire() as u64 | (cause_code(cause) << 16);
+                q.code(codes::MODE_CHANGED, cycle, arg, t);
+            }
+            Event::FaultLatched { bit } => {
+                q.code(codes::FAULT_LATCHED, cycle, bit as u64, t);
+            }
+            Event::Rejected { reason, .. } => {
+                q.code(codes::REJECTED, cycle, reason.fault_bit() as u64, t);
+            }
+        }
+    }
+}
+
+fn cause_code(c: crate::supervisor::Cause) -> u64 {
+    use crate::supervisor::Cause::*;
+    match c {
+        Operator(_) => 1,
+        Autostart => 2,
+        ContactDetected => 3,
+        Settled => 4,
+        Fault => 5,
+        RunFinished => 6,
+    }
+}
+
+fn apply_request(ctrl: &mut Controller, r: &ControlRequest) -> Result<(), Refusal> {
+    match r.kind {
+        request_kind::SET => ctrl.stage(ParamUpdate::from_wire(r.param, r.value)?),
+        request_kind::GET => Ok(()),
+        kind => ctrl.operator(kind),
+    }
+}
+
+/// Runs the loop until stopped, the duration is reached or `max_cycles`
+/// ran, then publishes safe outputs (enable = 0) and returns.
+pub fn run<P: PlantIo>(
+    io: &mut P,
+    ctrl: &mut Controller,
+    stats: &mut RtStats,
+    opts: &LoopOptions,
+    ports: &mut LoopPorts,
+    shared: &LoopShared,
+) -> LoopReport {
+    let mut clock = match opts.pacing {
+        Pacing::Periodic { period_ns } => Some(PeriodicClock::new(period_ns)),
+        Pacing::Lockstep { .. } => None,
+    };
+    let epoch = now_ns();
+    let mut last = Measurement::default();
+    let mut report = LoopReport {
+        cycles: 0,
+        io_errors: 0,
+        lockstep_timeouts: 0,
+        rt_allocations: (0, 0),
+        mode: ctrl.mode().wire(),
+        faults: 0,
+        time_s: 0.0,
+    };
+    let mut status = ControllerStatus::default();
+    let mut last_mode = u32::MAX;
+    let mut in_rt = false;
+    let (alloc0, free0) = alloc::thread_rt_counts();
+    let mut cycle: u64 = 0;
+    let mut now_s = 0.0;
+    while !shared.stop.load(Ordering::Relaxed) {
+        if cycle == opts.warmup_cycles {
+            alloc::enter_rt_section();
+            in_rt = true;
+        }
+        // Read: wait for the deadline (periodic) or the plant's answer
+        // (lockstep), then take the newest measurement.
+        let (tick, t_read, fresh) = match (&mut clock, opts.pacing) {
+            (Some(c), _) => {
+                let tick = c.wait_next();
+                if tick.missed > 0 {
+                    ports.events.overrun(tick.cycle, tick.missed);
+                }
+                let t0 = now_ns();
+                let fresh = match io.read() {
+                    Ok(m) => m,
+                    Err(_) => {
+                        report.io_errors += 1;
+                        ports.events.code(codes::IO_ERROR, cycle, 0, now_s);
+                        None
+                    }
+                };
+                (Some(tick), t0, fresh)
+            }
+            (None, Pacing::Lockstep { timeout_ns, .. }) => {
+                let t0 = now_ns();
+                let mut spins: u32 = 0;
+                let fresh = loop {
+                    match io.read() {
+                        Ok(Some(m)) => break Some(m),
+                        Ok(None) => {}
+                        Err(_) => {
+                            report.io_errors += 1;
+                            ports.events.code(codes::IO_ERROR, cycle, 0, now_s);
+                        }
+                    }
+                    if shared.stop.load(Ordering::Relaxed) || now_ns().saturating_sub(t0) > timeout_ns {
+                        report.lockstep_timeouts += 1;
+                        ports.events.code(codes::LOCKSTEP_TIMEOUT, cycle, 0, now_s);
+                        break None;
+                    }
+                    // Spin briefly, then yield: on a 2-core machine the
+                    // plant needs the other core, or this one.
+                    spins = spins.saturating_add(1);
+                    if spins < 2000 {
+                        core::hint::spin_loop();
+                    } else {
+                        std::thread::yield_now();
+                    }
+                };
+                (None, t0, fresh)
+            }
+            (None, Pacing::Periodic { .. }) => unreachable!("a periodic loop always has a clock"),
+        };
+        let t_compute = now_ns();
+        if let Some(m) = &fresh {
+            last = *m;
+        }
+        now_s = match (&tick, opts.pacing) {
+            (Some(t), _) => t.planned_ns.saturating_sub(epoch) as f64 * 1e-9,
+            (None, _) => last.stamp_ns as f64 * 1e-9,
+        };
+        // Operator requests, at the cycle boundary.
+        while let Ok(req) = ports.requests.pop() {
+            let result = apply_request(ctrl, &req.request);
+            let reply = OperatorReply { id: req.id, result, mode: ctrl.mode().wire(), live: ctrl.live() };
+            let _ = ports.replies.push(reply);
+        }
+        let cmd: Command = ctrl.step(fresh.as_ref(), now_s);
+        let t_write = now_ns();
+        if io.write(&cmd).is_err() {
+            report.io_errors += 1;
+            ports.events.code(codes::IO_ERROR, cycle, 1, now_s);
+        }
+        let t_end = now_ns();
+
+        let phases = PhaseTimes {
+            read_ns: t_compute - t_read,
+            compute_ns: t_write - t_compute,
+            write_ns: t_end - t_write,
+        };
+        if let Some(t) = &tick {
+            stats.record_tick(t);
+        }
+        stats.record_phases(&phases);
+        forward_events(ctrl.events(), &mut ports.events, cycle, now_s);
+        let dropped = ctrl.counters().dropped_events;
+        if dropped > 0 && cycle % 10_000 == 0 {
+            ports.events.code(codes::EVENTS_LOST, cycle, dropped, now_s);
+        }
+        if let Some(sink) = ports.record.as_mut() {
+            let time_ns = match &tick {
+                Some(t) => t.planned_ns,
+                None => last.stamp_ns,
+            };
+            sink.push(&CycleRecord {
+                cycle,
+                time_ns,
+                measurement: last,
+                command: cmd,
+                mode: cmd.mode,
+                timing: CycleTiming {
+                    wake_latency_ns: tick.as_ref().map_or(0, |t: &Tick| t.latency_ns),
+                    read_ns: phases.read_ns,
+                    compute_ns: phases.compute_ns,
+                    write_ns: phases.write_ns,
+                },
+            });
+        }
+        if cmd.mode != last_mode || cycle % opts.status_every.max(1) == 0 {
+            fill_status(&mut status, ctrl, stats, cycle, t_end);
+            let _ = ports.status.push(status);
+            last_mode = cmd.mode;
+            shared.mode.store(cmd.mode as u64, Ordering::Relaxed);
+        }
+        cycle += 1;
+        shared.progress.store(cycle, Ordering::Relaxed);
+        if opts.duration_s.is_some_and(|d| now_s >= d) || opts.max_cycles.is_some_and(|n| cycle >= n) {
+            break;
+        }
+    }
+    if in_rt {
+        alloc::leave_rt_section();
+    }
+    let (a, f) = alloc::thread_rt_counts();
+    report.rt_allocations = (a - alloc0, f - free0);
+    // Safe outputs on the way out: zero torque, zero voltage, enable = 0.
+    let _ = ctrl.operator(request_kind::STOP);
+    let mut safe = ctrl.step(None, now_s);
+    safe.enable = 0;
+    safe.torque = 0.0;
+    safe.v_pa = [0.0; crate::protocol::MAX_CHANNELS];
+    for _ in 0..3 {
+        let _ = io.write(&safe);
+    }
+    forward_events(ctrl.events(), &mut ports.events, cycle, now_s);
+    fill_status(&mut status, ctrl, stats, cycle, now_ns());
+    let _ = ports.status.push(status);
+    report.cycles = cycle;
+    report.mode = ctrl.mode().wire();
+    report.faults = ctrl.faults();
+    report.time_s = now_s;
+    report
+}
+
+fn fill_status(s: &mut ControllerStatus, ctrl: &Controller, stats: &mut RtStats, cycle: u64, now: u64) {
+    s.seq += 1;
+    s.rate_hz = 1.0 / ctrl.params().period;
+    s.stamp_ns = now;
+    stats.fill_status(s);
+    s.cycles = cycle;
+    let live = ctrl.live();
+    s.f_d = live.desired_force;
+    s.kpf = live.kpf;
+    s.structural_enabled = live.structural as u32;
+    s.mode = ctrl.mode().wire();
+    s.faults = ctrl.faults();
+    s.first_fault = ctrl.first_fault();
+    s.rejected_measurements = ctrl.counters().rejections;
+}
