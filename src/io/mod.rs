@@ -1,1 +1,300 @@
-//! placeholder
+//! The controller's view of the plant, and the plant's view of the controller.
+//!
+//! One control cycle is *read → laws → write*, as in ros2_control's hardware
+//! interface: [`PlantIo::read`] hands the RT loop the newest [`Measurement`]
+//! that arrived since the previous cycle, the laws compute, and
+//! [`PlantIo::write`] hands the [`Command`] back. The mirror trait
+//! [`PlantEndpoint`] is what a plant, a simulator or a hardware driver sees.
+//!
+//! Why two small traits and several backends: the RT loop must not care
+//! whether the plant is a simulator in another process ([`ipc`], iceoryx2
+//! shared memory), a simulator on another thread of the same test
+//! ([`inprocess`]), or a future amplifier driver linked into the daemon. All
+//! backends pass one conformance suite ([`conformance`]), so the loop's tests
+//! on one backend hold for the others.
+//!
+//! Both hot paths (`read`/`write`, `read_command`/`publish`) are
+//! allocation-free, lock-free and never block after construction; the
+//! `io_no_alloc` test binary checks this with a counting allocator. Errors
+//! carry only `Copy` data on those paths, so even a failing cycle does not
+//! allocate.
+
+#[doc(hidden)]
+pub mod conformance;
+pub mod inprocess;
+pub mod ipc;
+
+use core::fmt;
+use core::time::Duration;
+use std::path::PathBuf;
+
+use crate::protocol::{Command, Measurement, PrefixError};
+
+/// The controller side of one control cycle (ros2_control's read/write).
+///
+/// Implementations must be allocation-free, lock-free and non-blocking in
+/// both methods once constructed: they run on the RT thread every period.
+pub trait PlantIo {
+    /// The newest measurement that arrived since the previous call, or
+    /// `None` if nothing new came. Older samples that arrived in between are
+    /// drained and discarded (newest wins); their loss shows as a gap in
+    /// [`Measurement::seq`].
+    fn read(&mut self) -> Result<Option<Measurement>, IoError>;
+
+    /// Hands `cmd` to the plant. It is delivered as is; the plant applies
+    /// the newest command it has.
+    fn write(&mut self, cmd: &Command) -> Result<(), IoError>;
+}
+
+/// The plant (or driver) side: the mirror of [`PlantIo`].
+///
+/// Same real-time rules as [`PlantIo`]: allocation-free, lock-free,
+/// non-blocking.
+pub trait PlantEndpoint {
+    /// The newest command that arrived since the previous call, or `None`
+    /// if nothing new came (older ones are drained; newest wins).
+    fn read_command(&mut self) -> Result<Option<Command>, IoError>;
+
+    /// Publishes one measurement to the controller.
+    fn publish(&mut self, m: &Measurement) -> Result<(), IoError>;
+}
+
+impl<T: PlantIo + ?Sized> PlantIo for Box<T> {
+    fn read(&mut self) -> Result<Option<Measurement>, IoError> {
+        (**self).read()
+    }
+
+    fn write(&mut self, cmd: &Command) -> Result<(), IoError> {
+        (**self).write(cmd)
+    }
+}
+
+impl<T: PlantEndpoint + ?Sized> PlantEndpoint for Box<T> {
+    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
+        (**self).read_command()
+    }
+
+    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
+        (**self).publish(m)
+    }
+}
+
+/// Which of the four flexlink services an error concerns (see
+/// [`crate::protocol::ServiceNames`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ServiceKind {
+    /// `<prefix>/measurement`, plant → controller.
+    Measurement,
+    /// `<prefix>/command`, controller → plant.
+    Command,
+    /// `<prefix>/status`, controller → anyone.
+    Status,
+    /// `<prefix>/control`, operator ↔ controller (request-response).
+    Control,
+}
+
+impl ServiceKind {
+    /// The service-name suffix after `<prefix>/`.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Self::Measurement => "measurement",
+            Self::Command => "command",
+            Self::Status => "status",
+            Self::Control => "control",
+        }
+    }
+}
+
+impl fmt::Display for ServiceKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.suffix())
+    }
+}
+
+/// The kind of port an error concerns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PortKind {
+    /// A publish-subscribe publisher.
+    Publisher,
+    /// A publish-subscribe subscriber.
+    Subscriber,
+    /// A request-response server.
+    Server,
+    /// A request-response client.
+    Client,
+}
+
+impl fmt::Display for PortKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Publisher => "publisher",
+            Self::Subscriber => "subscriber",
+            Self::Server => "server",
+            Self::Client => "client",
+        })
+    }
+}
+
+/// What went wrong in the I/O layer, and on which service.
+///
+/// The variants raised on the hot paths ([`IoError::Loan`],
+/// [`IoError::Send`], [`IoError::Receive`]) hold only `Copy` data, so
+/// building one never allocates. The others come from construction or from
+/// the non-RT operator services and may carry text.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IoError {
+    /// The service-name prefix was refused.
+    InvalidPrefix {
+        /// The prefix as given.
+        prefix: String,
+        /// Which rule it broke.
+        reason: PrefixError,
+    },
+    /// The iceoryx2 configuration file could not be loaded.
+    IceoryxConfig {
+        /// The file named in [`ipc::IpcOptions::iceoryx_config`].
+        path: PathBuf,
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// The iceoryx2 node could not be created.
+    Node {
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// A service could not be opened or created.
+    OpenService {
+        /// Which service.
+        service: ServiceKind,
+        /// Its full name, `<prefix>/<service>`.
+        name: String,
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// A port could not be created on a service.
+    CreatePort {
+        /// Which service.
+        service: ServiceKind,
+        /// Which kind of port.
+        port: PortKind,
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// Another live process already holds the single-instance role (the
+    /// one controller, the one plant, the one control server) on this
+    /// prefix.
+    AlreadyRunning {
+        /// The service-name prefix in use.
+        prefix: String,
+        /// The service whose single port is taken.
+        service: ServiceKind,
+        /// The port kind of which only one may exist.
+        port: PortKind,
+    },
+    /// The operator services of a controller were not found: no controller
+    /// runs on this prefix.
+    NotRunning {
+        /// The service-name prefix looked at.
+        prefix: String,
+        /// The service that was missing or had no server.
+        service: ServiceKind,
+    },
+    /// No answer came within the timeout.
+    Timeout {
+        /// The service waited on.
+        service: ServiceKind,
+        /// How long was waited.
+        waited: Duration,
+    },
+    /// Loaning a shared-memory sample failed (hot path).
+    Loan {
+        /// The service published on.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::LoanError,
+    },
+    /// Sending a sample failed (hot path).
+    Send {
+        /// The service published on.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::SendError,
+    },
+    /// Receiving a sample failed (hot path).
+    Receive {
+        /// The service read from.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::ReceiveError,
+    },
+    /// Sending a control request failed.
+    Request {
+        /// The service the request went to.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::client::RequestSendError,
+    },
+}
+
+impl fmt::Display for IoError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::InvalidPrefix { prefix, reason } => {
+                write!(f, "ipc.prefix {prefix:?} refused: {reason}")
+            }
+            Self::IceoryxConfig { path, reason } => write!(
+                f,
+                "iceoryx2 config {}: expected a readable iceoryx2 TOML config, got {reason}",
+                path.display()
+            ),
+            Self::Node { reason } => write!(f, "cannot create the iceoryx2 node: {reason}"),
+            Self::OpenService {
+                service,
+                name,
+                reason,
+            } => write!(
+                f,
+                "cannot open or create the {service} service {name:?}: {reason}"
+            ),
+            Self::CreatePort {
+                service,
+                port,
+                reason,
+            } => write!(f, "cannot create the {service} {port}: {reason}"),
+            Self::AlreadyRunning {
+                prefix,
+                service,
+                port,
+            } => write!(
+                f,
+                "another live process already holds the {port} of {prefix}/{service} \
+                 (expected none, found one): only one may run per prefix; stop it or choose \
+                 another ipc.prefix"
+            ),
+            Self::NotRunning { prefix, service } => write!(
+                f,
+                "no flexlink controller answers on {prefix}/{service}: expected a running \
+                 flexlinkd with ipc.prefix = {prefix:?}"
+            ),
+            Self::Timeout { service, waited } => write!(
+                f,
+                "no answer on the {service} service within {} ms",
+                waited.as_millis()
+            ),
+            Self::Loan { service, source } => {
+                write!(f, "cannot loan a {service} sample: {source}")
+            }
+            Self::Send { service, source } => {
+                write!(f, "cannot send a {service} sample: {source}")
+            }
+            Self::Receive { service, source } => {
+                write!(f, "cannot receive a {service} sample: {source}")
+            }
+            Self::Request { service, source } => {
+                write!(f, "cannot send a {service} request: {source:?}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for IoError {}

@@ -1,0 +1,245 @@
+//! The per-cycle link over iceoryx2: [`IpcPlantIo`] in the controller,
+//! [`IpcPlantEndpoint`] in the plant or driver process.
+//!
+//! Both hot paths are one `loan_uninit → write_payload → send` and a short
+//! `receive` drain: no allocation, no lock, no syscall once the ports are
+//! connected.
+
+use core::fmt::Debug;
+
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use super::{MAX_SUBSCRIBERS, SAMPLE_BUFFER, Setup, ensure_single, port_error};
+use crate::io::{IoError, PlantEndpoint, PlantIo, PortKind, ServiceKind};
+use crate::protocol::{Command, Measurement};
+
+/// Upper bound on `receive` calls in one drain, so that a peer publishing
+/// faster than we read cannot keep a cycle busy. It is well above
+/// [`SAMPLE_BUFFER`]: in any normal run the drain ends on an empty buffer.
+const MAX_DRAIN: usize = 16;
+
+type Factory<T> = PubSubFactory<ipc::Service, T, ()>;
+
+/// Opens (or creates) one of the per-cycle publish-subscribe services with
+/// the QoS of the module table.
+pub(super) fn open_pubsub<T: Debug + ZeroCopySend + 'static>(
+    setup: &Setup,
+    kind: ServiceKind,
+    history: usize,
+) -> Result<Factory<T>, IoError> {
+    let name = setup.service_name(kind)?;
+    setup
+        .node
+        .service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(SAMPLE_BUFFER)
+        .history_size(history)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| setup.open_error(kind, e))
+}
+
+/// Creates the one publisher of `factory`, refusing if another live one
+/// holds the role.
+pub(super) fn single_publisher<T: Debug + ZeroCopySend + 'static>(
+    prefix: &str,
+    factory: &Factory<T>,
+    kind: ServiceKind,
+) -> Result<Publisher<ipc::Service, T, ()>, IoError> {
+    let count = || factory.dynamic_config().number_of_publishers();
+    ensure_single(prefix, kind, PortKind::Publisher, count(), 0)?;
+    let publisher = factory
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => IoError::AlreadyRunning {
+                prefix: prefix.to_owned(),
+                service: kind,
+                port: PortKind::Publisher,
+            },
+            e => port_error(kind, PortKind::Publisher, e),
+        })?;
+    // A foreign opener may have created the service allowing more than one
+    // publisher; two racing starters then both see the other and both stop,
+    // which is safe (never two controllers).
+    ensure_single(prefix, kind, PortKind::Publisher, count(), 1)?;
+    Ok(publisher)
+}
+
+pub(super) fn subscriber<T: Debug + ZeroCopySend + 'static>(
+    factory: &Factory<T>,
+    kind: ServiceKind,
+) -> Result<Subscriber<ipc::Service, T, ()>, IoError> {
+    factory
+        .subscriber_builder()
+        .buffer_size(SAMPLE_BUFFER)
+        .create()
+        .map_err(|e| port_error(kind, PortKind::Subscriber, e))
+}
+
+/// Receives everything queued and keeps the newest payload.
+fn drain<T: Debug + ZeroCopySend + Copy + 'static>(
+    sub: &Subscriber<ipc::Service, T, ()>,
+    kind: ServiceKind,
+) -> Result<Option<T>, IoError> {
+    let mut newest = None;
+    for _ in 0..MAX_DRAIN {
+        match sub.receive() {
+            Ok(Some(sample)) => newest = Some(*sample.payload()),
+            Ok(None) => break,
+            Err(source) => {
+                return Err(IoError::Receive {
+                    service: kind,
+                    source,
+                });
+            }
+        }
+    }
+    Ok(newest)
+}
+
+/// Loans, fills and sends one sample.
+fn send<T: Debug + ZeroCopySend + Copy + 'static>(
+    publisher: &Publisher<ipc::Service, T, ()>,
+    kind: ServiceKind,
+    value: &T,
+) -> Result<(), IoError> {
+    let sample = publisher.loan_uninit().map_err(|source| IoError::Loan {
+        service: kind,
+        source,
+    })?;
+    sample
+        .write_payload(*value)
+        .send()
+        .map(|_| ())
+        .map_err(|source| IoError::Send {
+            service: kind,
+            source,
+        })
+}
+
+/// The controller side over iceoryx2: subscribes to `<p>/measurement`,
+/// publishes `<p>/command` as its single publisher.
+///
+/// `!Send`: construct it on the RT thread, before the loop.
+pub struct IpcPlantIo {
+    // Ports first: fields drop in order, and ports must go before the
+    // services and the node that own their resources.
+    measurements: Subscriber<ipc::Service, Measurement, ()>,
+    commands: Publisher<ipc::Service, Command, ()>,
+    measurement_service: Factory<Measurement>,
+    _command_service: Factory<Command>,
+    _node: Node<ipc::Service>,
+}
+
+impl IpcPlantIo {
+    /// Opens the controller side: cleans up dead nodes, opens or creates
+    /// both services, subscribes to measurements and becomes the one
+    /// command publisher. A second live controller on the same prefix gets
+    /// [`IoError::AlreadyRunning`].
+    pub fn open(opts: &super::IpcOptions) -> Result<Self, IoError> {
+        let setup = Setup::new(opts, "flexlinkd")?;
+        let measurement_service = open_pubsub::<Measurement>(&setup, ServiceKind::Measurement, 0)?;
+        let command_service = open_pubsub::<Command>(&setup, ServiceKind::Command, 0)?;
+        // The subscriber exists before the publisher, so a plant that sees
+        // our command publisher knows its measurements will reach us.
+        let measurements = subscriber(&measurement_service, ServiceKind::Measurement)?;
+        let commands = single_publisher(
+            &opts.prefix,
+            &command_service,
+            ServiceKind::Command,
+        )?;
+        Ok(Self {
+            measurements,
+            commands,
+            measurement_service,
+            _command_service: command_service,
+            _node: setup.node,
+        })
+    }
+
+    /// Whether a plant publisher is registered on `<p>/measurement`. One
+    /// atomic load, no allocation. A plant that exits normally deregisters at
+    /// once; one that was killed is counted until [`super::cleanup_dead_nodes`]
+    /// runs (from any process or thread). The in-band check is the
+    /// supervisor's stale-measurement fault; this is for diagnostics.
+    pub fn plant_connected(&self) -> bool {
+        self.measurement_service
+            .dynamic_config()
+            .number_of_publishers()
+            > 0
+    }
+}
+
+impl PlantIo for IpcPlantIo {
+    fn read(&mut self) -> Result<Option<Measurement>, IoError> {
+        drain(&self.measurements, ServiceKind::Measurement)
+    }
+
+    fn write(&mut self, cmd: &Command) -> Result<(), IoError> {
+        send(&self.commands, ServiceKind::Command, cmd)
+    }
+}
+
+/// The plant side over iceoryx2: subscribes to `<p>/command`, publishes
+/// `<p>/measurement` as its single publisher.
+///
+/// `!Send`: construct it on the thread that runs the plant loop.
+pub struct IpcPlantEndpoint {
+    commands: Subscriber<ipc::Service, Command, ()>,
+    measurements: Publisher<ipc::Service, Measurement, ()>,
+    command_service: Factory<Command>,
+    _measurement_service: Factory<Measurement>,
+    _node: Node<ipc::Service>,
+}
+
+impl IpcPlantEndpoint {
+    /// Opens the plant side: cleans up dead nodes, opens or creates both
+    /// services, subscribes to commands and becomes the one measurement
+    /// publisher. A second live plant on the same prefix gets
+    /// [`IoError::AlreadyRunning`].
+    pub fn open(opts: &super::IpcOptions) -> Result<Self, IoError> {
+        let setup = Setup::new(opts, "flexlink-plant")?;
+        let measurement_service = open_pubsub::<Measurement>(&setup, ServiceKind::Measurement, 0)?;
+        let command_service = open_pubsub::<Command>(&setup, ServiceKind::Command, 0)?;
+        let commands = subscriber(&command_service, ServiceKind::Command)?;
+        let measurements = single_publisher(
+            &opts.prefix,
+            &measurement_service,
+            ServiceKind::Measurement,
+        )?;
+        Ok(Self {
+            commands,
+            measurements,
+            command_service,
+            _measurement_service: measurement_service,
+            _node: setup.node,
+        })
+    }
+
+    /// Whether a controller publisher is registered on `<p>/command`; when
+    /// it is, the controller's measurement subscriber exists too, so a
+    /// lockstep plant can publish its first sample without losing it. One
+    /// atomic load, no allocation; a killed controller is counted until
+    /// [`super::cleanup_dead_nodes`] runs.
+    pub fn controller_connected(&self) -> bool {
+        self.command_service.dynamic_config().number_of_publishers() > 0
+    }
+}
+
+impl PlantEndpoint for IpcPlantEndpoint {
+    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
+        drain(&self.commands, ServiceKind::Command)
+    }
+
+    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
+        send(&self.measurements, ServiceKind::Measurement, m)
+    }
+}
