@@ -47,6 +47,7 @@
 
 mod operator;
 mod plant;
+pub mod rt_service;
 
 pub use operator::{ControlClient, ControlServer, StatusPublisher, StatusSubscriber};
 pub use plant::{IpcPlantEndpoint, IpcPlantIo};
@@ -152,12 +153,12 @@ pub fn cleanup_dead_nodes(config: &Config) -> usize {
 /// The parts every constructor needs: checked names, the config (after
 /// the dead-node clean-up) and a node with signal handling disabled (the
 /// binaries handle signals with `ctrlc`).
-struct Setup {
+struct Setup<S: iceoryx2::service::Service = ipc::Service> {
     names: ServiceNames,
-    node: Node<ipc::Service>,
+    node: Node<S>,
 }
 
-impl Setup {
+impl<S: iceoryx2::service::Service> Setup<S> {
     fn new(opts: &IpcOptions, node_name: &str) -> Result<Self, IoError> {
         let names = opts.service_names()?;
         let config = opts.load_config()?;
@@ -169,7 +170,7 @@ impl Setup {
             .name(&name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
+            .create::<S>()
             .map_err(|e| IoError::Node {
                 reason: e.to_string(),
             })?;

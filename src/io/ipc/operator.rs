@@ -50,9 +50,9 @@ impl StatusPublisher {
     /// Opens or creates `<p>/status` and becomes its one publisher; a
     /// second live controller gets [`IoError::AlreadyRunning`].
     pub fn open(opts: &IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::new(opts, "flexlinkd-status")?;
+        let setup = Setup::<ipc::Service>::new(opts, "flexlinkd-status")?;
         let service =
-            open_pubsub::<ControllerStatus>(&setup, ServiceKind::Status, STATUS_HISTORY)?;
+            open_pubsub::<_, ControllerStatus>(&setup, ServiceKind::Status, STATUS_HISTORY)?;
         let publisher = single_publisher(&opts.prefix, &service, ServiceKind::Status)?;
         Ok(Self {
             publisher,
@@ -89,7 +89,7 @@ impl StatusSubscriber {
     /// Opens `<p>/status`; [`IoError::NotRunning`] if no controller created
     /// it.
     pub fn open(opts: &IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::new(opts, "flexlink-status")?;
+        let setup = Setup::<ipc::Service>::new(opts, "flexlink-status")?;
         let name = setup.service_name(ServiceKind::Status)?;
         let service = setup
             .node
@@ -158,7 +158,7 @@ impl ControlServer {
     /// Opens or creates `<p>/control` and becomes its one server; a second
     /// live controller gets [`IoError::AlreadyRunning`].
     pub fn open(opts: &IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::new(opts, "flexlinkd-control")?;
+        let setup = Setup::<ipc::Service>::new(opts, "flexlinkd-control")?;
         let name = setup.service_name(ServiceKind::Control)?;
         let service = setup
             .node
@@ -236,7 +236,7 @@ impl ControlClient {
     /// Opens `<p>/control`; [`IoError::NotRunning`] if no controller
     /// created it.
     pub fn open(opts: &IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::new(opts, "flexlink-cli")?;
+        let setup = Setup::<ipc::Service>::new(opts, "flexlink-cli")?;
         let name = setup.service_name(ServiceKind::Control)?;
         let not_running = || IoError::NotRunning {
             prefix: opts.prefix.clone(),

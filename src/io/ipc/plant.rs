@@ -12,6 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
+use super::rt_service::RtService;
 use super::{MAX_SUBSCRIBERS, SAMPLE_BUFFER, Setup, ensure_single, port_error};
 use crate::io::{IoError, PlantEndpoint, PlantIo, PortKind, ServiceKind};
 use crate::protocol::{Command, Measurement};
@@ -21,15 +22,15 @@ use crate::protocol::{Command, Measurement};
 /// [`SAMPLE_BUFFER`]: in any normal run the drain ends on an empty buffer.
 const MAX_DRAIN: usize = 16;
 
-type Factory<T> = PubSubFactory<ipc::Service, T, ()>;
+type Factory<S, T> = PubSubFactory<S, T, ()>;
 
 /// Opens (or creates) one of the per-cycle publish-subscribe services with
 /// the QoS of the module table.
-pub(super) fn open_pubsub<T: Debug + ZeroCopySend + 'static>(
-    setup: &Setup,
+pub(super) fn open_pubsub<S: Service, T: Debug + ZeroCopySend + 'static>(
+    setup: &Setup<S>,
     kind: ServiceKind,
     history: usize,
-) -> Result<Factory<T>, IoError> {
+) -> Result<Factory<S, T>, IoError> {
     let name = setup.service_name(kind)?;
     setup
         .node
@@ -46,11 +47,11 @@ pub(super) fn open_pubsub<T: Debug + ZeroCopySend + 'static>(
 
 /// Creates the one publisher of `factory`, refusing if another live one
 /// holds the role.
-pub(super) fn single_publisher<T: Debug + ZeroCopySend + 'static>(
+pub(super) fn single_publisher<S: Service, T: Debug + ZeroCopySend + 'static>(
     prefix: &str,
-    factory: &Factory<T>,
+    factory: &Factory<S, T>,
     kind: ServiceKind,
-) -> Result<Publisher<ipc::Service, T, ()>, IoError> {
+) -> Result<Publisher<S, T, ()>, IoError> {
     let count = || factory.dynamic_config().number_of_publishers();
     ensure_single(prefix, kind, PortKind::Publisher, count(), 0)?;
     let publisher = factory
@@ -73,10 +74,10 @@ pub(super) fn single_publisher<T: Debug + ZeroCopySend + 'static>(
     Ok(publisher)
 }
 
-pub(super) fn subscriber<T: Debug + ZeroCopySend + 'static>(
-    factory: &Factory<T>,
+pub(super) fn subscriber<S: Service, T: Debug + ZeroCopySend + 'static>(
+    factory: &Factory<S, T>,
     kind: ServiceKind,
-) -> Result<Subscriber<ipc::Service, T, ()>, IoError> {
+) -> Result<Subscriber<S, T, ()>, IoError> {
     factory
         .subscriber_builder()
         .buffer_size(SAMPLE_BUFFER)
@@ -86,7 +87,7 @@ pub(super) fn subscriber<T: Debug + ZeroCopySend + 'static>(
 
 /// Receives everything queued and keeps the newest payload.
 fn drain<T: Debug + ZeroCopySend + Copy + 'static>(
-    sub: &Subscriber<ipc::Service, T, ()>,
+    sub: &Subscriber<RtService, T, ()>,
     kind: ServiceKind,
 ) -> Result<Option<T>, IoError> {
     let mut newest = None;
@@ -107,7 +108,7 @@ fn drain<T: Debug + ZeroCopySend + Copy + 'static>(
 
 /// Loans, fills and sends one sample.
 fn send<T: Debug + ZeroCopySend + Copy + 'static>(
-    publisher: &Publisher<ipc::Service, T, ()>,
+    publisher: &Publisher<RtService, T, ()>,
     kind: ServiceKind,
     value: &T,
 ) -> Result<(), IoError> {
@@ -132,11 +133,11 @@ fn send<T: Debug + ZeroCopySend + Copy + 'static>(
 pub struct IpcPlantIo {
     // Ports first: fields drop in order, and ports must go before the
     // services and the node that own their resources.
-    measurements: Subscriber<ipc::Service, Measurement, ()>,
-    commands: Publisher<ipc::Service, Command, ()>,
-    measurement_service: Factory<Measurement>,
-    _command_service: Factory<Command>,
-    _node: Node<ipc::Service>,
+    measurements: Subscriber<RtService, Measurement, ()>,
+    commands: Publisher<RtService, Command, ()>,
+    measurement_service: Factory<RtService, Measurement>,
+    _command_service: Factory<RtService, Command>,
+    _node: Node<RtService>,
 }
 
 impl IpcPlantIo {
@@ -145,9 +146,9 @@ impl IpcPlantIo {
     /// command publisher. A second live controller on the same prefix gets
     /// [`IoError::AlreadyRunning`].
     pub fn open(opts: &super::IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::new(opts, "flexlinkd")?;
-        let measurement_service = open_pubsub::<Measurement>(&setup, ServiceKind::Measurement, 0)?;
-        let command_service = open_pubsub::<Command>(&setup, ServiceKind::Command, 0)?;
+        let setup = Setup::<RtService>::new(opts, "flexlinkd")?;
+        let measurement_service = open_pubsub::<_, Measurement>(&setup, ServiceKind::Measurement, 0)?;
+        let command_service = open_pubsub::<_, Command>(&setup, ServiceKind::Command, 0)?;
         // The subscriber exists before the publisher, so a plant that sees
         // our command publisher knows its measurements will reach us.
         let measurements = subscriber(&measurement_service, ServiceKind::Measurement)?;
@@ -193,11 +194,11 @@ impl PlantIo for IpcPlantIo {
 ///
 /// `!Send`: construct it on the thread that runs the plant loop.
 pub struct IpcPlantEndpoint {
-    commands: Subscriber<ipc::Service, Command, ()>,
-    measurements: Publisher<ipc::Service, Measurement, ()>,
-    command_service: Factory<Command>,
-    _measurement_service: Factory<Measurement>,
-    _node: Node<ipc::Service>,
+    commands: Subscriber<RtService, Command, ()>,
+    measurements: Publisher<RtService, Measurement, ()>,
+    command_service: Factory<RtService, Command>,
+    _measurement_service: Factory<RtService, Measurement>,
+    _node: Node<RtService>,
 }
 
 impl IpcPlantEndpoint {
@@ -206,9 +207,9 @@ impl IpcPlantEndpoint {
     /// publisher. A second live plant on the same prefix gets
     /// [`IoError::AlreadyRunning`].
     pub fn open(opts: &super::IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::new(opts, "flexlink-plant")?;
-        let measurement_service = open_pubsub::<Measurement>(&setup, ServiceKind::Measurement, 0)?;
-        let command_service = open_pubsub::<Command>(&setup, ServiceKind::Command, 0)?;
+        let setup = Setup::<RtService>::new(opts, "flexlink-plant")?;
+        let measurement_service = open_pubsub::<_, Measurement>(&setup, ServiceKind::Measurement, 0)?;
+        let command_service = open_pubsub::<_, Command>(&setup, ServiceKind::Command, 0)?;
         let commands = subscriber(&command_service, ServiceKind::Command)?;
         let measurements = single_publisher(
             &opts.prefix,

@@ -1,0 +1,126 @@
+//! Proves that the per-cycle paths of both plant-link backends never
+//! allocate: `read`, `write`, `read_command` and `publish`, over 100 000
+//! lockstep cycles after a warm-up, with a counting global allocator.
+//!
+//! The allocator counts per thread (only while a thread has switched
+//! counting on), so other tests running in parallel cannot disturb the
+//! count, and the count is of calls, not bytes: one allocation of any size
+//! fails the test.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use flexlink::io::conformance::{sample_command, sample_measurement};
+use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
+use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+struct CountingAllocator;
+
+impl CountingAllocator {
+    fn note() {
+        // `try_with`: the allocator may run while a thread's locals are torn
+        // down; those allocations are not ours to count.
+        let _ = COUNTING.try_with(|on| {
+            if on.get() {
+                let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+            }
+        });
+    }
+}
+
+// SAFETY: every call is forwarded unchanged to the system allocator; the
+// bookkeeping touches only const-initialised thread-locals, which never
+// allocate.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        Self::note();
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        Self::note();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        Self::note();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+/// Allocations made by this thread while `f` runs.
+fn allocations_in(f: impl FnOnce()) -> u64 {
+    ALLOCATIONS.with(|n| n.set(0));
+    COUNTING.with(|on| on.set(true));
+    f();
+    COUNTING.with(|on| on.set(false));
+    ALLOCATIONS.with(|n| n.get())
+}
+
+const WARM_UP: u64 = 1_000;
+const CYCLES: u64 = 100_000;
+
+/// Lockstep cycles `first..first+n`; every tenth cycle the plant publishes
+/// twice, so the newest-wins drain runs too. Checks that each read returns
+/// the newest sample, so the loop cannot pass by doing nothing.
+fn cycles<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P, first: u64, n: u64) {
+    for k in first..first + n {
+        if k % 10 == 0 {
+            p.publish(&sample_measurement(k * 2)).unwrap();
+        }
+        p.publish(&sample_measurement(k * 2 + 1)).unwrap();
+        let m = c.read().unwrap();
+        assert_eq!(m.map(|m| m.seq), Some(k * 2 + 1), "cycle {k}: measurement");
+        assert!(c.read().unwrap().is_none(), "cycle {k}: drained");
+        let mut cmd = sample_command(k);
+        cmd.measurement_seq = k * 2 + 1;
+        c.write(&cmd).unwrap();
+        let got = p.read_command().unwrap();
+        assert_eq!(got.map(|c| c.seq), Some(k), "cycle {k}: command");
+        assert!(p.read_command().unwrap().is_none(), "cycle {k}: drained");
+    }
+}
+
+fn assert_no_allocations<C: PlantIo, P: PlantEndpoint>(backend: &str, c: &mut C, p: &mut P) {
+    cycles(c, p, 1, WARM_UP);
+    let n = allocations_in(|| cycles(c, p, 1 + WARM_UP, CYCLES));
+    assert_eq!(
+        n, 0,
+        "{backend}: {n} allocations in {CYCLES} cycles after warm-up (expected 0)"
+    );
+}
+
+#[test]
+fn counting_allocator_counts() {
+    // Guard against a test that cannot fail: an allocation is seen.
+    let n = allocations_in(|| {
+        std::hint::black_box(vec![0u8; 16]);
+    });
+    assert_eq!(n, 1);
+}
+
+#[test]
+fn inprocess_cycles_do_not_allocate() {
+    let (mut c, mut p) = inprocess::pair();
+    assert_no_allocations("inprocess", &mut c, &mut p);
+}
+
+#[test]
+fn ipc_cycles_do_not_allocate() {
+    let o = IpcOptions::new(format!("fltest/{}/noalloc", std::process::id()));
+    let mut c = IpcPlantIo::open(&o).unwrap();
+    let mut p = IpcPlantEndpoint::open(&o).unwrap();
+    assert_no_allocations("ipc", &mut c, &mut p);
+}
