@@ -21,7 +21,7 @@ use flexlink::io::ipc::{
 };
 use flexlink::io::{IoError, PlantEndpoint, PlantIo, PortKind, ServiceKind, inprocess};
 use flexlink::protocol::{
-    ControlRequest, ControlResponse, ControllerStatus, mode, request_kind,
+    Command, ControlRequest, ControlResponse, ControllerStatus, Measurement, mode, request_kind,
 };
 use iceoryx2::prelude::*;
 
@@ -104,6 +104,96 @@ fn inprocess_lockstep_across_two_threads() {
     plant.join().unwrap();
 }
 
+/// A plant driver written against plain iceoryx2 `ipc::Service` and the
+/// wire types only, as a foreign driver would be (docs/protocol.md): it
+/// opens both services with the documented QoS and nothing from
+/// `flexlink::io::ipc`.
+struct PlainDriver {
+    commands: iceoryx2::port::subscriber::Subscriber<ipc::Service, Command, ()>,
+    measurements: iceoryx2::port::publisher::Publisher<ipc::Service, Measurement, ()>,
+    _services: (
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Command, ()>,
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            Measurement,
+            (),
+        >,
+    ),
+    _node: Node<ipc::Service>,
+}
+
+impl PlainDriver {
+    fn open(prefix: &str) -> Self {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap();
+        let open = |suffix: &str| {
+            ServiceName::new(&format!("{prefix}/{suffix}")).unwrap()
+        };
+        let cmd_service = node
+            .service_builder(&open("command"))
+            .publish_subscribe::<Command>()
+            .max_publishers(1)
+            .max_subscribers(8)
+            .subscriber_max_buffer_size(2)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .unwrap();
+        let meas_service = node
+            .service_builder(&open("measurement"))
+            .publish_subscribe::<Measurement>()
+            .max_publishers(1)
+            .max_subscribers(8)
+            .subscriber_max_buffer_size(2)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .unwrap();
+        let commands = cmd_service.subscriber_builder().create().unwrap();
+        let measurements = meas_service.publisher_builder().create().unwrap();
+        Self {
+            commands,
+            measurements,
+            _services: (cmd_service, meas_service),
+            _node: node,
+        }
+    }
+}
+
+impl PlantEndpoint for PlainDriver {
+    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
+        let mut newest = None;
+        while let Some(sample) = self.commands.receive().unwrap() {
+            newest = Some(*sample.payload());
+        }
+        Ok(newest)
+    }
+
+    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
+        self.measurements.send_copy(*m).unwrap();
+        Ok(())
+    }
+}
+
+#[test]
+fn ipc_controller_conforms_against_a_plain_iceoryx2_driver() {
+    conformance::run_all(|| {
+        let o = opts("plain-driver");
+        let c = IpcPlantIo::open(&o).unwrap();
+        let p = PlainDriver::open(&o.prefix);
+        (c, p)
+    });
+    // And with the driver creating the services first.
+    conformance::run_all(|| {
+        let o = opts("plain-driver-first");
+        let p = PlainDriver::open(&o.prefix);
+        let c = IpcPlantIo::open(&o).unwrap();
+        (c, p)
+    });
+}
+
 // ------------------------------------------------------- single instance
 
 #[test]
@@ -157,6 +247,31 @@ fn second_plant_status_publisher_and_control_server_are_refused() {
         Err(IoError::AlreadyRunning {
             service: ServiceKind::Control,
             port: PortKind::Server,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn single_controller_holds_even_if_a_driver_created_a_laxer_service() {
+    // A foreign driver created `command` allowing two publishers: the
+    // explicit count still refuses a second controller.
+    let o = opts("lax");
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .unwrap();
+    let _lax = node
+        .service_builder(&ServiceName::new(&format!("{}/command", o.prefix)).unwrap())
+        .publish_subscribe::<Command>()
+        .max_publishers(2)
+        .create()
+        .unwrap();
+    let _first = IpcPlantIo::open(&o).unwrap();
+    assert!(matches!(
+        IpcPlantIo::open(&o),
+        Err(IoError::AlreadyRunning {
+            service: ServiceKind::Command,
             ..
         })
     ));
