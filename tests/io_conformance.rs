@@ -128,9 +128,7 @@ impl PlainDriver {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .unwrap();
-        let open = |suffix: &str| {
-            ServiceName::new(&format!("{prefix}/{suffix}")).unwrap()
-        };
+        let open = |suffix: &str| ServiceName::new(&format!("{prefix}/{suffix}")).unwrap();
         let cmd_service = node
             .service_builder(&open("command"))
             .publish_subscribe::<Command>()
@@ -200,7 +198,9 @@ fn ipc_controller_conforms_against_a_plain_iceoryx2_driver() {
 fn second_controller_on_a_prefix_is_refused() {
     let o = opts("single");
     let first = IpcPlantIo::open(&o).unwrap();
-    let err = IpcPlantIo::open(&o).err().expect("a second controller must be refused");
+    let err = IpcPlantIo::open(&o)
+        .err()
+        .expect("a second controller must be refused");
     assert_eq!(
         err,
         IoError::AlreadyRunning {
@@ -210,7 +210,10 @@ fn second_controller_on_a_prefix_is_refused() {
         }
     );
     let text = err.to_string();
-    assert!(text.contains(&o.prefix) && text.contains("command"), "{text}");
+    assert!(
+        text.contains(&o.prefix) && text.contains("command"),
+        "{text}"
+    );
 
     // Another prefix is independent.
     let other = IpcPlantIo::open(&opts("single-other"));
@@ -417,7 +420,11 @@ fn control_request_gets_its_answer() {
     assert_eq!(r.message(), "kind 4 param 2");
 
     stop.send(()).unwrap();
-    assert_eq!(server.join().unwrap(), 2, "the server answered both requests");
+    assert_eq!(
+        server.join().unwrap(),
+        2,
+        "the server answered both requests"
+    );
     // The server is gone: the request reaches nobody.
     assert!(matches!(
         client.request(&start, timeout),
@@ -439,8 +446,7 @@ fn control_request_times_out_when_nobody_polls() {
     };
     let err = client
         .request(&req, Duration::from_millis(30))
-        .err()
-        .expect("no answer");
+        .expect_err("no answer");
     assert!(
         matches!(
             err,
@@ -605,7 +611,10 @@ fn controller_restarts_after_the_old_one_was_killed() {
     ));
 
     kill(child);
-    assert!(dead_nodes(&o) >= 1, "the killed controller left a dead node");
+    assert!(
+        dead_nodes(&o) >= 1,
+        "the killed controller left a dead node"
+    );
 
     // The restarted controller cleans the dead node up and starts normally.
     let mut io = IpcPlantIo::open(&o).expect("restart after kill -9");
@@ -634,7 +643,10 @@ fn cross_process_lockstep_and_plant_restart_after_kill() {
         assert!(Instant::now() < deadline, "echo plant stopped answering");
         if let Some(m) = io.read().unwrap() {
             assert_eq!(m.seq, expect, "measurement seq");
-            assert_eq!(m.command_seq, last_cmd, "measurement answers the last command");
+            assert_eq!(
+                m.command_seq, last_cmd,
+                "measurement answers the last command"
+            );
             last_cmd = expect;
             let mut cmd = sample_command(last_cmd);
             cmd.measurement_seq = m.seq;
@@ -647,8 +659,14 @@ fn cross_process_lockstep_and_plant_restart_after_kill() {
 
     // Kill the plant: its publisher stays registered until the clean-up.
     kill(plant);
-    assert!(io.plant_connected(), "a killed peer is counted until clean-up");
-    assert!(cleanup_dead_nodes(&config) >= 1, "the plant's node was dead");
+    assert!(
+        io.plant_connected(),
+        "a killed peer is counted until clean-up"
+    );
+    assert!(
+        cleanup_dead_nodes(&config) >= 1,
+        "the plant's node was dead"
+    );
     assert!(!io.plant_connected(), "clean-up removed the dead plant");
     assert_eq!(cleanup_dead_nodes(&config), 0, "nothing left to clean");
 

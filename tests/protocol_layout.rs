@@ -100,7 +100,10 @@ fn doc_table(name: &str) -> (Vec<Field>, usize, usize) {
 
 fn check<T>(name: &str, expected: Vec<Field>) {
     let (rows, size, align) = doc_table(name);
-    assert_eq!(rows, expected, "{name}: docs/protocol.md table vs src/protocol.rs");
+    assert_eq!(
+        rows, expected,
+        "{name}: docs/protocol.md table vs src/protocol.rs"
+    );
     assert_eq!(size, size_of::<T>(), "{name}: documented size");
     assert_eq!(align, align_of::<T>(), "{name}: documented alignment");
     let mut end = 0;
@@ -282,6 +285,9 @@ fn flag_and_enum_tables_match() {
         (param::STRUCTURAL, "STRUCTURAL"),
     ];
     for &(v, name) in rows {
-        assert!(has_row(v, name), "docs/protocol.md lacks the row | {v} | `{name}` |");
+        assert!(
+            has_row(v, name),
+            "docs/protocol.md lacks the row | {v} | `{name}` |"
+        );
     }
 }

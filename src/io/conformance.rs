@@ -42,7 +42,11 @@ where
 
 /// A fresh pair has nothing to read on either side.
 pub fn nothing_to_read_at_first<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
-    assert_eq!(c.read().expect("read"), None, "controller read on a fresh pair");
+    assert_eq!(
+        c.read().expect("read"),
+        None,
+        "controller read on a fresh pair"
+    );
     assert_eq!(
         p.read_command().expect("read_command"),
         None,
@@ -56,15 +60,26 @@ pub fn measurement_read_once<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P)
     p.publish(&m).expect("publish");
     let got = c.read().expect("read").expect("the published measurement");
     assert_measurement_bits_eq(&m, &got, "measurement_read_once");
-    assert_eq!(c.read().expect("read"), None, "second read of one measurement");
-    assert_eq!(c.read().expect("read"), None, "third read of one measurement");
+    assert_eq!(
+        c.read().expect("read"),
+        None,
+        "second read of one measurement"
+    );
+    assert_eq!(
+        c.read().expect("read"),
+        None,
+        "third read of one measurement"
+    );
 }
 
 /// One written command is read exactly once.
 pub fn command_read_once<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
     let cmd = sample_command(1);
     c.write(&cmd).expect("write");
-    let got = p.read_command().expect("read_command").expect("the command");
+    let got = p
+        .read_command()
+        .expect("read_command")
+        .expect("the command");
     assert_command_bits_eq(&cmd, &got, "command_read_once");
     assert_eq!(
         p.read_command().expect("read_command"),
@@ -82,7 +97,10 @@ pub fn newest_wins<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
             p.publish(&sample_measurement(base + k)).expect("publish");
             c.write(&sample_command(base + k)).expect("write");
         }
-        let m = c.read().expect("read").expect("a measurement after a burst");
+        let m = c
+            .read()
+            .expect("read")
+            .expect("a measurement after a burst");
         assert_eq!(
             m.seq,
             base + burst - 1,
@@ -121,7 +139,10 @@ pub fn command_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P
         faults: fault::STALE_MEASUREMENT | fault::NON_FINITE_OUTPUT,
     };
     c.write(&cmd).expect("write");
-    let got = p.read_command().expect("read_command").expect("the command");
+    let got = p
+        .read_command()
+        .expect("read_command")
+        .expect("the command");
     assert_command_bits_eq(&cmd, &got, "command_arrives_intact");
 
     // And every channel on its own, so a channel swap cannot hide.
@@ -130,7 +151,10 @@ pub fn command_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P
         one.v_pa = [0.0; MAX_CHANNELS];
         one.v_pa[ch] = -(ch as f64 + 1.0) * 25.0;
         c.write(&one).expect("write");
-        let got = p.read_command().expect("read_command").expect("the command");
+        let got = p
+            .read_command()
+            .expect("read_command")
+            .expect("the command");
         assert_command_bits_eq(&one, &got, "command_arrives_intact, one channel");
     }
 }
@@ -210,7 +234,11 @@ pub fn lockstep_cycles<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P, cycle
         let got = c.read().expect("read");
         let got = got.unwrap_or_else(|| panic!("lockstep cycle {k}: no measurement"));
         assert_measurement_bits_eq(&m, &got, "lockstep measurement");
-        assert_eq!(c.read().expect("read"), None, "lockstep cycle {k}: extra measurement");
+        assert_eq!(
+            c.read().expect("read"),
+            None,
+            "lockstep cycle {k}: extra measurement"
+        );
 
         let mut cmd = sample_command(k);
         cmd.measurement_seq = got.seq;
@@ -342,7 +370,11 @@ pub fn assert_measurement_bits_eq(expected: &Measurement, got: &Measurement, con
         scalars(g),
         "{context}: Measurement theta, theta_dot, force bits"
     );
-    assert_eq!(bits(&e.v_ps), bits(&g.v_ps), "{context}: Measurement.v_ps bits");
+    assert_eq!(
+        bits(&e.v_ps),
+        bits(&g.v_ps),
+        "{context}: Measurement.v_ps bits"
+    );
     assert_eq!(e.channels, g.channels, "{context}: Measurement.channels");
     assert_eq!(e.status, g.status, "{context}: Measurement.status");
     let (et, gt) = (&e.truth, &g.truth);

@@ -63,10 +63,13 @@ impl StatusPublisher {
 
     /// Publishes one status sample.
     pub fn publish(&mut self, status: &ControllerStatus) -> Result<(), IoError> {
-        let sample = self.publisher.loan_uninit().map_err(|source| IoError::Loan {
-            service: ServiceKind::Status,
-            source,
-        })?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|source| IoError::Loan {
+                service: ServiceKind::Status,
+                source,
+            })?;
         sample
             .write_payload(*status)
             .send()
@@ -118,10 +121,14 @@ impl StatusSubscriber {
     /// The newest status received since the previous call, if any.
     pub fn latest(&mut self) -> Result<Option<ControllerStatus>, IoError> {
         let mut newest = None;
-        while let Some(sample) = self.subscriber.receive().map_err(|source| IoError::Receive {
-            service: ServiceKind::Status,
-            source,
-        })? {
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|source| IoError::Receive {
+                service: ServiceKind::Status,
+                source,
+            })?
+        {
             newest = Some(*sample.payload());
         }
         Ok(newest)
@@ -207,12 +214,10 @@ impl ControlServer {
                 break;
             };
             let response = handler(active.payload());
-            active
-                .send_copy(response)
-                .map_err(|source| IoError::Send {
-                    service: ServiceKind::Control,
-                    source,
-                })?;
+            active.send_copy(response).map_err(|source| IoError::Send {
+                service: ServiceKind::Control,
+                source,
+            })?;
             answered += 1;
         }
         Ok(answered)

@@ -147,16 +147,13 @@ impl IpcPlantIo {
     /// [`IoError::AlreadyRunning`].
     pub fn open(opts: &super::IpcOptions) -> Result<Self, IoError> {
         let setup = Setup::<RtService>::new(opts, "flexlinkd")?;
-        let measurement_service = open_pubsub::<_, Measurement>(&setup, ServiceKind::Measurement, 0)?;
+        let measurement_service =
+            open_pubsub::<_, Measurement>(&setup, ServiceKind::Measurement, 0)?;
         let command_service = open_pubsub::<_, Command>(&setup, ServiceKind::Command, 0)?;
         // The subscriber exists before the publisher, so a plant that sees
         // our command publisher knows its measurements will reach us.
         let measurements = subscriber(&measurement_service, ServiceKind::Measurement)?;
-        let commands = single_publisher(
-            &opts.prefix,
-            &command_service,
-            ServiceKind::Command,
-        )?;
+        let commands = single_publisher(&opts.prefix, &command_service, ServiceKind::Command)?;
         Ok(Self {
             measurements,
             commands,
@@ -208,14 +205,12 @@ impl IpcPlantEndpoint {
     /// [`IoError::AlreadyRunning`].
     pub fn open(opts: &super::IpcOptions) -> Result<Self, IoError> {
         let setup = Setup::<RtService>::new(opts, "flexlink-plant")?;
-        let measurement_service = open_pubsub::<_, Measurement>(&setup, ServiceKind::Measurement, 0)?;
+        let measurement_service =
+            open_pubsub::<_, Measurement>(&setup, ServiceKind::Measurement, 0)?;
         let command_service = open_pubsub::<_, Command>(&setup, ServiceKind::Command, 0)?;
         let commands = subscriber(&command_service, ServiceKind::Command)?;
-        let measurements = single_publisher(
-            &opts.prefix,
-            &measurement_service,
-            ServiceKind::Measurement,
-        )?;
+        let measurements =
+            single_publisher(&opts.prefix, &measurement_service, ServiceKind::Measurement)?;
         Ok(Self {
             commands,
             measurements,

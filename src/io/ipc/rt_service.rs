@@ -204,7 +204,9 @@ impl<T> Drop for Recycled<T> {
 
 impl<T: fmt::Debug> fmt::Debug for Recycled<T> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_tuple("Recycled").field(&self.block().value).finish()
+        f.debug_tuple("Recycled")
+            .field(&self.block().value)
+            .finish()
     }
 }
 
@@ -285,9 +287,17 @@ mod tests {
         let addr = first.block.as_ptr() as usize;
         drop(first);
         let second = Recycled::create(Probe(Rc::new(Cell::new(0)))).unwrap();
-        assert_eq!(second.block.as_ptr() as usize, addr, "the freed block is reused");
+        assert_eq!(
+            second.block.as_ptr() as usize,
+            addr,
+            "the freed block is reused"
+        );
         let third = Recycled::create(Probe(Rc::new(Cell::new(0)))).unwrap();
-        assert_ne!(third.block.as_ptr() as usize, addr, "a live block is not handed out twice");
+        assert_ne!(
+            third.block.as_ptr() as usize,
+            addr,
+            "a live block is not handed out twice"
+        );
     }
 
     #[test]
