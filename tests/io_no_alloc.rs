@@ -11,8 +11,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use flexlink::io::conformance::{sample_command, sample_measurement};
-use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
+use flexlink::io::ipc::{
+    IpcOptions, IpcPlantEndpoint, IpcPlantIo, StatusPublisher, StatusSubscriber,
+};
 use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
+use flexlink::protocol::ControllerStatus;
 
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
@@ -123,4 +126,25 @@ fn ipc_cycles_do_not_allocate() {
     let mut c = IpcPlantIo::open(&o).unwrap();
     let mut p = IpcPlantEndpoint::open(&o).unwrap();
     assert_no_allocations("ipc", &mut c, &mut p);
+}
+
+#[test]
+fn status_publish_does_not_allocate() {
+    let o = IpcOptions::new(format!("fltest/{}/noalloc-status", std::process::id()));
+    let mut publisher = StatusPublisher::open(&o).unwrap();
+    let mut sub = StatusSubscriber::open(&o).unwrap();
+    let mut status = ControllerStatus::default();
+    let mut run = |from: u64, n: u64| {
+        for k in from..from + n {
+            status.seq = k;
+            publisher.publish(&status).unwrap();
+            assert_eq!(sub.latest().unwrap().map(|s| s.seq), Some(k), "status {k}");
+        }
+    };
+    run(1, WARM_UP);
+    let n = allocations_in(|| run(1 + WARM_UP, CYCLES));
+    assert_eq!(
+        n, 0,
+        "status: {n} allocations in {CYCLES} publishes after warm-up"
+    );
 }

@@ -29,12 +29,21 @@
 //! readers drain and keep the newest anyway, so a larger buffer would only
 //! cost more `receive` calls after an overrun.
 //!
-//! # Threads
+//! # Threads and allocation
 //!
-//! `ipc::Service` ports are single-threaded (`!Send`): construct each type
-//! on the thread that uses it — [`IpcPlantIo`] on the RT thread before the
-//! loop starts, [`StatusPublisher`] and [`ControlServer`] on the non-RT
-//! thread. Each type owns its own node, so they are independent.
+//! The per-cycle types ([`IpcPlantIo`], [`IpcPlantEndpoint`]) and the
+//! [`StatusPublisher`] run on [`rt_service::RtService`], which is
+//! `ipc::Service` with allocation-free sample loans (iceoryx2 0.10 allocates
+//! on every `loan_uninit` otherwise; see that module). Their `read`/`write`
+//! and `publish` do not allocate once connected. One exception remains
+//! inside iceoryx2: the first cycle after a peer (re)connects maps the new
+//! peer's segment and allocates while doing so (about 50 small allocations,
+//! once). The operator services run on plain `ipc::Service`.
+//!
+//! iceoryx2 ports are single-threaded (`!Send`): construct each type on the
+//! thread that uses it — [`IpcPlantIo`] on the RT thread before the loop
+//! starts, [`StatusPublisher`] and [`ControlServer`] on the non-RT thread.
+//! Each type owns its own node, so they are independent.
 //!
 //! # Single instance and crashed peers
 //!
@@ -60,11 +69,11 @@ use iceoryx2::prelude::*;
 use super::{IoError, PortKind, ServiceKind};
 use crate::protocol::ServiceNames;
 
-/// Subscriber buffer of every publish-subscribe service [samples]. It is
+/// Subscriber buffer of every publish-subscribe service, in samples. It is
 /// also iceoryx2's default, so a driver that keeps the default opens
 /// compatibly.
 pub const SAMPLE_BUFFER: usize = 2;
-/// History of the status service [samples]: a late subscriber gets the
+/// History of the status service, in samples: a late subscriber gets the
 /// newest status.
 pub const STATUS_HISTORY: usize = 1;
 /// Most subscribers per publish-subscribe service (the peer plus

@@ -267,7 +267,7 @@ impl fmt::Display for IoError {
                 port,
             } => write!(
                 f,
-                "another live process already holds the {port} of {prefix}/{service} \
+                "another process already holds the {port} of {prefix}/{service} \
                  (expected none, found one): only one may run per prefix; stop it or choose \
                  another ipc.prefix"
             ),
@@ -291,7 +291,7 @@ impl fmt::Display for IoError {
                 write!(f, "cannot receive a {service} sample: {source}")
             }
             Self::Request { service, source } => {
-                write!(f, "cannot send a {service} request: {source:?}")
+                write!(f, "cannot send a {service} request: {source}")
             }
         }
     }

@@ -26,6 +26,7 @@ use iceoryx2::service::port_factory::request_response::PortFactory as ReqResFact
 use iceoryx2::service::port_factory::server::ServerCreateError;
 
 use super::plant::{open_pubsub, single_publisher};
+use super::rt_service::RtService;
 use super::{IpcOptions, MAX_CONTROL_CLIENTS, SAMPLE_BUFFER, STATUS_HISTORY, Setup, port_error};
 use crate::io::{IoError, PortKind, ServiceKind};
 use crate::protocol::{ControlRequest, ControlResponse, ControllerStatus};
@@ -39,18 +40,22 @@ const POLL_INTERVAL: Duration = Duration::from_millis(1);
 const MAX_REQUESTS_PER_POLL: usize = 32;
 
 /// Publishes [`ControllerStatus`] on `<p>/status` as its single publisher
-/// (daemon side).
+/// (daemon side). Publishing does not allocate (it runs on
+/// [`RtService`]), so it may be called from any thread that built it.
+///
+/// A subscriber that joins gets the newest status (history 1) when this
+/// publisher next publishes.
 pub struct StatusPublisher {
-    publisher: Publisher<ipc::Service, ControllerStatus, ()>,
-    _service: PubSubFactory<ipc::Service, ControllerStatus, ()>,
-    _node: Node<ipc::Service>,
+    publisher: Publisher<RtService, ControllerStatus, ()>,
+    _service: PubSubFactory<RtService, ControllerStatus, ()>,
+    _node: Node<RtService>,
 }
 
 impl StatusPublisher {
     /// Opens or creates `<p>/status` and becomes its one publisher; a
     /// second live controller gets [`IoError::AlreadyRunning`].
     pub fn open(opts: &IpcOptions) -> Result<Self, IoError> {
-        let setup = Setup::<ipc::Service>::new(opts, "flexlinkd-status")?;
+        let setup = Setup::<RtService>::new(opts, "flexlinkd-status")?;
         let service =
             open_pubsub::<_, ControllerStatus>(&setup, ServiceKind::Status, STATUS_HISTORY)?;
         let publisher = single_publisher(&opts.prefix, &service, ServiceKind::Status)?;
