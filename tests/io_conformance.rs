@@ -517,19 +517,54 @@ fn child_process() {
     }
 }
 
-/// A file removed when dropped.
-struct TempFile(PathBuf);
+/// An iceoryx2 config of our own (see [`isolated_config`]); on drop it
+/// removes the config file and every iceoryx2 file of its private file
+/// prefix, so repeated runs leave nothing behind. Declare it before the
+/// ports of a test, so that it drops after them.
+struct IsolatedConfig {
+    path: PathBuf,
+    file_prefix: String,
+}
 
-impl Drop for TempFile {
+impl Drop for IsolatedConfig {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
+        let _ = std::fs::remove_file(&self.path);
+        let root = PathBuf::from("/tmp/iceoryx2");
+        for dir in [
+            PathBuf::from("/dev/shm"),
+            root.join("services"),
+            root.join("nodes"),
+        ] {
+            let Ok(entries) = std::fs::read_dir(&dir) else {
+                continue;
+            };
+            for entry in entries.flatten() {
+                let path = entry.path();
+                let ours = |p: &std::path::Path| {
+                    p.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with(&self.file_prefix))
+                };
+                if path.is_dir() {
+                    // A node's directory: remove it if it holds only our files.
+                    let only_ours = std::fs::read_dir(&path)
+                        .map(|d| d.flatten().all(|e| ours(&e.path())))
+                        .unwrap_or(false);
+                    if only_ours {
+                        let _ = std::fs::remove_dir_all(&path);
+                    }
+                } else if ours(&path) {
+                    let _ = std::fs::remove_file(&path);
+                }
+            }
+        }
     }
 }
 
 /// An iceoryx2 config of our own: a private file prefix, so no other test
 /// or helper on the machine sees our nodes, and no automatic dead-node
 /// clean-up, so only flexlink's [`cleanup_dead_nodes`] removes them.
-fn isolated_config(tag: &str) -> TempFile {
+fn isolated_config(tag: &str) -> IsolatedConfig {
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     let id = format!("fl{}x{n}{tag}_", std::process::id());
     let path = std::env::temp_dir().join(format!("flexlink-io-test-{id}.toml"));
@@ -538,7 +573,10 @@ fn isolated_config(tag: &str) -> TempFile {
          cleanup-dead-nodes-on-destruction = false\n\n[global.service]\ncleanup-dead-nodes-on-open = false\n"
     );
     std::fs::write(&path, text).unwrap();
-    TempFile(path)
+    IsolatedConfig {
+        path,
+        file_prefix: id,
+    }
 }
 
 struct ChildGuard(Child);
@@ -598,7 +636,7 @@ fn dead_nodes(o: &IpcOptions) -> usize {
 fn controller_restarts_after_the_old_one_was_killed() {
     let mut o = opts("restart");
     let config_file = isolated_config("r");
-    o.iceoryx_config = Some(config_file.0.clone());
+    o.iceoryx_config = Some(config_file.path.clone());
     let child = spawn_child("controller", &o);
 
     // Alive in another process: refused.
@@ -629,7 +667,7 @@ fn controller_restarts_after_the_old_one_was_killed() {
 fn cross_process_lockstep_and_plant_restart_after_kill() {
     let mut o = opts("xproc");
     let config_file = isolated_config("x");
-    o.iceoryx_config = Some(config_file.0.clone());
+    o.iceoryx_config = Some(config_file.path.clone());
     let config = o.load_config().unwrap();
     let mut io = IpcPlantIo::open(&o).unwrap();
     let plant = spawn_child("plant", &o);
