@@ -1,5 +1,5 @@
-//! The iceoryx2 shared-memory backend (`ipc::Service`) of the flexlink
-//! protocol.
+//! The iceoryx2 shared-memory backend (inter-process `ipc` services) of
+//! the flexlink protocol.
 //!
 //! This is how `flexlinkd` and a plant process (`flexlink-plant` or a real
 //! driver) talk. Zero-copy shared memory is the only transport that keeps a
@@ -11,8 +11,8 @@
 //!
 //! # Ports and quality of service
 //!
-//! Every opener uses `open_or_create` with the values below (a foreign
-//! driver must use the same, or open only). The hot paths never block: the
+//! The controller and the plant use `open_or_create` with the values below
+//! (a foreign driver must use the same); the CLI side only opens. The hot paths never block: the
 //! buffers overflow safely (the oldest sample is dropped), and publishers
 //! discard rather than wait if a foreign peer created a service without
 //! safe overflow.
@@ -21,7 +21,7 @@
 //! |---------------|--------------------|-------------------|---------|-----|
 //! | `measurement` | 1 publisher (plant) | [`SAMPLE_BUFFER`] | 0 | the controller wants the newest sample only; a new controller must not act on an old one |
 //! | `command`     | 1 publisher (controller) | [`SAMPLE_BUFFER`] | 0 | the plant applies the newest; a restarted plant must not replay an old command |
-//! | `status`      | 1 publisher | [`SAMPLE_BUFFER`] | [`STATUS_HISTORY`] | a CLI started late gets the last status at once |
+//! | `status`      | 1 publisher | [`SAMPLE_BUFFER`] | [`STATUS_HISTORY`] | a CLI that joins gets the newest status at the next publish |
 //! | `control`     | 1 server | — | — | one controller answers operator requests |
 //!
 //! In lockstep exactly one sample is outstanding per cycle, so a buffer of
