@@ -29,7 +29,7 @@ use crate::controller::{Controller, LiveParams, ParamUpdate, Refusal};
 use crate::io::PlantIo;
 use crate::protocol::{Command, ControlRequest, ControllerStatus, Measurement, mode, request_kind};
 use crate::rt::alloc;
-use crate::rt::clock::{PeriodicClock, Tick, now_ns};
+use crate::rt::clock::{ClockError, PeriodicClock, Tick, now_ns};
 use crate::rt::events::{EventCode, EventLevel, EventQueue};
 use crate::rt::stats::{PhaseTimes, RtStats};
 use crate::supervisor::Event;
@@ -63,8 +63,9 @@ pub struct LoopOptions {
     /// Publish a status snapshot every this many cycles (and on every mode
     /// change).
     pub status_every: u64,
-    /// Cycles before the RT section is entered; iceoryx2 and the caches may
-    /// allocate lazily on the very first calls.
+    /// Cycles after the first fresh measurement before the RT section is
+    /// entered: iceoryx2 allocates while it connects to a new peer, and the
+    /// caches warm up on the first calls.
     pub warmup_cycles: u64,
     /// Stop after this many cycles (None: no limit); for tests and benches.
     pub max_cycles: Option<u64>,
@@ -252,7 +253,8 @@ fn apply_request(ctrl: &mut Controller, r: &ControlRequest) -> Result<(), Refusa
 }
 
 /// Runs the loop until stopped, the duration is reached or `max_cycles`
-/// ran, then publishes safe outputs (enable = 0) and returns.
+/// ran, then publishes safe outputs (enable = 0) and returns. The only error
+/// is a zero period.
 pub fn run<P: PlantIo>(
     io: &mut P,
     ctrl: &mut Controller,
@@ -260,9 +262,9 @@ pub fn run<P: PlantIo>(
     opts: &LoopOptions,
     ports: &mut LoopPorts,
     shared: &LoopShared,
-) -> LoopReport {
+) -> Result<LoopReport, ClockError> {
     let mut clock = match opts.pacing {
-        Pacing::Periodic { period_ns } => Some(PeriodicClock::new(period_ns)),
+        Pacing::Periodic { period_ns } => Some(PeriodicClock::new(period_ns)?),
         Pacing::Lockstep { .. } => None,
     };
     let epoch = now_ns();
@@ -282,8 +284,9 @@ pub fn run<P: PlantIo>(
     let (alloc0, free0) = alloc::thread_rt_counts();
     let mut cycle: u64 = 0;
     let mut now_s = 0.0;
+    let mut since_first_fresh: Option<u64> = None;
     while !shared.stop.load(Ordering::Relaxed) {
-        if cycle == opts.warmup_cycles {
+        if !in_rt && since_first_fresh.is_some_and(|n| n >= opts.warmup_cycles) {
             alloc::enter_rt_section();
             in_rt = true;
         }
@@ -339,6 +342,11 @@ pub fn run<P: PlantIo>(
         let t_compute = now_ns();
         if let Some(m) = &fresh {
             last = *m;
+        }
+        if let Some(n) = since_first_fresh.as_mut() {
+            *n += 1;
+        } else if fresh.is_some() {
+            since_first_fresh = Some(0);
         }
         now_s = match (&tick, opts.pacing) {
             (Some(t), _) => t.planned_ns.saturating_sub(epoch) as f64 * 1e-9,
@@ -424,7 +432,7 @@ pub fn run<P: PlantIo>(
     report.mode = ctrl.mode().wire();
     report.faults = ctrl.faults();
     report.time_s = now_s;
-    report
+    Ok(report)
 }
 
 fn fill_status(s: &mut ControllerStatus, ctrl: &Controller, stats: &mut RtStats, cycle: u64, now: u64) {
