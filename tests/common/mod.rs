@@ -1,0 +1,141 @@
+//! Helpers shared by the end-to-end tests: the real binaries, unique
+//! service prefixes, and child processes that never outlive a test.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// `flexlinkd`, built by cargo for this test.
+pub fn daemon() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_flexlinkd"))
+}
+
+/// The `flexlink` CLI.
+pub fn cli() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_flexlink"))
+}
+
+/// `flexlink-plant`, from the same target directory; built on demand
+/// because it belongs to another package of the workspace.
+pub fn plant() -> PathBuf {
+    let dir = daemon().parent().expect("bin dir").to_path_buf();
+    let p = dir.join("flexlink-plant");
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    BUILD.call_once(|| {
+        let release = dir.ends_with("release");
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut c = Command::new(cargo);
+        c.args(["build", "--quiet", "-p", "plant-sim", "--bin", "flexlink-plant"]);
+        c.arg("--manifest-path").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
+        if release {
+            c.arg("--release");
+        }
+        if let Some(target) = dir.parent() {
+            c.arg("--target-dir").arg(target);
+        }
+        let ok = c.status().map(|s| s.success()).unwrap_or(false);
+        assert!(ok, "building flexlink-plant failed");
+    });
+    assert!(p.exists(), "{} missing", p.display());
+    p
+}
+
+/// A service prefix no other test (or test run) uses.
+pub fn prefix(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!("flexlink-test-{}-{tag}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A child killed (SIGKILL) when dropped, so a failing test leaves nothing.
+pub struct Kid(pub Option<Child>);
+
+impl Kid {
+    pub fn spawn(cmd: &mut Command) -> Self {
+        cmd.stdin(std::process::Stdio::null());
+        Self(Some(cmd.spawn().expect("spawn")))
+    }
+    pub fn pid(&self) -> i32 {
+        self.0.as_ref().map_or(0, |c| c.id() as i32)
+    }
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(self.pid(), sig);
+        }
+    }
+    /// Waits up to `timeout` (a watchdog against hangs, not a timing check).
+    pub fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        let child = self.0.as_mut()?;
+        while start.elapsed() < timeout {
+            if let Ok(Some(s)) = child.try_wait() {
+                self.0 = None;
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        None
+    }
+    pub fn wait_output(mut self, timeout: Duration) -> Output {
+        let child = self.0.take().expect("child");
+        let pid = child.id() as i32;
+        let guard = std::thread::spawn(move || {
+            std::thread::sleep(timeout);
+            // SAFETY: kill(2); the pid may be gone, which is harmless.
+            unsafe {
+                libc::kill(pid, libc::SIGKILL);
+            }
+        });
+        let out = child.wait_with_output().expect("wait");
+        drop(guard);
+        out
+    }
+}
+
+impl Drop for Kid {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Writes the default config with TOML edits applied (`key.path = value`
+/// lines replace the default's) into `dir`, with the default gains beside it.
+pub fn config_with(dir: &std::path::Path, edits: &[(&str, &str)]) -> PathBuf {
+    let mut t: toml::Table = flexlink::config::DEFAULT_TOML.parse().expect("default toml");
+    for (path, value) in edits {
+        let v: toml::Value = format!("x = {value}").parse::<toml::Table>().expect("value")["x"].clone();
+        let mut parts: Vec<&str> = path.split('.').collect();
+        let last = parts.pop().expect("key");
+        let mut cur = &mut t;
+        for p in parts {
+            cur = cur.get_mut(p).and_then(|v| v.as_table_mut()).expect("table");
+        }
+        cur.insert(last.into(), v);
+    }
+    let p = dir.join("config.toml");
+    std::fs::write(&p, toml::to_string(&t).expect("toml")).expect("write config");
+    std::fs::write(dir.join("gains.toml"), flexlink::config::DEFAULT_GAINS_TOML).expect("write gains");
+    p
+}
+
+/// Runs `flexlink demo --json` and returns the parsed JSON and stderr.
+pub fn demo_json(out: &std::path::Path, config: Option<&std::path::Path>, extra: &[&str]) -> (serde_json::Value, String) {
+    let mut cmd = Command::new(cli());
+    cmd.arg("demo").arg("--json").arg("--no-build").arg("--out").arg(out);
+    if let Some(c) = config {
+        cmd.arg("--config").arg(c);
+    }
+    cmd.args(extra);
+    plant();
+    let o = Kid::spawn(cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()))
+        .wait_output(Duration::from_secs(900));
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "demo failed: {stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("demo JSON: {e}: {stderr}"));
+    (v, stderr)
+}
