@@ -1,1 +1,26 @@
-//! x
+//! `plant_sim`: the simulated rigid–flexible link behind the flexlink
+//! protocol, run by the `flexlink-plant` binary.
+//!
+//! The simulator stands in for the bench: the link with its Hertz contact
+//! ([`dynamics`]), the piezo amplifiers, motor drive and sensors
+//! ([`devices`]), the amplifiers' command watchdog ([`watchdog`]) and fault
+//! injection for interlock tests ([`inject`]), assembled into one pure,
+//! clock-free [`plant::Plant`] that [`pacing`] drives in lockstep or in real
+//! time over any [`pacing::Endpoint`].
+//!
+//! It links only `protocol`, `config` and `model` of the `flexlink`
+//! library (and its I/O in the binary); the controller never links this
+//! crate. It integrates more modes than the controller was designed with
+//! (default 8 against 4), so that spillover into unmodelled modes shows.
+#![deny(missing_docs)]
+
+pub mod devices;
+pub mod dynamics;
+pub mod inject;
+pub mod pacing;
+pub mod plant;
+pub mod watchdog;
+
+pub use dynamics::{Drive, Dynamics, LinkError, LinkOutput, LinkParams};
+pub use pacing::{Endpoint, Pacing, RunEnd, RunSummary};
+pub use plant::{Plant, PlantError, PlantOptions};

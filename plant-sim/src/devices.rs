@@ -1,0 +1,452 @@
+//! The devices between the wire and the link: piezo amplifiers, the motor
+//! drive, and the sensors (force cell, joint encoder, piezo sensor plates).
+//!
+//! These are what a real rig puts between `flexlinkd` and the beam, and what
+//! makes a simulated plant honest: a controller that works only with ideal,
+//! instantaneous, unlimited actuators and perfect sensors would fail on the
+//! bench. Each device is a small struct with a per-period method that does
+//! no allocation.
+//!
+//! Defaults (all from `[plant]` in the config):
+//! - amplifiers: first-order lag at `amplifier_bandwidth_hz`, output clamped
+//!   to ±`amplifier_limit` (the clamp acts on the target; a first-order lag
+//!   never overshoots it, so the output stays inside too);
+//! - motor drive: torque clamped to ±`torque_limit`, applied at once (the
+//!   current loop is much faster than the control rate);
+//! - sensors: ideal unless `[plant.sensors]` enables noise, bias or encoder
+//!   quantisation; noise is seeded (`plant.sensors.seed`), so runs repeat.
+//!
+//! A non-finite request (NaN, ±∞) for torque or a voltage is applied as 0:
+//! a digital drive refuses a value it cannot represent, and 0 is the safe
+//! one.
+
+use flexlink::model::StructuralModel;
+use flexlink::protocol::MAX_CHANNELS;
+use nalgebra::DMatrix;
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+
+use crate::dynamics::{Drive, LinkOutput};
+
+/// Which model turns the strain under a sensor plate into its voltage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SensorModel {
+    /// Eq. 7: v_ps = α·B̄pᵀ·q_b (the paper's collocated approximation).
+    Eq7,
+    /// The exact sensor matrix: v_ps = S·q_b, from each sensor plate's own
+    /// span (`plant.exact_sensor`, `--exact-sensor`).
+    Exact,
+}
+
+/// The m × N matrix that maps q_b to v_ps [V] for `which`.
+pub fn sensor_matrix(model: &StructuralModel, which: SensorModel) -> DMatrix<f64> {
+    match which {
+        SensorModel::Eq7 => model.bp.transpose() * model.alpha,
+        SensorModel::Exact => model.sensor_exact.clone(),
+    }
+}
+
+/// Replaces a non-finite value by 0.
+#[inline]
+fn finite_or_zero(x: f64) -> f64 {
+    if x.is_finite() { x } else { 0.0 }
+}
+
+/// The piezo amplifiers: per channel a first-order lag with a clamped
+/// target.
+///
+/// Over one period with target u the output follows
+/// v(t) = u + (v(0) − u)·e^(−t/T), T = 1/(2π·f_bw), and the link integrates
+/// exactly that curve ([`Drive`]); no sub-period hold error.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Amplifiers {
+    channels: usize,
+    limit: f64,
+    rate: f64,
+    target: [f64; MAX_CHANNELS],
+    out: [f64; MAX_CHANNELS],
+    /// (dt, e^(−rate·dt)) of the last advance, cached.
+    decay: (f64, f64),
+}
+
+impl Amplifiers {
+    /// `channels` amplifiers with output limit ±`limit` [V] and bandwidth
+    /// `bandwidth_hz` [Hz]; all outputs start at 0 V.
+    pub fn new(channels: usize, limit: f64, bandwidth_hz: f64) -> Self {
+        Self {
+            channels: channels.min(MAX_CHANNELS),
+            limit,
+            rate: 2.0 * core::f64::consts::PI * bandwidth_hz,
+            target: [0.0; MAX_CHANNELS],
+            out: [0.0; MAX_CHANNELS],
+            decay: (0.0, 1.0),
+        }
+    }
+
+    /// Sets the targets from a request: the first `valid` channels (capped
+    /// at the amplifiers present) are clamped to ±limit, non-finite ones and
+    /// all others are 0 V.
+    pub fn command(&mut self, request: &[f64; MAX_CHANNELS], valid: usize) {
+        let n = valid.min(self.channels);
+        for (i, t) in self.target.iter_mut().enumerate() {
+            *t = if i < n {
+                finite_or_zero(request[i]).clamp(-self.limit, self.limit)
+            } else {
+                0.0
+            };
+        }
+    }
+
+    /// Sets every target to 0 V (disable, watchdog, shutdown). The outputs
+    /// decay with the amplifier's own time constant.
+    pub fn off(&mut self) {
+        self.target = [0.0; MAX_CHANNELS];
+    }
+
+    /// The voltage curve of the coming period, for the link.
+    pub fn drive_into(&self, d: &mut Drive) {
+        d.rate = self.rate;
+        for i in 0..MAX_CHANNELS {
+            d.v_hold[i] = self.target[i];
+            d.v_transient[i] = self.out[i] - self.target[i];
+        }
+    }
+
+    /// Moves the outputs along their curves by `dt` [s].
+    pub fn advance(&mut self, dt: f64) {
+        if dt.to_bits() != self.decay.0.to_bits() {
+            self.decay = (dt, (-self.rate * dt).exp());
+        }
+        let decay = self.decay.1;
+        for (o, t) in self.out.iter_mut().zip(&self.target) {
+            *o = t + (*o - t) * decay;
+        }
+    }
+
+    /// The outputs now [V].
+    pub fn output(&self) -> &[f64; MAX_CHANNELS] {
+        &self.out
+    }
+
+    /// The clamped targets [V].
+    pub fn target(&self) -> &[f64; MAX_CHANNELS] {
+        &self.target
+    }
+
+    /// The number of amplifiers.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+}
+
+/// The motor drive: torque clamped to ±limit, applied at once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotorDrive {
+    limit: f64,
+    applied: f64,
+}
+
+impl MotorDrive {
+    /// A drive with limit ±`limit` [N·m], starting at 0.
+    pub fn new(limit: f64) -> Self {
+        Self {
+            limit,
+            applied: 0.0,
+        }
+    }
+
+    /// Requests `torque` [N·m]: clamped, non-finite → 0.
+    pub fn command(&mut self, torque: f64) {
+        self.applied = finite_or_zero(torque).clamp(-self.limit, self.limit);
+    }
+
+    /// Zero torque.
+    pub fn off(&mut self) {
+        self.applied = 0.0;
+    }
+
+    /// The torque applied [N·m], + towards the surface.
+    pub fn applied(&self) -> f64 {
+        self.applied
+    }
+}
+
+/// A seeded standard-normal generator (SmallRng + Box–Muller).
+#[derive(Debug, Clone)]
+pub struct Gaussian {
+    rng: SmallRng,
+    spare: Option<f64>,
+}
+
+impl Gaussian {
+    /// A generator seeded with `seed` (the same seed gives the same stream).
+    pub fn new(seed: u64) -> Self {
+        Self {
+            rng: SmallRng::seed_from_u64(seed),
+            spare: None,
+        }
+    }
+
+    /// One N(0, 1) sample.
+    pub fn sample(&mut self) -> f64 {
+        if let Some(z) = self.spare.take() {
+            return z;
+        }
+        // u1 ∈ (0, 1] keeps ln finite.
+        let u1 = 1.0 - self.rng.random::<f64>();
+        let u2 = self.rng.random::<f64>();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (2.0 * core::f64::consts::PI * u2).sin_cos();
+        self.spare = Some(r * s);
+        r * c
+    }
+}
+
+/// The force sensor at the tip: exact Hertz force + bias + white noise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForceSensor {
+    /// Noise standard deviation [N].
+    pub noise: f64,
+    /// Bias [N].
+    pub bias: f64,
+}
+
+impl ForceSensor {
+    /// The reading for the exact force `f` [N], + in compression.
+    pub fn measure(&self, f: f64, g: &mut Gaussian) -> f64 {
+        let n = if self.noise > 0.0 {
+            self.noise * g.sample()
+        } else {
+            0.0
+        };
+        f + self.bias + n
+    }
+}
+
+/// The joint encoder.
+///
+/// With `resolution` = 0 it is exact: θ and the true rate θ̇. With a
+/// resolution > 0 it counts: θ is rounded to the nearest count, and θ̇ is
+/// the backward difference of the counted angle over one period, as a drive
+/// without a tachometer derives it (the first sample reports 0 rad/s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Encoder {
+    resolution: f64,
+    period: f64,
+    previous: Option<f64>,
+}
+
+impl Encoder {
+    /// An encoder of `resolution` [rad/count] (0: exact) sampled every
+    /// `period` [s].
+    pub fn new(resolution: f64, period: f64) -> Self {
+        Self {
+            resolution,
+            period,
+            previous: None,
+        }
+    }
+
+    /// (θ, θ̇) as read [rad, rad/s] for the true `theta`, `theta_dot`.
+    pub fn measure(&mut self, theta: f64, theta_dot: f64) -> (f64, f64) {
+        if self.resolution <= 0.0 {
+            return (theta, theta_dot);
+        }
+        let q = (theta / self.resolution).round() * self.resolution;
+        let rate = match self.previous {
+            Some(p) => (q - p) / self.period,
+            None => 0.0,
+        };
+        self.previous = Some(q);
+        (q, rate)
+    }
+}
+
+/// The piezo sensor plates' voltage readout: exact + white noise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PiezoSensors {
+    /// Noise standard deviation per channel [V].
+    pub noise: f64,
+    /// The number of channels present.
+    pub channels: usize,
+}
+
+impl PiezoSensors {
+    /// The readings for the exact voltages `v` [V]; channels beyond
+    /// `channels` read 0.
+    pub fn measure(&self, v: &[f64; MAX_CHANNELS], g: &mut Gaussian) -> [f64; MAX_CHANNELS] {
+        let mut out = [0.0; MAX_CHANNELS];
+        for (i, o) in out.iter_mut().enumerate().take(self.channels) {
+            let n = if self.noise > 0.0 {
+                self.noise * g.sample()
+            } else {
+                0.0
+            };
+            *o = v[i] + n;
+        }
+        out
+    }
+}
+
+/// One period's sensor readings.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Readings {
+    /// Encoder θ [rad].
+    pub theta: f64,
+    /// θ̇ [rad/s].
+    pub theta_dot: f64,
+    /// Force cell [N].
+    pub force: f64,
+    /// Piezo sensors [V].
+    pub v_ps: [f64; MAX_CHANNELS],
+}
+
+/// All sensors with their shared noise source. Noise is drawn in a fixed
+/// order (force, then v_ps channel by channel), so a seed fixes the run.
+#[derive(Debug, Clone)]
+pub struct Sensors {
+    /// The force cell.
+    pub force: ForceSensor,
+    /// The joint encoder.
+    pub encoder: Encoder,
+    /// The piezo sensor readout.
+    pub piezo: PiezoSensors,
+    noise: Gaussian,
+}
+
+impl Sensors {
+    /// Sensors from `[plant.sensors]` for `channels` piezo channels and a
+    /// control period of `period` [s].
+    pub fn new(cfg: &flexlink::config::SensorNoiseConfig, channels: usize, period: f64) -> Self {
+        Self {
+            force: ForceSensor {
+                noise: cfg.force_noise,
+                bias: cfg.force_bias,
+            },
+            encoder: Encoder::new(cfg.encoder_resolution, period),
+            piezo: PiezoSensors {
+                noise: cfg.vps_noise,
+                channels,
+            },
+            noise: Gaussian::new(cfg.seed),
+        }
+    }
+
+    /// Reads every sensor for the link's true state.
+    pub fn read(&mut self, truth: &LinkOutput) -> Readings {
+        let (theta, theta_dot) = self.encoder.measure(truth.theta, truth.theta_dot);
+        let force = self.force.measure(truth.contact_force, &mut self.noise);
+        let v_ps = self.piezo.measure(&truth.v_ps, &mut self.noise);
+        Readings {
+            theta,
+            theta_dot,
+            force,
+            v_ps,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn amplifier_step_follows_first_order_lag() {
+        let mut a = Amplifiers::new(4, 200.0, 5000.0);
+        let mut req = [0.0; MAX_CHANNELS];
+        req[0] = 100.0;
+        req[1] = -150.0;
+        a.command(&req, 4);
+        let dt = 1e-4;
+        for k in 1..=5 {
+            a.advance(dt);
+            let expect = 1.0 - (-2.0 * core::f64::consts::PI * 5000.0 * dt * k as f64).exp();
+            assert!((a.output()[0] - 100.0 * expect).abs() < 1e-9);
+            assert!((a.output()[1] + 150.0 * expect).abs() < 1e-9);
+            assert_eq!(a.output()[2], 0.0);
+        }
+    }
+
+    #[test]
+    fn amplifier_clamps_and_ignores_extra_and_non_finite_channels() {
+        let mut a = Amplifiers::new(2, 200.0, 5000.0);
+        let req = [500.0, -1e9, 50.0, 50.0, 0.0, 0.0, 0.0, 0.0];
+        a.command(&req, 8);
+        assert_eq!(a.target()[..3], [200.0, -200.0, 0.0]);
+        a.command(&[f64::NAN, f64::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 2);
+        assert_eq!(a.target()[..2], [0.0, 0.0]);
+        a.command(&[10.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1);
+        assert_eq!(a.target()[..2], [10.0, 0.0]);
+        // Output never leaves the limits, however long it runs.
+        a.command(&req, 2);
+        for _ in 0..100 {
+            a.advance(1e-4);
+            assert!(a.output().iter().all(|v| v.abs() <= 200.0));
+        }
+        assert!((a.output()[0] - 200.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn motor_drive_clamps() {
+        let mut m = MotorDrive::new(5.0);
+        m.command(10.0);
+        assert_eq!(m.applied(), 5.0);
+        m.command(-7.0);
+        assert_eq!(m.applied(), -5.0);
+        m.command(f64::NAN);
+        assert_eq!(m.applied(), 0.0);
+        m.command(1.5);
+        assert_eq!(m.applied(), 1.5);
+        m.off();
+        assert_eq!(m.applied(), 0.0);
+    }
+
+    #[test]
+    fn gaussian_is_seeded_and_standard() {
+        let mut a = Gaussian::new(7);
+        let mut b = Gaussian::new(7);
+        let n = 200_000;
+        let (mut s, mut s2) = (0.0, 0.0);
+        for _ in 0..n {
+            let x = a.sample();
+            assert_eq!(x.to_bits(), b.sample().to_bits());
+            s += x;
+            s2 += x * x;
+        }
+        let mean = s / n as f64;
+        let var = s2 / n as f64 - mean * mean;
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.02, "var {var}");
+        assert_ne!(Gaussian::new(8).sample(), Gaussian::new(7).sample());
+    }
+
+    #[test]
+    fn encoder_quantises_and_differentiates() {
+        let mut e = Encoder::new(0.01, 0.1);
+        assert_eq!(e.measure(0.123, 5.0), (0.12, 0.0));
+        let (q, r) = e.measure(0.158, 5.0);
+        assert!(
+            (q - 0.16).abs() < 1e-12 && (r - 0.4).abs() < 1e-9,
+            "{q} {r}"
+        );
+        let mut exact = Encoder::new(0.0, 0.1);
+        assert_eq!(exact.measure(0.123, 5.0), (0.123, 5.0));
+    }
+
+    #[test]
+    fn force_sensor_adds_bias_and_noise() {
+        let mut g = Gaussian::new(1);
+        let ideal = ForceSensor {
+            noise: 0.0,
+            bias: 0.0,
+        };
+        assert_eq!(ideal.measure(2.5, &mut g), 2.5);
+        let biased = ForceSensor {
+            noise: 0.1,
+            bias: 0.3,
+        };
+        let n = 50_000;
+        let mean: f64 = (0..n).map(|_| biased.measure(2.0, &mut g)).sum::<f64>() / n as f64;
+        assert!((mean - 2.3).abs() < 0.005, "{mean}");
+    }
+}

@@ -1,0 +1,398 @@
+//! The simulated plant: link + devices + watchdog + fault injection, one
+//! control period at a time, with no I/O and no clock of its own.
+//!
+//! This is the pure core that both pacing modes drive ([`crate::pacing`]):
+//! `step(command, wall_time) -> Measurement`. Keeping the clock injected and
+//! the I/O outside is what makes lockstep runs bit-identical and lets the
+//! tests run the plant for 10⁵ periods without a process or a sleep.
+//!
+//! Per period:
+//! 1. a fresh command (if any) is latched and held (zero-order hold) and
+//!    feeds the watchdog;
+//! 2. the actuators take their targets from it — zero when the command has
+//!    `enable = 0`, when the watchdog has tripped, or after shutdown;
+//! 3. the link is integrated over the period with the held torque and the
+//!    amplifiers' exact first-order voltage curves;
+//! 4. the sensors are read at the end of the period and the measurement is
+//!    numbered, flagged and, if asked, corrupted ([`crate::inject`]).
+//!
+//! Command channels: the first `min(command.channels, m)` voltages are
+//! applied, the rest of the m amplifiers get 0 V.
+
+use core::fmt;
+
+use flexlink::config::Config;
+use flexlink::model::{ModelError, StructuralModel};
+use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_status};
+
+use crate::devices::{Amplifiers, MotorDrive, SensorModel, Sensors, sensor_matrix};
+use crate::dynamics::{self, Drive, Dynamics, LinkError, LinkParams};
+use crate::inject::{Injection, Injector};
+use crate::watchdog::Watchdog;
+
+/// How a [`Plant`] is set up beyond the config.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PlantOptions {
+    /// Lockstep pacing: sets [`plant_status::LOCKSTEP`] and leaves the
+    /// watchdog inert ([`crate::watchdog`]).
+    pub lockstep: bool,
+    /// Use the exact sensor matrix instead of Eq. 7 (`--exact-sensor`);
+    /// `plant.exact_sensor = true` in the config does the same.
+    pub exact_sensor: bool,
+    /// Publish this channel count instead of the configured one
+    /// (`--channels`, the mismatch test). Extra channels read 0 V.
+    pub channels_out: Option<u32>,
+    /// Faults to inject into the published samples.
+    pub injections: Vec<Injection>,
+    /// Mark the sample at or after this plant time [s] as
+    /// [`plant_status::FINISHED`].
+    pub finish_after: Option<f64>,
+    /// Added to the plant time for `stamp_ns` and `last_onset_ns` [ns]
+    /// (0 in lockstep; the `CLOCK_MONOTONIC` start in realtime).
+    pub stamp_origin_ns: u64,
+}
+
+/// Why a plant could not be built.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlantError {
+    /// The structural model failed.
+    Model(ModelError),
+    /// The link could not be set up.
+    Link(LinkError),
+    /// `--channels` asked for more than the wire carries.
+    ChannelsOut {
+        /// The count asked for.
+        got: u32,
+    },
+    /// The control period rounds to less than 1 ns.
+    Period {
+        /// `control.rate_hz`.
+        rate_hz: f64,
+    },
+}
+
+impl fmt::Display for PlantError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Model(e) => write!(f, "structural model: {e}"),
+            Self::Link(e) => write!(f, "link dynamics: {e}"),
+            Self::ChannelsOut { got } => write!(
+                f,
+                "--channels {got}: expected 0..={MAX_CHANNELS} published channels"
+            ),
+            Self::Period { rate_hz } => write!(
+                f,
+                "control.rate_hz = {rate_hz}: expected a period of at least 1 ns"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for PlantError {}
+
+impl From<ModelError> for PlantError {
+    fn from(e: ModelError) -> Self {
+        Self::Model(e)
+    }
+}
+
+impl From<LinkError> for PlantError {
+    fn from(e: LinkError) -> Self {
+        Self::Link(e)
+    }
+}
+
+/// The command as latched (zero-order hold).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Held {
+    seq: u64,
+    enable: bool,
+    torque: f64,
+    v_pa: [f64; MAX_CHANNELS],
+    channels: usize,
+}
+
+/// The simulated plant.
+pub struct Plant {
+    link: Box<dyn Dynamics>,
+    amps: Amplifiers,
+    motor: MotorDrive,
+    sensors: Sensors,
+    watchdog: Watchdog,
+    injector: Injector,
+    held: Held,
+    drive: Drive,
+    shutdown: bool,
+    lockstep: bool,
+    channels: usize,
+    channels_out: u32,
+    period: f64,
+    period_ns: u64,
+    periods: u64,
+    commands: u64,
+    finish_period: Option<u64>,
+    stamp_origin_ns: u64,
+    surface_y: f64,
+    last_status: u32,
+}
+
+impl fmt::Debug for Plant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Plant")
+            .field("dof", &self.link.dof())
+            .field("channels", &self.channels)
+            .field("periods", &self.periods)
+            .field("lockstep", &self.lockstep)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Plant {
+    /// Builds the plant of `cfg` (`plant.modes` modes, `[plant]` devices,
+    /// `contact.stiffness`, `scenario.surface_y`, `control.rate_hz`). The
+    /// link starts at rest at q = 0.
+    ///
+    /// The period is `control.rate_hz` rounded to whole ns, so that plant
+    /// time and the ns stamps agree exactly (10 kHz: 100 000 ns).
+    pub fn new(cfg: &Config, opts: &PlantOptions) -> Result<Self, PlantError> {
+        let model = StructuralModel::plant(cfg)?;
+        let which = if opts.exact_sensor || cfg.plant.exact_sensor {
+            SensorModel::Exact
+        } else {
+            SensorModel::Eq7
+        };
+        let period_ns = (1e9 / cfg.control.rate_hz).round();
+        if !(period_ns.is_finite() && period_ns >= 1.0) {
+            return Err(PlantError::Period {
+                rate_hz: cfg.control.rate_hz,
+            });
+        }
+        let period_ns = period_ns as u64;
+        let period = period_ns as f64 * 1e-9;
+        let params = LinkParams {
+            model: model.rotating(),
+            sensor: sensor_matrix(&model, which),
+            contact_stiffness: cfg.contact.stiffness,
+            surface_y: cfg.scenario.surface_y,
+            period,
+            substeps: cfg.plant.substeps,
+        };
+        Self::from_params(&params, cfg, opts)
+    }
+
+    /// Builds the plant around explicit link parameters (tests use this to
+    /// vary the model), with the devices of `cfg.plant`. `params.period`
+    /// is used as is.
+    pub fn from_params(
+        params: &LinkParams,
+        cfg: &Config,
+        opts: &PlantOptions,
+    ) -> Result<Self, PlantError> {
+        let channels = params.model.b_p.ncols();
+        let channels_out = match opts.channels_out {
+            Some(n) if n as usize > MAX_CHANNELS => {
+                return Err(PlantError::ChannelsOut { got: n });
+            }
+            Some(n) => n,
+            None => channels.min(MAX_CHANNELS) as u32,
+        };
+        let link = dynamics::build(params)?;
+        let period = params.period;
+        let period_ns = (period * 1e9).round() as u64;
+        let pl = &cfg.plant;
+        let finish_period = opts
+            .finish_after
+            .map(|t| ((t / period) - 1e-9).ceil().max(0.0) as u64);
+        Ok(Self {
+            link,
+            amps: Amplifiers::new(channels, pl.amplifier_limit, pl.amplifier_bandwidth_hz),
+            motor: MotorDrive::new(pl.torque_limit),
+            sensors: Sensors::new(&pl.sensors, channels, period),
+            watchdog: Watchdog::new(pl.watchdog_timeout),
+            injector: Injector::new(&opts.injections),
+            held: Held::default(),
+            drive: Drive::default(),
+            shutdown: false,
+            lockstep: opts.lockstep,
+            channels,
+            channels_out,
+            period,
+            period_ns,
+            periods: 0,
+            commands: 0,
+            finish_period,
+            stamp_origin_ns: opts.stamp_origin_ns,
+            surface_y: params.surface_y,
+            last_status: 0,
+        })
+    }
+
+    /// Sets the origin added to plant time in the stamps [ns] (realtime:
+    /// the `CLOCK_MONOTONIC` time of the first sample).
+    pub fn set_stamp_origin(&mut self, origin_ns: u64) {
+        self.stamp_origin_ns = origin_ns;
+    }
+
+    /// The sample at the current time, numbered: seq 1 at t = 0 when called
+    /// first. Does not advance.
+    pub fn initial_measurement(&mut self) -> Measurement {
+        self.sample()
+    }
+
+    /// Advances one control period and returns the new sample.
+    ///
+    /// `command`: a fresh command (latched and held), or `None` to hold the
+    /// previous one. `wall_ns`: the wall clock (`CLOCK_MONOTONIC` ns) for
+    /// the watchdog, or `None` in lockstep (watchdog inert).
+    pub fn step(&mut self, command: Option<&Command>, wall_ns: Option<u64>) -> Measurement {
+        if let Some(c) = command {
+            self.latch(c);
+            if let Some(now) = wall_ns {
+                self.watchdog.feed(now);
+            }
+        }
+        let tripped = match wall_ns {
+            Some(now) if !self.lockstep => self.watchdog.check(now),
+            _ => false,
+        };
+        let enabled = self.held.enable && !tripped && !self.shutdown;
+        if enabled {
+            self.amps.command(&self.held.v_pa, self.held.channels);
+            self.motor.command(self.held.torque);
+        } else {
+            self.amps.off();
+            self.motor.off();
+        }
+        self.amps.drive_into(&mut self.drive);
+        self.drive.torque = self.motor.applied();
+        self.link.advance(&self.drive);
+        self.amps.advance(self.period);
+        self.periods += 1;
+        self.last_status = if enabled {
+            plant_status::ACTUATORS_ENABLED
+        } else {
+            0
+        } | if tripped {
+            plant_status::WATCHDOG_TRIPPED
+        } else {
+            0
+        };
+        self.sample()
+    }
+
+    /// Zeroes the actuators for good (SIGTERM), advances one period so that
+    /// the zeroing is seen, and returns that last sample.
+    pub fn shutdown_step(&mut self) -> Measurement {
+        self.shutdown = true;
+        self.step(None, None)
+    }
+
+    fn latch(&mut self, c: &Command) {
+        self.commands += 1;
+        self.held = Held {
+            seq: c.seq,
+            enable: c.enable == 1,
+            torque: c.torque,
+            v_pa: c.v_pa,
+            channels: (c.channels as usize).min(MAX_CHANNELS),
+        };
+    }
+
+    fn stamp(&self, t: f64) -> u64 {
+        self.stamp_origin_ns
+            .saturating_add((t * 1e9).round().max(0.0) as u64)
+    }
+
+    fn sample(&mut self) -> Measurement {
+        let out = self.link.output();
+        let r = self.sensors.read(&out);
+        let mut status = plant_status::SIMULATED | plant_status::TRUTH_VALID | self.last_status;
+        if self.lockstep {
+            status |= plant_status::LOCKSTEP;
+        }
+        if self.finished() {
+            status |= plant_status::FINISHED;
+        }
+        let mut v_ps = [0.0; MAX_CHANNELS];
+        let n_out = (self.channels_out as usize).min(MAX_CHANNELS);
+        v_ps[..n_out].copy_from_slice(&r.v_ps[..n_out]);
+        let mut m = Measurement {
+            seq: 0,
+            stamp_ns: self
+                .stamp_origin_ns
+                .saturating_add(self.periods * self.period_ns),
+            command_seq: self.held.seq,
+            theta: r.theta,
+            theta_dot: r.theta_dot,
+            force: r.force,
+            v_ps,
+            channels: self.channels_out,
+            status,
+            truth: PlantTruth {
+                tip_y: out.tip_y,
+                tip_y_dot: out.tip_y_dot,
+                surface_y: self.surface_y,
+                contact_force: out.contact_force,
+                energy: out.energy,
+                piezo_energy_removed: out.piezo_energy_removed,
+                applied_torque: self.drive.torque,
+                applied_v_pa: *self.amps.output(),
+                contact_onsets: out.onsets,
+                reserved: 0,
+                last_onset_ns: out.last_onset_time.map_or(0, |t| self.stamp(t)),
+            },
+        };
+        self.injector.stamp(self.periods * self.period_ns, &mut m);
+        m
+    }
+
+    /// Whether the run has reached `finish_after`.
+    pub fn finished(&self) -> bool {
+        self.finish_period.is_some_and(|p| self.periods >= p)
+    }
+
+    /// Plant time [s].
+    pub fn time(&self) -> f64 {
+        self.link.time()
+    }
+
+    /// Periods advanced so far.
+    pub fn periods(&self) -> u64 {
+        self.periods
+    }
+
+    /// Commands latched so far.
+    pub fn commands(&self) -> u64 {
+        self.commands
+    }
+
+    /// The control period [s].
+    pub fn period(&self) -> f64 {
+        self.period
+    }
+
+    /// The control period [ns].
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// The number of configured piezo channels m.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// How often the watchdog has tripped.
+    pub fn watchdog_trips(&self) -> u64 {
+        self.watchdog.trips()
+    }
+
+    /// The link (ground truth, state).
+    pub fn link(&self) -> &dyn Dynamics {
+        self.link.as_ref()
+    }
+
+    /// The link, mutable (tests set initial states).
+    pub fn link_mut(&mut self) -> &mut dyn Dynamics {
+        self.link.as_mut()
+    }
+}
