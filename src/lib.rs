@@ -6,10 +6,16 @@
 #![deny(missing_docs)]
 
 pub mod config;
+pub mod controller;
 pub mod design;
 pub mod io;
 pub mod law;
+pub mod logging;
+pub mod metrics;
 pub mod model;
 pub mod protocol;
+pub mod report;
 pub mod rt;
+pub mod runtime;
+pub mod supervisor;
 pub mod telemetry;
