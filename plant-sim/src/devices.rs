@@ -227,35 +227,34 @@ impl ForceSensor {
 ///
 /// With `resolution` = 0 it is exact: θ and the true rate θ̇. With a
 /// resolution > 0 it counts: θ is rounded to the nearest count, and θ̇ is
-/// the backward difference of the counted angle over one period, as a drive
-/// without a tachometer derives it (the first sample reports 0 rad/s).
+/// the backward difference of the counted angle since the previous sample,
+/// as a drive without a tachometer derives it (the first sample reports
+/// 0 rad/s).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Encoder {
     resolution: f64,
-    period: f64,
     previous: Option<f64>,
 }
 
 impl Encoder {
-    /// An encoder of `resolution` [rad/count] (0: exact) sampled every
-    /// `period` [s].
-    pub fn new(resolution: f64, period: f64) -> Self {
+    /// An encoder of `resolution` [rad/count] (0: exact).
+    pub fn new(resolution: f64) -> Self {
         Self {
             resolution,
-            period,
             previous: None,
         }
     }
 
-    /// (θ, θ̇) as read [rad, rad/s] for the true `theta`, `theta_dot`.
-    pub fn measure(&mut self, theta: f64, theta_dot: f64) -> (f64, f64) {
+    /// (θ, θ̇) as read [rad, rad/s] for the true `theta`, `theta_dot`,
+    /// `dt` [s] after the previous reading.
+    pub fn measure(&mut self, theta: f64, theta_dot: f64, dt: f64) -> (f64, f64) {
         if self.resolution <= 0.0 {
             return (theta, theta_dot);
         }
         let q = (theta / self.resolution).round() * self.resolution;
         let rate = match self.previous {
-            Some(p) => (q - p) / self.period,
-            None => 0.0,
+            Some(p) if dt > 0.0 => (q - p) / dt,
+            _ => 0.0,
         };
         self.previous = Some(q);
         (q, rate)
@@ -315,15 +314,14 @@ pub struct Sensors {
 }
 
 impl Sensors {
-    /// Sensors from `[plant.sensors]` for `channels` piezo channels and a
-    /// control period of `period` [s].
-    pub fn new(cfg: &flexlink::config::SensorNoiseConfig, channels: usize, period: f64) -> Self {
+    /// Sensors from `[plant.sensors]` for `channels` piezo channels.
+    pub fn new(cfg: &flexlink::config::SensorNoiseConfig, channels: usize) -> Self {
         Self {
             force: ForceSensor {
                 noise: cfg.force_noise,
                 bias: cfg.force_bias,
             },
-            encoder: Encoder::new(cfg.encoder_resolution, period),
+            encoder: Encoder::new(cfg.encoder_resolution),
             piezo: PiezoSensors {
                 noise: cfg.vps_noise,
                 channels,
@@ -332,9 +330,10 @@ impl Sensors {
         }
     }
 
-    /// Reads every sensor for the link's true state.
-    pub fn read(&mut self, truth: &LinkOutput) -> Readings {
-        let (theta, theta_dot) = self.encoder.measure(truth.theta, truth.theta_dot);
+    /// Reads every sensor for the link's true state, `dt` [s] after the
+    /// previous reading.
+    pub fn read(&mut self, truth: &LinkOutput, dt: f64) -> Readings {
+        let (theta, theta_dot) = self.encoder.measure(truth.theta, truth.theta_dot, dt);
         let force = self.force.measure(truth.contact_force, &mut self.noise);
         let v_ps = self.piezo.measure(&truth.v_ps, &mut self.noise);
         Readings {
@@ -422,15 +421,18 @@ mod tests {
 
     #[test]
     fn encoder_quantises_and_differentiates() {
-        let mut e = Encoder::new(0.01, 0.1);
-        assert_eq!(e.measure(0.123, 5.0), (0.12, 0.0));
-        let (q, r) = e.measure(0.158, 5.0);
+        let mut e = Encoder::new(0.01);
+        assert_eq!(e.measure(0.123, 5.0, 0.1), (0.12, 0.0));
+        let (q, r) = e.measure(0.158, 5.0, 0.1);
         assert!(
             (q - 0.16).abs() < 1e-12 && (r - 0.4).abs() < 1e-9,
             "{q} {r}"
         );
-        let mut exact = Encoder::new(0.0, 0.1);
-        assert_eq!(exact.measure(0.123, 5.0), (0.123, 5.0));
+        // Two periods since the last reading (a realtime catch-up).
+        let (_, r) = e.measure(0.181, 5.0, 0.2);
+        assert!((r - 0.1).abs() < 1e-9, "{r}");
+        let mut exact = Encoder::new(0.0);
+        assert_eq!(exact.measure(0.123, 5.0, 0.1), (0.123, 5.0));
     }
 
     #[test]

@@ -22,5 +22,5 @@ pub mod plant;
 pub mod watchdog;
 
 pub use dynamics::{Drive, Dynamics, LinkError, LinkOutput, LinkParams};
-pub use pacing::{Endpoint, Pacing, RunEnd, RunSummary};
+pub use pacing::{Endpoint, Pacing, RunEnd, RunSignals, RunSummary};
 pub use plant::{Plant, PlantError, PlantOptions};

@@ -9,14 +9,17 @@
 //! - **Realtime**: wall-clock paced at the control rate against absolute
 //!   deadlines (`clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`). Each
 //!   period takes the newest command (or holds the last one), integrates
-//!   and publishes. A late period is counted, never silently re-anchored:
-//!   the plant catches up, so plant time stays locked to the clock.
+//!   and publishes. After a late wake-up every period whose deadline has
+//!   passed is integrated (command held) and one sample is published, so
+//!   plant time stays locked to the clock, `seq` still counts samples
+//!   (+1 each) and `stamp_ns` shows the gap; the late periods are counted,
+//!   never hidden.
 //!
 //! The I/O is a thin [`Endpoint`] trait, so this loop runs the same over
 //! iceoryx2 (in `main.rs`) and over an in-memory queue in the tests.
 
 use core::fmt;
-use core::sync::atomic::{AtomicBool, Ordering};
+use core::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use flexlink::protocol::{Command, Measurement, plant_status};
@@ -36,6 +39,28 @@ pub trait Endpoint {
     /// first sample so that it is not lost). Default: always.
     fn peer_connected(&self) -> bool {
         true
+    }
+}
+
+/// Flags shared between the plant loop and the rest of the process.
+#[derive(Debug, Default)]
+pub struct RunSignals {
+    /// Raised (by a signal handler) to stop the run: the loop zeroes the
+    /// actuators, publishes a last sample and returns.
+    pub stop: AtomicBool,
+    /// Bumped on every loop iteration, waiting included, so that a
+    /// supervisor (systemd's watchdog) can tell a live loop from a stuck
+    /// one.
+    pub alive: AtomicU64,
+}
+
+impl RunSignals {
+    fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    fn beat(&self) {
+        self.alive.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -69,10 +94,14 @@ pub struct RunSummary {
     pub commands: u64,
     /// Watchdog trips.
     pub watchdog_trips: u64,
-    /// Realtime periods that started more than one period late.
+    /// Realtime periods integrated late, in a catch-up after a late
+    /// wake-up (their samples were not published separately).
     pub late_periods: u64,
-    /// The worst start lateness [ns] (realtime).
+    /// The worst wake-up lateness [ns] (realtime).
     pub worst_lateness_ns: u64,
+    /// Times the realtime pacing fell more than [`MAX_CATCH_UP`] periods
+    /// behind and re-anchored to the clock.
+    pub reanchors: u64,
 }
 
 /// A transport error during a run.
@@ -142,19 +171,19 @@ impl Backoff {
     }
 }
 
-/// Runs `plant` over `ep` until it finishes or `stop` is raised.
+/// Runs `plant` over `ep` until it finishes or `signals.stop` is raised.
 ///
-/// On `stop`, the actuators are zeroed, one last period is advanced and
+/// On stop, the actuators are zeroed, one last period is advanced and
 /// published, and the run ends with [`RunEnd::Stopped`].
 pub fn run<E: Endpoint>(
     plant: &mut Plant,
     ep: &mut E,
     pacing: Pacing,
-    stop: &AtomicBool,
+    signals: &RunSignals,
 ) -> Result<RunSummary, RunError<E::Error>> {
     match pacing {
-        Pacing::Lockstep => run_lockstep(plant, ep, stop),
-        Pacing::Realtime => run_realtime(plant, ep, stop),
+        Pacing::Lockstep => run_lockstep(plant, ep, signals),
+        Pacing::Realtime => run_realtime(plant, ep, signals),
     }
 }
 
@@ -166,27 +195,24 @@ fn summary(plant: &Plant, end: RunEnd, late: u64, worst: u64) -> RunSummary {
         watchdog_trips: plant.watchdog_trips(),
         late_periods: late,
         worst_lateness_ns: worst,
+        reanchors: 0,
     }
 }
 
-fn stop_now<E: Endpoint>(
-    plant: &mut Plant,
-    ep: &mut E,
-    late: u64,
-    worst: u64,
-) -> Result<RunSummary, RunError<E::Error>> {
+fn stop_now<E: Endpoint>(plant: &mut Plant, ep: &mut E) -> Result<RunSummary, RunError<E::Error>> {
     let m = plant.shutdown_step();
     publish(ep, &m)?;
-    Ok(summary(plant, RunEnd::Stopped, late, worst))
+    Ok(summary(plant, RunEnd::Stopped, 0, 0))
 }
 
 fn run_lockstep<E: Endpoint>(
     plant: &mut Plant,
     ep: &mut E,
-    stop: &AtomicBool,
+    signals: &RunSignals,
 ) -> Result<RunSummary, RunError<E::Error>> {
     while !ep.peer_connected() {
-        if stop.load(Ordering::Relaxed) {
+        signals.beat();
+        if signals.stopped() {
             return Ok(summary(plant, RunEnd::Stopped, 0, 0));
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -198,8 +224,9 @@ fn run_lockstep<E: Endpoint>(
     }
     let mut backoff = Backoff::new();
     loop {
-        if stop.load(Ordering::Relaxed) {
-            return stop_now(plant, ep, 0, 0);
+        signals.beat();
+        if signals.stopped() {
+            return stop_now(plant, ep);
         }
         let Some(cmd) = read(ep)? else {
             backoff.wait();
@@ -248,38 +275,77 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// The most periods one late wake-up integrates (1 s at 10 kHz); beyond
+/// that the pacing re-anchors to the clock and counts it
+/// ([`RunSummary::reanchors`]): a machine suspended for seconds should not
+/// make the plant burn a core replaying them.
+pub const MAX_CATCH_UP: u64 = 10_000;
+
 fn run_realtime<E: Endpoint>(
     plant: &mut Plant,
     ep: &mut E,
-    stop: &AtomicBool,
+    signals: &RunSignals,
 ) -> Result<RunSummary, RunError<E::Error>> {
     let period = plant.period_ns();
-    let origin = monotonic_ns();
+    let mut origin = monotonic_ns();
     plant.set_stamp_origin(origin);
     let m = plant.initial_measurement();
     publish(ep, &m)?;
+    let mut sum = summary(plant, RunEnd::Finished, 0, 0);
     if m.status & plant_status::FINISHED != 0 {
-        return Ok(summary(plant, RunEnd::Finished, 0, 0));
+        return Ok(sum);
     }
-    let (mut late, mut worst) = (0_u64, 0_u64);
-    let mut deadline = origin;
+    // Periods advanced since `origin` (differs from plant.periods() only
+    // after a re-anchor).
+    let mut done: u64 = 0;
     loop {
-        deadline += period;
+        let deadline = origin + (done + 1) * period;
         sleep_until_ns(deadline);
         let now = monotonic_ns();
-        let lateness = now.saturating_sub(deadline);
-        worst = worst.max(lateness);
-        if lateness > period {
-            late += 1;
+        sum.worst_lateness_ns = sum.worst_lateness_ns.max(now.saturating_sub(deadline));
+        // Every period whose deadline has passed is due now; a late wake-up
+        // integrates the missed ones (commands held) and samples once, so
+        // plant time stays locked to the clock and seq still counts samples.
+        let mut due = ((now - origin) / period).saturating_sub(done).max(1);
+        if due > MAX_CATCH_UP {
+            sum.reanchors += 1;
+            origin = now - period;
+            done = 0;
+            due = 1;
         }
-        if stop.load(Ordering::Relaxed) {
-            return stop_now(plant, ep, late, worst);
+        // Never integrate past the end of the run.
+        if let Some(left) = plant.periods_to_finish() {
+            due = due.min(left.max(1));
+        }
+        sum.late_periods += due - 1;
+        signals.beat();
+        if signals.stopped() {
+            let m = plant.shutdown_step();
+            publish(ep, &m)?;
+            return Ok(RunSummary {
+                end: RunEnd::Stopped,
+                ..finish(plant, sum)
+            });
         }
         let cmd = read(ep)?;
-        let m = plant.step(cmd.as_ref(), Some(now));
+        plant.advance(cmd.as_ref(), Some(now));
+        for _ in 1..due {
+            plant.advance(None, Some(now));
+        }
+        done += due;
+        let m = plant.measure();
         publish(ep, &m)?;
         if m.status & plant_status::FINISHED != 0 {
-            return Ok(summary(plant, RunEnd::Finished, late, worst));
+            return Ok(finish(plant, sum));
         }
+    }
+}
+
+fn finish(plant: &Plant, sum: RunSummary) -> RunSummary {
+    RunSummary {
+        periods: plant.periods(),
+        commands: plant.commands(),
+        watchdog_trips: plant.watchdog_trips(),
+        ..sum
     }
 }

@@ -134,6 +134,8 @@ pub struct Plant {
     stamp_origin_ns: u64,
     surface_y: f64,
     last_status: u32,
+    /// The period count at the last sample.
+    sampled_at: Option<u64>,
 }
 
 impl fmt::Debug for Plant {
@@ -207,7 +209,7 @@ impl Plant {
             link,
             amps: Amplifiers::new(channels, pl.amplifier_limit, pl.amplifier_bandwidth_hz),
             motor: MotorDrive::new(pl.torque_limit),
-            sensors: Sensors::new(&pl.sensors, channels, period),
+            sensors: Sensors::new(&pl.sensors, channels),
             watchdog: Watchdog::new(pl.watchdog_timeout),
             injector: Injector::new(&opts.injections),
             held: Held::default(),
@@ -224,6 +226,7 @@ impl Plant {
             stamp_origin_ns: opts.stamp_origin_ns,
             surface_y: params.surface_y,
             last_status: 0,
+            sampled_at: None,
         })
     }
 
@@ -236,15 +239,24 @@ impl Plant {
     /// The sample at the current time, numbered: seq 1 at t = 0 when called
     /// first. Does not advance.
     pub fn initial_measurement(&mut self) -> Measurement {
-        self.sample()
+        self.measure()
     }
 
-    /// Advances one control period and returns the new sample.
+    /// Advances one control period and returns the new sample
+    /// ([`Plant::advance`] then [`Plant::measure`]).
     ///
     /// `command`: a fresh command (latched and held), or `None` to hold the
     /// previous one. `wall_ns`: the wall clock (`CLOCK_MONOTONIC` ns) for
     /// the watchdog, or `None` in lockstep (watchdog inert).
     pub fn step(&mut self, command: Option<&Command>, wall_ns: Option<u64>) -> Measurement {
+        self.advance(command, wall_ns);
+        self.measure()
+    }
+
+    /// Advances one control period without taking a sample (realtime
+    /// catch-up after a late wake-up integrates the missed periods and
+    /// samples once).
+    pub fn advance(&mut self, command: Option<&Command>, wall_ns: Option<u64>) {
         if let Some(c) = command {
             self.latch(c);
             if let Some(now) = wall_ns {
@@ -277,7 +289,6 @@ impl Plant {
         } else {
             0
         };
-        self.sample()
     }
 
     /// Zeroes the actuators for good (SIGTERM), advances one period so that
@@ -303,9 +314,13 @@ impl Plant {
             .saturating_add((t * 1e9).round().max(0.0) as u64)
     }
 
-    fn sample(&mut self) -> Measurement {
+    /// The sample at the current time: sensors read, numbered (the first
+    /// sample is seq 1), flagged and, if asked, corrupted.
+    pub fn measure(&mut self) -> Measurement {
         let out = self.link.output();
-        let r = self.sensors.read(&out);
+        let since = (self.periods - self.sampled_at.unwrap_or(self.periods)).max(1);
+        self.sampled_at = Some(self.periods);
+        let r = self.sensors.read(&out, since as f64 * self.period);
         let mut status = plant_status::SIMULATED | plant_status::TRUTH_VALID | self.last_status;
         if self.lockstep {
             status |= plant_status::LOCKSTEP;
@@ -344,6 +359,11 @@ impl Plant {
         };
         self.injector.stamp(self.periods * self.period_ns, &mut m);
         m
+    }
+
+    /// Periods left until `finish_after` (`None`: no end set).
+    pub fn periods_to_finish(&self) -> Option<u64> {
+        self.finish_period.map(|p| p.saturating_sub(self.periods))
     }
 
     /// Whether the run has reached `finish_after`.

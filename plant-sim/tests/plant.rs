@@ -4,12 +4,11 @@
 mod common;
 
 use std::collections::VecDeque;
-use std::sync::atomic::AtomicBool;
 
 use common::*;
 use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
 use plant_sim::inject::Injection;
-use plant_sim::pacing::{self, Endpoint, Pacing, RunEnd};
+use plant_sim::pacing::{self, Endpoint, Pacing, RunEnd, RunSignals};
 use plant_sim::{Plant, PlantOptions};
 
 fn plant(opts: &PlantOptions) -> Plant {
@@ -247,7 +246,7 @@ fn lockstep_run() -> Vec<Measurement> {
         inbox: VecDeque::new(),
         log: Vec::new(),
     };
-    let s = pacing::run(&mut p, &mut ep, Pacing::Lockstep, &AtomicBool::new(false)).unwrap();
+    let s = pacing::run(&mut p, &mut ep, Pacing::Lockstep, &RunSignals::default()).unwrap();
     assert_eq!(s.end, RunEnd::Finished);
     assert_eq!(s.periods, 8000);
     assert_eq!(s.commands, 8000);
@@ -276,7 +275,7 @@ fn lockstep_runs_are_bit_identical() {
 fn stop_flag_zeroes_actuators_and_publishes_a_last_sample() {
     struct Stopper {
         inner: Loopback,
-        stop: std::sync::Arc<AtomicBool>,
+        signals: std::sync::Arc<RunSignals>,
     }
     impl Endpoint for Stopper {
         type Error = std::convert::Infallible;
@@ -285,28 +284,84 @@ fn stop_flag_zeroes_actuators_and_publishes_a_last_sample() {
         }
         fn publish(&mut self, m: &Measurement) -> Result<(), Self::Error> {
             if m.seq == 100 {
-                self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                self.signals
+                    .stop
+                    .store(true, std::sync::atomic::Ordering::Relaxed);
             }
             self.inner.publish(m)
         }
     }
-    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let signals = std::sync::Arc::new(RunSignals::default());
     let mut ep = Stopper {
         inner: Loopback {
             controller: TestController::new(0.11),
             inbox: VecDeque::new(),
             log: Vec::new(),
         },
-        stop: stop.clone(),
+        signals: signals.clone(),
     };
     let mut p = plant(&PlantOptions {
         lockstep: true,
         ..PlantOptions::default()
     });
-    let s = pacing::run(&mut p, &mut ep, Pacing::Lockstep, &stop).unwrap();
+    let s = pacing::run(&mut p, &mut ep, Pacing::Lockstep, &signals).unwrap();
+    assert!(signals.alive.load(std::sync::atomic::Ordering::Relaxed) >= 100);
     assert_eq!(s.end, RunEnd::Stopped);
     let last = ep.inner.log.last().unwrap();
     assert_eq!(last.seq, 101);
     assert_eq!(last.truth.applied_torque, 0.0);
     assert!(last.status & plant_status::ACTUATORS_ENABLED == 0);
+}
+
+#[test]
+fn realtime_pacing_keeps_seq_and_clock_and_trips_the_watchdog() {
+    // A controller that answers the first 100 samples, then goes silent.
+    struct Quits(Loopback);
+    impl Endpoint for Quits {
+        type Error = std::convert::Infallible;
+        fn read_command(&mut self) -> Result<Option<Command>, Self::Error> {
+            self.0.read_command()
+        }
+        fn publish(&mut self, m: &Measurement) -> Result<(), Self::Error> {
+            self.0.log.push(*m);
+            if m.seq <= 100 {
+                self.0.inbox.push_back(self.0.controller.answer(m));
+            }
+            Ok(())
+        }
+    }
+    let mut p = plant(&PlantOptions {
+        finish_after: Some(0.05),
+        ..PlantOptions::default()
+    });
+    let mut ep = Quits(Loopback {
+        controller: TestController::new(0.11),
+        inbox: VecDeque::new(),
+        log: Vec::new(),
+    });
+    let s = pacing::run(&mut p, &mut ep, Pacing::Realtime, &RunSignals::default()).unwrap();
+    let log = &ep.0.log;
+    assert_eq!(s.end, RunEnd::Finished);
+    assert_eq!(s.periods, 500);
+    // One sample per wake-up: seq counts samples; late wake-ups integrate
+    // the missed periods, which shows in the stamps only.
+    assert_eq!(log.len() as u64, 501 - s.late_periods);
+    let origin = log[0].stamp_ns;
+    for (k, m) in log.iter().enumerate() {
+        assert_eq!(m.seq, k as u64 + 1);
+        assert_eq!((m.stamp_ns - origin) % 100_000, 0);
+        assert!(m.status & plant_status::LOCKSTEP == 0);
+    }
+    assert!(log.windows(2).all(|w| w[1].stamp_ns > w[0].stamp_ns));
+    assert_eq!(log.last().unwrap().stamp_ns - origin, 50_000_000);
+    // The silence after sample 100 trips the watchdog: zero torque.
+    assert_eq!(s.watchdog_trips, 1);
+    let last = log.last().unwrap();
+    assert!(last.status & plant_status::WATCHDOG_TRIPPED != 0);
+    assert_eq!(last.truth.applied_torque, 0.0);
+    assert!(
+        log.iter()
+            .take(50)
+            .all(|m| m.status & plant_status::WATCHDOG_TRIPPED == 0)
+    );
 }
