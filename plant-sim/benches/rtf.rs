@@ -5,7 +5,8 @@
 //! so contact events and the amplifier curves are in the figure.
 //!
 //! `cargo bench -p plant-sim --bench rtf` prints the figures; it asserts
-//! nothing (machines are noisy).
+//! nothing (machines are noisy). `RTF_SUBSTEPS=2,5,10` compares sub-step
+//! counts instead of the configured one.
 
 use std::hint::black_box;
 use std::time::Instant;

@@ -30,23 +30,26 @@
 //! θ̈ = (y_θ − Ψ̃ᵀM_b⁻¹y_b)/σ,    q̈_b = M_b⁻¹(y_b − Ψ̃ θ̈)
 //! ```
 //!
-//! so a stage costs ~10·D flops instead of the 2·D² of dense M⁻¹B, M⁻¹K
-//! products, and the plant scales to 16 modes. Any model without that
+//! so a stage costs ~20·D flops instead of ~2·D² + 10·D with dense M⁻¹B,
+//! M⁻¹K products (measured: 1.4× faster at 8 modes, more at 16; the RK4
+//! vector updates are the rest of the cost). Any model without that
 //! structure (a non-diagonal M_b, B or K) takes the general path with
 //! precomputed dense M⁻¹, M⁻¹B and M⁻¹K; a test checks that both agree.
 //! The state is the physical q, q̇ throughout.
 //!
 //! # Integration
-//! Hand-written classical RK4 (four stages, a few lines in [`Link::rk4`]),
+//! Hand-written classical RK4 (four stages, a dozen lines in `Link::rk4`),
 //! `plant.substeps` fixed sub-steps per control period. The amplifier
 //! output is not held constant within a period: it relaxes exponentially
 //! towards its target ([`Drive`]), and RK4 evaluates it exactly at each
 //! stage time. Every size is static (const generic D, dispatched once by
 //! [`build`] for D ∈ 2..=17), so a period allocates nothing.
 //!
-//! The cumulative piezo energy removed, W = −∫ v_paᵀ B̄pᵀ q̇_b dt, is a fifth
-//! RK4 quadrature state integrated alongside, so it is exactly as accurate
-//! as the motion.
+//! The cumulative piezo energy removed, W = −∫ v_paᵀ B̄pᵀ q̇_b dt, is an
+//! extra quadrature state integrated with the same RK4 stages (the held
+//! part of the voltage contributes p_holdᵀΔq, with Δq RK4's own update), so
+//! it is exactly as accurate as the motion: the energy balance
+//! E(0) − E(T) = W closes to 1e-11 of E(0) in the tests.
 //!
 //! # Contact events
 //! The Hertz law is C¹ but not C² at δ = 0 (f″ ∝ δ^−½), which costs RK4 its
@@ -518,7 +521,7 @@ impl<const D: usize> Link<D> {
             }
             // M is positive definite (Cholesky above), so σ > 0; guard the
             // round-off case of a hub with almost no inertia of its own.
-            if !(sigma > 1e-12 * mass[(0, 0)]) {
+            if sigma.is_nan() || sigma <= 1e-12 * mass[(0, 0)] {
                 return Err(LinkError::MassNotPositiveDefinite);
             }
             let je = SVector::<f64, D>::from_fn(|i, _| rm.j_e[i]);
@@ -606,7 +609,7 @@ impl<const D: usize> Link<D> {
         let fc = hertz_force(self.ke, self.delta(x));
         // The transient part of the piezo power into the structure,
         // e·p_transᵀq̇; the held part p_holdᵀq̇ integrates exactly to
-        // p_holdᵀΔq, which RK4's own q update supplies ([`Link::rk4`]).
+        // p_holdᵀΔq, which RK4's own q update supplies (`rk4`).
         let wdot = -e * f.p_trans.dot(v);
         let acc = match &self.solver {
             Solver::Arrowhead {

@@ -315,7 +315,9 @@ fn stop_flag_zeroes_actuators_and_publishes_a_last_sample() {
 
 #[test]
 fn realtime_pacing_keeps_seq_and_clock_and_trips_the_watchdog() {
-    // A controller that answers the first 100 samples, then goes silent.
+    // A controller that answers the samples of the first 10 ms of plant
+    // time, then goes silent. (Plant time, not a sample count: a slow debug
+    // build catches up several periods per wake-up.)
     struct Quits(Loopback);
     impl Endpoint for Quits {
         type Error = std::convert::Infallible;
@@ -324,7 +326,7 @@ fn realtime_pacing_keeps_seq_and_clock_and_trips_the_watchdog() {
         }
         fn publish(&mut self, m: &Measurement) -> Result<(), Self::Error> {
             self.0.log.push(*m);
-            if m.seq <= 100 {
+            if m.stamp_ns - self.0.log[0].stamp_ns < 10_000_000 {
                 self.0.inbox.push_back(self.0.controller.answer(m));
             }
             Ok(())
@@ -354,14 +356,15 @@ fn realtime_pacing_keeps_seq_and_clock_and_trips_the_watchdog() {
     }
     assert!(log.windows(2).all(|w| w[1].stamp_ns > w[0].stamp_ns));
     assert_eq!(log.last().unwrap().stamp_ns - origin, 50_000_000);
-    // The silence after sample 100 trips the watchdog: zero torque.
+    // The silence after 10 ms trips the watchdog: zero torque.
     assert_eq!(s.watchdog_trips, 1);
     let last = log.last().unwrap();
     assert!(last.status & plant_status::WATCHDOG_TRIPPED != 0);
     assert_eq!(last.truth.applied_torque, 0.0);
+    // While the controller answered, it never tripped.
     assert!(
         log.iter()
-            .take(50)
+            .take_while(|m| m.stamp_ns - origin <= 10_000_000)
             .all(|m| m.status & plant_status::WATCHDOG_TRIPPED == 0)
     );
 }

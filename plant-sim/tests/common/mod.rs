@@ -77,9 +77,9 @@ impl TestController {
         let tau = 20.0 * (self.theta_ref - m.theta) - 2.8 * m.theta_dot;
         let n = m.channels as usize;
         let mut v = [0.0; MAX_CHANNELS];
-        for i in 0..n.min(MAX_CHANNELS) {
+        for (i, vi) in v.iter_mut().enumerate().take(n.min(MAX_CHANNELS)) {
             // −G2·dv_ps/dt with G2 = 1e-3 s, backward difference at 10 kHz.
-            v[i] = -1e-3 * (m.v_ps[i] - self.prev_vps[i]) * 1e4;
+            *vi = -1e-3 * (m.v_ps[i] - self.prev_vps[i]) * 1e4;
             self.prev_vps[i] = m.v_ps[i];
         }
         let mut c = command(self.seq, tau, &v[..n.min(MAX_CHANNELS)]);
