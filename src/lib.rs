@@ -5,6 +5,7 @@
 //! only [`protocol`], [`config`] and [`model`] from here.
 #![deny(missing_docs)]
 
+pub mod analysis;
 pub mod config;
 pub mod controller;
 pub mod design;

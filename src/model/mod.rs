@@ -23,6 +23,7 @@
 pub mod assumed_modes;
 pub mod fe;
 pub mod modal;
+pub mod sampled;
 pub mod section;
 
 pub use assumed_modes::{ModelError, ModelOptions, StructuralModel};

@@ -4,12 +4,16 @@
 //! with `--json`) and logs on stderr. Exit codes: 0 success, 1 a runtime
 //! failure, 2 bad input (config, arguments).
 
+mod demo;
 mod modes;
+mod ops;
+mod procs;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use flexlink::protocol::request_kind;
 
 /// flexlink: impact control of a flexible-link manipulator.
 #[derive(Parser)]
@@ -21,8 +25,26 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the impact scenario twice (without, with structural control) over iceoryx2.
+    Demo(demo::DemoArgs),
     /// Print the open-loop modes of the configured link.
     Modes(modes::ModesArgs),
+    /// Print the controller's status (mode, rate, latency, faults).
+    Status(ops::StatusArgs),
+    /// Idle/Stopped → Approach.
+    Start(ops::Target),
+    /// Any mode → Stopped, outputs safe.
+    Stop(ops::Target),
+    /// Fault/Stopped → Idle, clears latched faults.
+    Reset(ops::Target),
+    /// Change live parameters: f_d=<N>, kpf=<->, structural=on|off.
+    Set(ops::SetArgs),
+    /// Print the live parameters.
+    Get(ops::Target),
+    /// Export a recording (MCAP) as CSV.
+    Export(ops::ExportArgs),
+    /// Write figures and report.md from one or two recordings.
+    Report(ops::ReportArgs),
 }
 
 /// A CLI failure with its exit code.
@@ -64,7 +86,16 @@ fn main() -> ExitCode {
     flexlink::logging::init("info");
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(a) => demo::run(&a),
         Command::Modes(a) => modes::run(&a),
+        Command::Status(a) => ops::status(&a),
+        Command::Start(t) => ops::operator(&t, request_kind::START),
+        Command::Stop(t) => ops::operator(&t, request_kind::STOP),
+        Command::Reset(t) => ops::operator(&t, request_kind::RESET),
+        Command::Set(a) => ops::set(&a),
+        Command::Get(t) => ops::get(&t),
+        Command::Export(a) => ops::export(&a),
+        Command::Report(a) => ops::report(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

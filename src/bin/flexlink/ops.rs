@@ -1,0 +1,248 @@
+//! Operator commands over iceoryx2: `status`, `start`, `stop`, `reset`,
+//! `set`, `get`; and offline ones: `export`, `report`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use flexlink::analysis;
+use flexlink::io::ipc::{ControlClient, IpcOptions, StatusSubscriber};
+use flexlink::metrics::MetricParams;
+use flexlink::protocol::{ControlRequest, ControlResponse, ControllerStatus, param, request_kind};
+use flexlink::runtime::{fault_name, mode_name};
+use flexlink::telemetry::{Recording, export_csv, read_recording};
+
+use crate::{Failure, load_config};
+
+/// Where the controller is.
+#[derive(clap::Args, Clone)]
+pub struct Target {
+    /// Configuration file (for `ipc.prefix`; default: the embedded default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Service-name prefix (overrides the config's `ipc.prefix`).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// An explicit iceoryx2 config file (as the daemon uses).
+    #[arg(long)]
+    iceoryx_config: Option<PathBuf>,
+    /// How long to wait for the controller [ms].
+    #[arg(long, default_value_t = 1000)]
+    timeout_ms: u64,
+}
+
+impl Target {
+    fn options(&self) -> Result<IpcOptions, Failure> {
+        let loaded = load_config(self.config.as_ref())?;
+        let mut o = IpcOptions::from(&loaded.config.ipc);
+        if let Some(p) = &self.prefix {
+            o.prefix = p.clone();
+        }
+        o.iceoryx_config = self.iceoryx_config.clone();
+        Ok(o)
+    }
+}
+
+/// `flexlink status`.
+#[derive(clap::Args)]
+pub struct StatusArgs {
+    #[command(flatten)]
+    target: Target,
+    /// Refresh every second until Ctrl-C.
+    #[arg(long)]
+    watch: bool,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn faults_text(bits: u32) -> String {
+    if bits == 0 {
+        return "none".into();
+    }
+    (0..32).filter(|b| bits & (1 << b) != 0).map(|b| fault_name(1 << b)).collect::<Vec<_>>().join(", ")
+}
+
+fn print_status(s: &ControllerStatus, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "mode": mode_name(s.mode), "rate_hz": s.rate_hz, "cycles": s.cycles, "overruns": s.overruns,
+                "latency_ns": {"p50": s.latency_ns[0], "p99": s.latency_ns[1], "p999": s.latency_ns[2], "max": s.latency_ns[3]},
+                "worst_latency_ns": s.worst_latency_ns, "worst_cycle": s.worst_cycle,
+                "faults": faults_text(s.faults), "first_fault": faults_text(s.first_fault),
+                "rejected_measurements": s.rejected_measurements, "f_d": s.f_d, "kpf": s.kpf,
+                "structural": s.structural_enabled == 1,
+            })
+        );
+        return;
+    }
+    println!("mode         {}", mode_name(s.mode));
+    println!("rate         {} Hz, {} cycles, {} overruns", s.rate_hz, s.cycles, s.overruns);
+    println!(
+        "latency      p50 {:.1} µs  p99 {:.1} µs  p99.9 {:.1} µs  max {:.1} µs (worst at cycle {})",
+        s.latency_ns[0] as f64 / 1e3,
+        s.latency_ns[1] as f64 / 1e3,
+        s.latency_ns[2] as f64 / 1e3,
+        s.latency_ns[3] as f64 / 1e3,
+        s.worst_cycle
+    );
+    println!("faults       {}", faults_text(s.faults));
+    println!("first fault  {}", faults_text(s.first_fault));
+    println!("rejected     {} measurements", s.rejected_measurements);
+    println!("parameters   f_d = {} N, K_pf = {}, structural {}", s.f_d, s.kpf, if s.structural_enabled == 1 { "on" } else { "off" });
+}
+
+pub fn status(a: &StatusArgs) -> Result<(), Failure> {
+    let opts = a.target.options()?;
+    let mut sub = StatusSubscriber::open(&opts).map_err(Failure::runtime)?;
+    let timeout = Duration::from_millis(a.target.timeout_ms);
+    loop {
+        let s = sub.wait(timeout).map_err(Failure::runtime)?;
+        if a.watch && !a.json {
+            print!("\x1b[2J\x1b[H");
+        }
+        print_status(&s, a.json);
+        if !a.watch {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
+fn send(target: &Target, req: ControlRequest) -> Result<ControlResponse, Failure> {
+    let opts = target.options()?;
+    let mut client = ControlClient::open(&opts).map_err(Failure::runtime)?;
+    client.request(&req, Duration::from_millis(target.timeout_ms)).map_err(Failure::runtime)
+}
+
+fn report_response(r: &ControlResponse) -> Result<(), Failure> {
+    if r.accepted == 1 {
+        println!("{} (mode {})", r.message(), mode_name(r.mode));
+        Ok(())
+    } else {
+        Err(Failure::input(r.message()))
+    }
+}
+
+/// `flexlink start|stop|reset`.
+pub fn operator(target: &Target, kind: u32) -> Result<(), Failure> {
+    report_response(&send(target, ControlRequest { kind, param: 0, value: 0.0 })?)
+}
+
+/// `flexlink set`.
+#[derive(clap::Args)]
+pub struct SetArgs {
+    #[command(flatten)]
+    target: Target,
+    /// KEY=VALUE pairs: f_d=<N>, kpf=<->, structural=on|off.
+    #[arg(required = true)]
+    pairs: Vec<String>,
+}
+
+fn parse_pair(p: &str) -> Result<(u32, f64), Failure> {
+    let (k, v) = p.split_once('=').ok_or_else(|| Failure::input(format!("{p:?}: expected KEY=VALUE")))?;
+    let id = match k.trim() {
+        "f_d" | "fd" | "force" => param::FORCE_DESIRED,
+        "kpf" | "K_pf" => param::KPF,
+        "structural" => param::STRUCTURAL,
+        other => return Err(Failure::input(format!("{other:?}: unknown key, expected f_d, kpf or structural"))),
+    };
+    let value = match (id, v.trim()) {
+        (param::STRUCTURAL, "on" | "true" | "1") => 1.0,
+        (param::STRUCTURAL, "off" | "false" | "0") => 0.0,
+        (param::STRUCTURAL, other) => return Err(Failure::input(format!("structural = {other:?}: expected on or off"))),
+        (_, s) => s.parse::<f64>().map_err(|_| Failure::input(format!("{k} = {s:?}: expected a number")))?,
+    };
+    Ok((id, value))
+}
+
+pub fn set(a: &SetArgs) -> Result<(), Failure> {
+    // Parse everything first, so that a typo changes nothing.
+    let pairs = a.pairs.iter().map(|p| parse_pair(p)).collect::<Result<Vec<_>, _>>()?;
+    for (id, value) in pairs {
+        report_response(&send(&a.target, ControlRequest { kind: request_kind::SET, param: id, value })?)?;
+    }
+    Ok(())
+}
+
+pub fn get(target: &Target) -> Result<(), Failure> {
+    let r = send(target, ControlRequest { kind: request_kind::GET, param: 0, value: 0.0 })?;
+    println!("mode        {}", mode_name(r.mode));
+    println!("f_d         {} N", r.f_d);
+    println!("kpf         {}", r.kpf);
+    println!("structural  {}", if r.structural_enabled == 1 { "on" } else { "off" });
+    Ok(())
+}
+
+/// `flexlink export`.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// The MCAP recording.
+    file: PathBuf,
+    /// Write CSV (the only format so far).
+    #[arg(long)]
+    csv: bool,
+    /// Output file (default: stdout).
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+}
+
+fn read(path: &PathBuf) -> Result<Recording, Failure> {
+    read_recording(path).map_err(|e| Failure::input(format!("{}: {e}", path.display())))
+}
+
+pub fn export(a: &ExportArgs) -> Result<(), Failure> {
+    if !a.csv {
+        return Err(Failure::input("choose a format: --csv"));
+    }
+    let rec = read(&a.file)?;
+    let result = match &a.out {
+        Some(p) => {
+            let f = std::fs::File::create(p).map_err(|e| Failure::runtime(format!("{}: {e}", p.display())))?;
+            export_csv(&rec, std::io::BufWriter::new(f))
+        }
+        None => export_csv(&rec, std::io::BufWriter::new(std::io::stdout().lock())),
+    };
+    result.map_err(Failure::runtime)
+}
+
+/// `flexlink report`.
+#[derive(clap::Args)]
+pub struct ReportArgs {
+    /// One or two MCAP recordings (e.g. without and with structural control).
+    #[arg(required = true, num_args = 1..=2)]
+    files: Vec<PathBuf>,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+pub fn report(a: &ReportArgs) -> Result<(), Failure> {
+    let recs = a.files.iter().map(read).collect::<Result<Vec<_>, _>>()?;
+    let (cfg, gains) = analysis::recorded_config(&recs[0]).map_err(Failure::input)?;
+    let mut runs = Vec::new();
+    for (path, rec) in a.files.iter().zip(&recs) {
+        let label = match rec.metadata.get("structural").map(String::as_str) {
+            Some("true") => "with structural control".to_string(),
+            Some("false") => "without structural control".to_string(),
+            _ => path.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned()),
+        };
+        let label = if runs.iter().any(|r: &flexlink::report::ReportRun| r.label == label) {
+            path.display().to_string()
+        } else {
+            label
+        };
+        runs.push(analysis::run_from_recording(rec, &label, &cfg).map_err(Failure::input)?);
+    }
+    let (modes, design) = analysis::model_report(&cfg, &gains).map_err(Failure::runtime)?;
+    let labelled: Vec<(&str, &Recording)> = runs.iter().map(|r| r.label.as_str()).zip(recs.iter()).collect();
+    let timing = analysis::timing_summary(&labelled);
+    let params = MetricParams::from_config(&cfg).map_err(Failure::input)?;
+    let files = flexlink::report::write_report(&a.out, &runs, Some(&modes), Some(&design), &recs[0].config_toml, &timing, &params)
+        .map_err(Failure::runtime)?;
+    let metrics: Vec<_> = runs.iter().map(|r| (r.label.as_str(), &r.metrics)).collect();
+    println!("{}", flexlink::report::format_metrics_table(&metrics));
+    eprintln!("report written to {}", files.report_md.display());
+    Ok(())
+}
