@@ -9,7 +9,8 @@
 //! eigen-decomposition with vectors), each eigenvector as the null vector
 //! of the N×N quadratic pencil λ²·I + λ·M⁻¹B̂ + M⁻¹K̂ (Gaussian elimination
 //! with complete pivoting; exact for the state matrix of Eq. 19, whose
-//! eigenvectors are [x; λx]), and nalgebra's SVD (≈ 2 µs).
+//! eigenvectors are [x; λx]), and nalgebra's SVD (≈ 3 µs); one
+//! evaluation takes ≈ 10 µs.
 //!
 //! **κ.** Φ holds the eigenvectors of Â (Eq. 19), each scaled to unit
 //! 2-norm; κ = σ_max(Φ)/σ_min(Φ). A conjugate pair of columns [v, v̄] is
@@ -226,6 +227,11 @@ impl Problem {
     /// B̄p (N×m).
     pub fn bp(&self) -> &DMatrix<f64> {
         &self.bp
+    }
+
+    /// The modal mass M_b[i, i] (1 for mass-normalised modes).
+    pub fn modal_mass(&self, i: usize) -> f64 {
+        self.m_diag[i]
     }
 }
 

@@ -139,7 +139,7 @@ pub(crate) struct Targets {
 }
 
 impl Targets {
-    /// Number of constraints (without the phase-2 κ cap).
+    /// Number of constraints.
     pub fn count(&self, m: usize) -> usize {
         let n = self.mu.len();
         3 * n + if self.amplifier { n * m } else { 0 }
@@ -425,8 +425,9 @@ pub(crate) fn decoupled_start(pr: &Problem, tg: &Targets) -> Result<Vec<f64>, De
             let z = (target / wo).min(0.999);
             (wo / (1.0 - z * z).sqrt(), z)
         });
-        dc[i] = (2.0 * z * wn - 2.0 * z0 * wn0).max(0.0);
-        dk[i] = (wn * wn - wn0 * wn0).max(0.0);
+        let mi = pr.modal_mass(i);
+        dc[i] = mi * (2.0 * z * wn - 2.0 * z0 * wn0).max(0.0);
+        dk[i] = mi * (wn * wn - wn0 * wn0).max(0.0);
     }
     let pinv = pr
         .bp()
@@ -589,7 +590,20 @@ fn run_parallel(
                     let mut done = Vec::new();
                     for (k, (kind, phase, x0)) in jobs.iter().enumerate().skip(t).step_by(threads) {
                         let run = run_slsqp(pr, tg, variant, *phase, x0);
-                        done.push((k, outcome(pr, tg, variant, *kind, run, &mut ws)));
+                        let o = outcome(pr, tg, variant, *kind, run, &mut ws);
+                        if matches!(phase, Phase::Kappa) {
+                            tracing::info!(
+                                start = k,
+                                kind = ?o.kind,
+                                kappa = o.kappa,
+                                feasible = o.feasible,
+                                max_violation = o.max_violation,
+                                evaluations = o.run.evaluations,
+                                status = %o.run.status,
+                                "design start"
+                            );
+                        }
+                        done.push((k, o));
                     }
                     done
                 })
@@ -638,18 +652,6 @@ pub(crate) fn solve(
         .map(|(kind, x0)| (kind, Phase::Kappa, x0))
         .collect();
     let outcomes = run_parallel(pr, tg, variant, &jobs, threads);
-    for (k, o) in outcomes.iter().enumerate() {
-        tracing::info!(
-            start = k,
-            kind = ?o.kind,
-            kappa = o.kappa,
-            feasible = o.feasible,
-            max_violation = o.max_violation,
-            evaluations = o.run.evaluations,
-            status = %o.run.status,
-            "design start"
-        );
-    }
     let mut evaluations: usize = outcomes.iter().map(|o| o.run.evaluations).sum();
     let count = outcomes.len();
     let best_feasible = outcomes
