@@ -27,16 +27,22 @@ pub enum AnalysisError {
     Model(ModelError),
     /// The modal analysis failed.
     Modal(modal::ModalError),
+    /// The design evaluation failed.
+    Design(String),
 }
 
 impl std::fmt::Display for AnalysisError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::NoMeasurements => write!(f, "recording holds no cycle with a measurement: expected a run that saw the plant"),
+            Self::NoMeasurements => write!(
+                f,
+                "recording holds no cycle with a measurement: expected a run that saw the plant"
+            ),
             Self::Config(e) => write!(f, "recorded configuration: {e}"),
             Self::Metrics(e) => write!(f, "metrics: {e}"),
             Self::Model(e) => write!(f, "model: {e}"),
             Self::Modal(e) => write!(f, "modal analysis: {e}"),
+            Self::Design(e) => write!(f, "design evaluation: {e}"),
         }
     }
 }
@@ -45,15 +51,21 @@ impl std::error::Error for AnalysisError {}
 
 /// The configuration and gains a recording was made with.
 pub fn recorded_config(rec: &Recording) -> Result<(Config, Gains), AnalysisError> {
-    let cfg: Config = crate::config::parse_toml(&rec.config_toml).map_err(|e| AnalysisError::Config(e.to_string()))?;
-    let gains: Gains = crate::config::parse_toml(&rec.gains_toml).map_err(|e| AnalysisError::Config(e.to_string()))?;
+    let cfg: Config = crate::config::parse_toml(&rec.config_toml)
+        .map_err(|e| AnalysisError::Config(e.to_string()))?;
+    let gains: Gains = crate::config::parse_toml(&rec.gains_toml)
+        .map_err(|e| AnalysisError::Config(e.to_string()))?;
     Ok((cfg, gains))
 }
 
 /// The columns of a run: every cycle that used a new measurement, in time
 /// order. Time is the plant's time stamp in lockstep and the controller's
 /// deadline in real time, from 0 at the first measurement [s].
-pub fn run_from_recording(rec: &Recording, label: &str, cfg: &Config) -> Result<ReportRun, AnalysisError> {
+pub fn run_from_recording(
+    rec: &Recording,
+    label: &str,
+    cfg: &Config,
+) -> Result<ReportRun, AnalysisError> {
     let lockstep = rec.metadata.get("pacing").is_some_and(|p| p == "lockstep");
     let m = cfg.channels().min(MAX_CHANNELS);
     let mut t = Vec::with_capacity(rec.records.len());
@@ -98,7 +110,10 @@ pub fn run_from_recording(rec: &Recording, label: &str, cfg: &Config) -> Result<
     let metrics = {
         let mut trace = RunTrace::new(&t, &force, &v_pa).map_err(AnalysisError::Metrics)?;
         if truth {
-            trace = trace.with_piezo_energy(&energy).map_err(AnalysisError::Metrics)?.with_truth_onsets(onsets);
+            trace = trace
+                .with_piezo_energy(&energy)
+                .map_err(AnalysisError::Metrics)?
+                .with_truth_onsets(onsets);
         }
         impact_metrics(&trace, &params)
     };
@@ -120,12 +135,19 @@ pub fn metrics_of(rec: &Recording, cfg: &Config) -> Result<ImpactMetrics, Analys
 }
 
 fn poles(s: &modal::Spectrum) -> Vec<(f64, f64)> {
-    s.modes.iter().map(|m| (m.pole.lambda.re, m.pole.lambda.im)).chain(s.real.iter().map(|p| (p.lambda.re, 0.0))).collect()
+    s.modes
+        .iter()
+        .map(|m| (m.pole.lambda.re, m.pole.lambda.im))
+        .chain(s.real.iter().map(|p| (p.lambda.re, 0.0)))
+        .collect()
 }
 
 /// Open- and closed-loop poles of the design and plant models (Eq. 12 with
 /// the gains), and the design table, for the report.
-pub fn model_report(cfg: &Config, gains: &Gains) -> Result<(ReportModes, DesignSummary), AnalysisError> {
+pub fn model_report(
+    cfg: &Config,
+    gains: &Gains,
+) -> Result<(ReportModes, DesignSummary), AnalysisError> {
     let design = StructuralModel::design(cfg).map_err(AnalysisError::Model)?;
     let plant = StructuralModel::plant(cfg).map_err(AnalysisError::Model)?;
     let m = cfg.channels();
@@ -141,12 +163,17 @@ pub fn model_report(cfg: &Config, gains: &Gains) -> Result<(ReportModes, DesignS
         plant_open: poles(&p_open),
         plant_closed: poles(&p_closed),
     };
-    // Closed-loop modes are matched to open-loop ones by order of ω_n here;
-    // the design table from `flexlink design` matches by mode shape.
+    // The design table as `flexlink design` computes it: closed-loop
+    // modes matched to open-loop ones by shape, κ of Eq. 19 and its bound.
+    let problem = crate::design::objective::Problem::new(&design)
+        .map_err(|e| AnalysisError::Design(e.to_string()))?;
+    let mut ws = crate::design::objective::Workspace::new(&problem);
+    ws.evaluate_gains(&problem, &g1, &g2, crate::design::KappaVariant::Paper)
+        .map_err(|e| AnalysisError::Design(e.to_string()))?;
     let rows = d_open
         .modes
         .iter()
-        .zip(&d_closed.modes)
+        .zip(&ws.eval.modes)
         .enumerate()
         .map(|(i, (o, c))| DesignRow {
             omega_d_open: o.omega_d,
@@ -156,8 +183,15 @@ pub fn model_report(cfg: &Config, gains: &Gains) -> Result<(ReportModes, DesignS
             zeta: c.zeta,
         })
         .collect();
-    let summary = TmpSummary { kappa: 1.0, kappa_bound: 1.0 };
-    Ok((modes, DesignSummary { rows, kappa: summary.kappa, kappa_bound: Some(summary.kappa_bound) }))
+    let summary = (ws.eval.kappa, ws.eval.bound);
+    Ok((
+        modes,
+        DesignSummary {
+            rows,
+            kappa: summary.0,
+            kappa_bound: Some(summary.1),
+        },
+    ))
 }
 
 /// A plain-text timing summary of runs (phase times from the records).
@@ -168,21 +202,44 @@ pub fn timing_summary(recs: &[(&str, &Recording)]) -> String {
         let pick = |f: &dyn Fn(&crate::telemetry::CycleRecord) -> u64| {
             let mut v: Vec<u64> = rec.records.iter().map(f).collect();
             v.sort_unstable();
-            let q = |p: f64| v.get(((v.len().max(1) - 1) as f64 * p).round() as usize).copied().unwrap_or(0);
-            format!("p50 {:>7.2} µs  p99 {:>7.2} µs  max {:>8.2} µs", q(0.5) as f64 / 1e3, q(0.99) as f64 / 1e3, q(1.0) as f64 / 1e3)
+            let q = |p: f64| {
+                v.get(((v.len().max(1) - 1) as f64 * p).round() as usize)
+                    .copied()
+                    .unwrap_or(0)
+            };
+            format!(
+                "p50 {:>7.2} µs  p99 {:>7.2} µs  max {:>8.2} µs",
+                q(0.5) as f64 / 1e3,
+                q(0.99) as f64 / 1e3,
+                q(1.0) as f64 / 1e3
+            )
         };
-        out.push_str(&format!("{label} ({} cycles, {}):\n", rec.records.len(), if lockstep { "lockstep" } else { "real time" }));
+        out.push_str(&format!(
+            "{label} ({} cycles, {}):\n",
+            rec.records.len(),
+            if lockstep { "lockstep" } else { "real time" }
+        ));
         if !lockstep {
-            out.push_str(&format!("  wake-up latency  {}\n", pick(&|r| r.timing.wake_latency_ns)));
+            out.push_str(&format!(
+                "  wake-up latency  {}\n",
+                pick(&|r| r.timing.wake_latency_ns)
+            ));
         }
-        out.push_str(&format!("  read             {}\n", pick(&|r| r.timing.read_ns)));
-        out.push_str(&format!("  compute          {}\n", pick(&|r| r.timing.compute_ns)));
-        out.push_str(&format!("  write            {}\n", pick(&|r| r.timing.write_ns)));
+        out.push_str(&format!(
+            "  read             {}\n",
+            pick(&|r| r.timing.read_ns)
+        ));
+        out.push_str(&format!(
+            "  compute          {}\n",
+            pick(&|r| r.timing.compute_ns)
+        ));
+        out.push_str(&format!(
+            "  write            {}\n",
+            pick(&|r| r.timing.write_ns)
+        ));
         if let Some(d) = rec.dropped {
             out.push_str(&format!("  records dropped  {d}\n"));
         }
     }
     out
 }
-
-struct TmpSummary { kappa: f64, kappa_bound: f64 }

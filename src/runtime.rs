@@ -159,12 +159,42 @@ pub mod codes {
 
 /// The loop's event catalogue for [`crate::rt::events::EventLogger`].
 pub const EVENT_CATALOG: &[EventCode] = &[
-    EventCode { code: codes::MODE_CHANGED, name: "mode changed", level: EventLevel::Info, throttle: false },
-    EventCode { code: codes::FAULT_LATCHED, name: "fault latched", level: EventLevel::Error, throttle: false },
-    EventCode { code: codes::REJECTED, name: "measurement rejected", level: EventLevel::Warn, throttle: true },
-    EventCode { code: codes::IO_ERROR, name: "I/O error", level: EventLevel::Warn, throttle: true },
-    EventCode { code: codes::LOCKSTEP_TIMEOUT, name: "lockstep plant silent", level: EventLevel::Warn, throttle: true },
-    EventCode { code: codes::EVENTS_LOST, name: "supervisor events lost", level: EventLevel::Warn, throttle: true },
+    EventCode {
+        code: codes::MODE_CHANGED,
+        name: "mode changed",
+        level: EventLevel::Info,
+        throttle: false,
+    },
+    EventCode {
+        code: codes::FAULT_LATCHED,
+        name: "fault latched",
+        level: EventLevel::Error,
+        throttle: false,
+    },
+    EventCode {
+        code: codes::REJECTED,
+        name: "measurement rejected",
+        level: EventLevel::Warn,
+        throttle: true,
+    },
+    EventCode {
+        code: codes::IO_ERROR,
+        name: "I/O error",
+        level: EventLevel::Warn,
+        throttle: true,
+    },
+    EventCode {
+        code: codes::LOCKSTEP_TIMEOUT,
+        name: "lockstep plant silent",
+        level: EventLevel::Warn,
+        throttle: true,
+    },
+    EventCode {
+        code: codes::EVENTS_LOST,
+        name: "supervisor events lost",
+        level: EventLevel::Warn,
+        throttle: true,
+    },
 ];
 
 /// A mode's name for logs.
@@ -206,8 +236,14 @@ pub fn describe_event(code: u32, arg: u64, value: f64) -> String {
             mode_name((arg & 0xff) as u32),
             arg >> 16
         ),
-        codes::FAULT_LATCHED => format!("fault: {} (t = {value:.4} s); outputs safe until reset", fault_name(arg as u32)),
-        codes::REJECTED => format!("measurement rejected: {} (t = {value:.4} s)", fault_name(arg as u32)),
+        codes::FAULT_LATCHED => format!(
+            "fault: {} (t = {value:.4} s); outputs safe until reset",
+            fault_name(arg as u32)
+        ),
+        codes::REJECTED => format!(
+            "measurement rejected: {} (t = {value:.4} s)",
+            fault_name(arg as u32)
+        ),
         codes::IO_ERROR => format!("I/O {} error", if arg == 0 { "read" } else { "write" }),
         codes::LOCKSTEP_TIMEOUT => "lockstep plant did not answer within the timeout".to_string(),
         codes::EVENTS_LOST => format!("{arg} supervisor events lost"),
@@ -321,7 +357,9 @@ pub fn run<P: PlantIo>(
                             ports.events.code(codes::IO_ERROR, cycle, 0, now_s);
                         }
                     }
-                    if shared.stop.load(Ordering::Relaxed) || now_ns().saturating_sub(t0) > timeout_ns {
+                    if shared.stop.load(Ordering::Relaxed)
+                        || now_ns().saturating_sub(t0) > timeout_ns
+                    {
                         report.lockstep_timeouts += 1;
                         ports.events.code(codes::LOCKSTEP_TIMEOUT, cycle, 0, now_s);
                         break None;
@@ -355,7 +393,12 @@ pub fn run<P: PlantIo>(
         // Operator requests, at the cycle boundary.
         while let Ok(req) = ports.requests.pop() {
             let result = apply_request(ctrl, &req.request);
-            let reply = OperatorReply { id: req.id, result, mode: ctrl.mode().wire(), live: ctrl.live() };
+            let reply = OperatorReply {
+                id: req.id,
+                result,
+                mode: ctrl.mode().wire(),
+                live: ctrl.live(),
+            };
             let _ = ports.replies.push(reply);
         }
         let cmd: Command = ctrl.step(fresh.as_ref(), now_s);
@@ -377,7 +420,7 @@ pub fn run<P: PlantIo>(
         stats.record_phases(&phases);
         forward_events(ctrl.events(), &mut ports.events, cycle, now_s);
         let dropped = ctrl.counters().dropped_events;
-        if dropped > 0 && cycle % 10_000 == 0 {
+        if dropped > 0 && cycle.is_multiple_of(10_000) {
             ports.events.code(codes::EVENTS_LOST, cycle, dropped, now_s);
         }
         if let Some(sink) = ports.record.as_mut() {
@@ -399,7 +442,7 @@ pub fn run<P: PlantIo>(
                 },
             });
         }
-        if cmd.mode != last_mode || cycle % opts.status_every.max(1) == 0 {
+        if cmd.mode != last_mode || cycle.is_multiple_of(opts.status_every.max(1)) {
             fill_status(&mut status, ctrl, stats, cycle, t_end);
             let _ = ports.status.push(status);
             last_mode = cmd.mode;
@@ -407,7 +450,9 @@ pub fn run<P: PlantIo>(
         }
         cycle += 1;
         shared.progress.store(cycle, Ordering::Relaxed);
-        if opts.duration_s.is_some_and(|d| now_s >= d) || opts.max_cycles.is_some_and(|n| cycle >= n) {
+        if opts.duration_s.is_some_and(|d| now_s >= d)
+            || opts.max_cycles.is_some_and(|n| cycle >= n)
+        {
             break;
         }
     }
@@ -435,7 +480,13 @@ pub fn run<P: PlantIo>(
     Ok(report)
 }
 
-fn fill_status(s: &mut ControllerStatus, ctrl: &Controller, stats: &mut RtStats, cycle: u64, now: u64) {
+fn fill_status(
+    s: &mut ControllerStatus,
+    ctrl: &Controller,
+    stats: &mut RtStats,
+    cycle: u64,
+    now: u64,
+) {
     s.seq += 1;
     s.rate_hz = 1.0 / ctrl.params().period;
     s.stamp_ns = now;

@@ -6,6 +6,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::*;
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 #[test]
@@ -16,7 +17,11 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
     // 2 kHz keeps a shared 2-core CI machine comfortably on time; the
     // assertions are about behaviour, never about latency figures.
     let cfg = config_with(dir.path(), &[("control.rate_hz", "2000.0")]);
-    let _plant = Kid::spawn(Command::new(plant()).arg("--config").arg(&cfg).args(["--prefix", &prefix, "--realtime"]));
+    let _plant = Kid::spawn(Command::new(plant()).arg("--config").arg(&cfg).args([
+        "--prefix",
+        &prefix,
+        "--realtime",
+    ]));
     let d = Kid::spawn(
         Command::new(daemon())
             .arg("--config")
@@ -29,18 +34,36 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
     let out = d.wait_output(Duration::from_secs(120));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    assert!(stderr.contains("wake-up latency") || stderr.contains("latency"), "no timing statistics: {stderr}");
+    assert!(
+        stderr.contains("wake-up latency") || stderr.contains("latency"),
+        "no timing statistics: {stderr}"
+    );
     assert!(!stderr.contains("fault:"), "a fault was logged: {stderr}");
     let r = flexlink::telemetry::read_recording(&rec).unwrap();
     assert!(r.records.len() > 1000, "{} records", r.records.len());
-    assert!(r.records.iter().all(|c| c.command.faults == 0), "faults in the recording");
-    assert!(r.records.iter().any(|c| c.command.mode == flexlink::protocol::mode::APPROACH));
-    assert!(r.records.iter().all(|c| c.command.torque.is_finite() && c.command.v_pa.iter().all(|v| v.is_finite())));
+    assert!(
+        r.records.iter().all(|c| c.command.faults == 0),
+        "faults in the recording"
+    );
+    assert!(
+        r.records
+            .iter()
+            .any(|c| c.command.mode == flexlink::protocol::mode::APPROACH)
+    );
+    assert!(
+        r.records
+            .iter()
+            .all(|c| c.command.torque.is_finite() && c.command.v_pa.iter().all(|v| v.is_finite()))
+    );
 }
 
 fn children_of(pid: i32) -> Vec<i32> {
     let mut kids = Vec::new();
-    for task in std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten().flatten() {
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
         if let Ok(s) = std::fs::read_to_string(task.path().join("children")) {
             kids.extend(s.split_whitespace().filter_map(|p| p.parse::<i32>().ok()));
         }
@@ -51,7 +74,11 @@ fn children_of(pid: i32) -> Vec<i32> {
 fn alive(pid: i32) -> bool {
     // A zombie is not alive: read the state letter.
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| s.rsplit(')').next().is_some_and(|rest| !rest.trim_start().starts_with('Z')))
+        .map(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|rest| !rest.trim_start().starts_with('Z'))
+        })
         .unwrap_or(false)
 }
 
@@ -78,19 +105,23 @@ fn ctrl_c_on_the_demo_leaves_no_child_and_no_stale_node() {
     assert!(kids.len() >= 2, "demo did not start its children");
     std::thread::sleep(Duration::from_millis(500));
     demo.signal(libc::SIGINT);
-    let status = demo.wait(Duration::from_secs(60)).expect("demo did not exit after Ctrl-C");
-    assert!(!status.success(), "an interrupted demo must not report success");
+    let status = demo
+        .wait(Duration::from_secs(60))
+        .expect("demo did not exit after Ctrl-C");
+    assert!(
+        !status.success(),
+        "an interrupted demo must not report success"
+    );
     for k in &kids {
         assert!(!alive(*k), "child {k} survived the demo");
     }
     let mut stale = Vec::new();
     Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
-        if let NodeState::Dead(view) = &state {
-            if let Ok(pid) = view.id().pid::<ipc::Service>() {
-                if kids.contains(&pid.value()) {
-                    stale.push(pid.value());
-                }
-            }
+        if let NodeState::Dead(view) = &state
+            && let Ok(pid) = view.id().pid::<ipc::Service>()
+            && kids.contains(&pid.value())
+        {
+            stale.push(pid.value());
         }
         CallbackProgression::Continue
     })

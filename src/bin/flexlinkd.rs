@@ -29,7 +29,9 @@ use flexlink::protocol::{ControlResponse, ControllerStatus, request_kind};
 use flexlink::rt::alloc::{self, CountingAlloc};
 use flexlink::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
 use flexlink::rt::{RtSetup, RtStats};
-use flexlink::runtime::{self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing};
+use flexlink::runtime::{
+    self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
+};
 use flexlink::telemetry::{Recorder, RecordingInfo};
 
 #[global_allocator]
@@ -121,8 +123,14 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
         ld.re,
         ld.im
     );
-    let limits = kpf_limits(&rotating, &margin, cfg.control.force.contact_threshold, cfg.supervisor.force_limit, 16)
-        .map_err(|e| (2, format!("K_pf limit table: {e}")))?;
+    let limits = kpf_limits(
+        &rotating,
+        &margin,
+        cfg.control.force.contact_threshold,
+        cfg.supervisor.force_limit,
+        16,
+    )
+    .map_err(|e| (2, format!("K_pf limit table: {e}")))?;
     let params = ControllerParams::from_config(cfg, &loaded.gains, structural)
         .and_then(|p| p.with_kpf_limits(limits))
         .map_err(|e| (2, e.to_string()))?;
@@ -138,7 +146,10 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let opts = LoopOptions {
         pacing: if args.lockstep {
-            Pacing::Lockstep { period_ns, timeout_ns: 200_000_000 }
+            Pacing::Lockstep {
+                period_ns,
+                timeout_ns: 200_000_000,
+            }
         } else {
             Pacing::Periodic { period_ns }
         },
@@ -152,7 +163,10 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
     let (events, event_rx) = event_queue(4096);
     let mut logger = EventLogger::spawn_with(
         event_rx,
-        EventThrottle::new(runtime::EVENT_CATALOG, flexlink::rt::events::DEFAULT_INTERVAL_NS),
+        EventThrottle::new(
+            runtime::EVENT_CATALOG,
+            flexlink::rt::events::DEFAULT_INTERVAL_NS,
+        ),
         log_entry,
     )
     .map_err(|e| (1, format!("cannot start the event logger: {e}")))?;
@@ -160,14 +174,28 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
         Some(path) => {
             // Lockstep runs are fast and short: hold the whole run so no
             // record is dropped; real time keeps a few seconds.
-            let cycles = args.duration.map_or(1 << 16, |d| (d * cfg.control.rate_hz) as usize + 1024);
-            let capacity = if args.lockstep { cycles.min(1 << 20) } else { 1 << 16 };
+            let cycles = args
+                .duration
+                .map_or(1 << 16, |d| (d * cfg.control.rate_hz) as usize + 1024);
+            let capacity = if args.lockstep {
+                cycles.min(1 << 20)
+            } else {
+                1 << 16
+            };
             let info = RecordingInfo {
                 config_toml: toml::to_string(cfg).unwrap_or_default(),
                 gains_toml: toml::to_string(&loaded.gains).unwrap_or_default(),
                 extra: [
                     ("structural".to_string(), structural.to_string()),
-                    ("pacing".to_string(), if args.lockstep { "lockstep" } else { "realtime" }.to_string()),
+                    (
+                        "pacing".to_string(),
+                        if args.lockstep {
+                            "lockstep"
+                        } else {
+                            "realtime"
+                        }
+                        .to_string(),
+                    ),
                     ("alpha".to_string(), format!("{:e}", model.alpha)),
                 ]
                 .into(),
@@ -214,9 +242,22 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
                 }
             };
             let _ = start_tx.send(Ok(warnings));
-            let mut ports =
-                LoopPorts { record: sink, events, status: status_tx, requests: req_rx, replies: reply_tx };
-            let report = runtime::run(&mut io, &mut controller, &mut stats, &opts, &mut ports, &rt_shared).ok()?;
+            let mut ports = LoopPorts {
+                record: sink,
+                events,
+                status: status_tx,
+                requests: req_rx,
+                replies: reply_tx,
+            };
+            let report = runtime::run(
+                &mut io,
+                &mut controller,
+                &mut stats,
+                &opts,
+                &mut ports,
+                &rt_shared,
+            )
+            .ok()?;
             Some((report, stats))
         })
         .map_err(|e| (1, format!("cannot start the RT thread: {e}")))?;
@@ -237,7 +278,11 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
         "flexlinkd running: prefix {:?}, {} Hz, {}, structural control {}",
         cfg.ipc.prefix,
         cfg.control.rate_hz,
-        if args.lockstep { "lockstep" } else { "real time" },
+        if args.lockstep {
+            "lockstep"
+        } else {
+            "real time"
+        },
         if structural { "on" } else { "off" }
     );
 
@@ -317,7 +362,9 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
         std::thread::sleep(Duration::from_millis(1));
     }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
-    let outcome = rt_thread.join().map_err(|_| (1, "the RT thread panicked".to_string()))?;
+    let outcome = rt_thread
+        .join()
+        .map_err(|_| (1, "the RT thread panicked".to_string()))?;
     while let Ok(s) = status_rx.pop() {
         newest = Some(s);
     }
@@ -357,9 +404,19 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
 /// The logger thread's sink: loop events decoded into words.
 fn log_entry(entry: LogEntry) {
     match entry {
-        LogEntry::Code { spec, count, arg, value, .. } if spec.code >= runtime::codes::MODE_CHANGED => {
+        LogEntry::Code {
+            spec,
+            count,
+            arg,
+            value,
+            ..
+        } if spec.code >= runtime::codes::MODE_CHANGED => {
             let text = runtime::describe_event(spec.code, arg, value);
-            let suffix = if count > 1 { format!(" ({count} times since the last report)") } else { String::new() };
+            let suffix = if count > 1 {
+                format!(" ({count} times since the last report)")
+            } else {
+                String::new()
+            };
             match spec.level {
                 flexlink::rt::EventLevel::Error => tracing::error!("{text}{suffix}"),
                 flexlink::rt::EventLevel::Warn => tracing::warn!("{text}{suffix}"),

@@ -53,6 +53,8 @@ use solve::Targets;
 pub enum DesignError {
     /// The structural model could not be built.
     Model(ModelError),
+    /// The sampled-loop analysis failed.
+    Sampled(String),
     /// A configuration value does not fit the design.
     Config {
         /// Key path.
@@ -103,6 +105,7 @@ impl std::fmt::Display for DesignError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Model(e) => write!(f, "structural model: {e}"),
+            Self::Sampled(e) => write!(f, "sampled-loop analysis: {e}"),
             Self::Config { key, reason } => write!(f, "{key}: {reason}"),
             Self::Shape {
                 what,
@@ -301,6 +304,27 @@ pub fn synthesize_with_threads(cfg: &Config, threads: usize) -> Result<DesignRes
                 overdamped: r.overdamped,
             });
         }
+    }
+
+    // Eq. 12 is continuous; the real loop is sampled, held, filtered and
+    // amplified. Check the same gains on the plant model as the daemon and
+    // the amplifiers actually run them (see `model::sampled`).
+    let sampled_loop = crate::model::sampled::SampledLoop::from_config(cfg);
+    let plant_model = StructuralModel::plant(cfg)?;
+    let sampled = crate::model::sampled::sampled_loop(&plant_model, &g1, &g2, &sampled_loop)
+        .map_err(|e| DesignError::Sampled(e.to_string()))?;
+    let sampled_decay = sampled.decay_rate(sampled_loop.rate_hz);
+    if sampled_decay.is_nan() || sampled_decay <= 0.0 {
+        violations.push(Violation {
+            mode: 0,
+            kind: ViolationKind::SampledUnstable {
+                omega: sampled.omega,
+            },
+            value: sampled.radius,
+            bound: 1.0,
+            amount: (sampled.radius - 1.0).max(0.0),
+            overdamped: false,
+        });
     }
 
     // ω_n,N/√(1 − ζ_N²) of the highest design mode (undefined if over-damped).

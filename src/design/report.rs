@@ -14,7 +14,7 @@ use super::objective::KappaVariant;
 use super::solve::StartKind;
 
 /// Which constraint a violation is of.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ViolationKind {
     /// ζ_i·ω_d,i ≥ μ_i = ζ_des,i·ω_d,open,i.
     Damping,
@@ -30,6 +30,12 @@ pub enum ViolationKind {
     },
     /// A plant-model mode of the Eq. 12 closed loop has Re λ ≥ 0.
     PlantUnstable,
+    /// The sampled loop (ZOH, differentiator, amplifier) on the plant model
+    /// has a pole on or outside the unit circle.
+    SampledUnstable {
+        /// The frequency of that pole [rad/s].
+        omega: f64,
+    },
 }
 
 /// One violated constraint, with the amount.
@@ -92,6 +98,12 @@ impl fmt::Display for Violation {
                 f,
                 "plant mode {}: unstable on the plant model, max Re λ = {:.4e} 1/s, required < 0",
                 self.mode, self.value
+            ),
+            ViolationKind::SampledUnstable { omega } => write!(
+                f,
+                "sampled loop on the plant model (control.rate_hz, derivative cut-off, amplifier bandwidth): \
+                 spectral radius {:.6} at {omega:.0} rad/s, required < 1 (lower design.zeta_desired or the gains)",
+                self.value
             ),
         }
     }

@@ -150,7 +150,10 @@ pub fn sampled_loop(
         .iter()
         .max_by(|x, y| x.lambda.norm().total_cmp(&y.lambda.norm()))
         .ok_or(modal::ModalError::EigenSolver)?;
-    Ok(SampledMargin { radius: worst.lambda.norm(), omega: worst.lambda.arg().abs() / t })
+    Ok(SampledMargin {
+        radius: worst.lambda.norm(),
+        omega: worst.lambda.arg().abs() / t,
+    })
 }
 
 impl SampledMargin {
@@ -195,7 +198,11 @@ mod tests {
         StructuralModel::plant(&c).unwrap()
     }
 
-    const LOOP: SampledLoop = SampledLoop { rate_hz: 10_000.0, derivative_cutoff_hz: 2000.0, amplifier_bandwidth_hz: 20_000.0 };
+    const LOOP: SampledLoop = SampledLoop {
+        rate_hz: 10_000.0,
+        derivative_cutoff_hz: 2000.0,
+        amplifier_bandwidth_hz: 20_000.0,
+    };
 
     #[test]
     fn open_loop_radius_is_the_lightest_damped_mode() {
@@ -213,15 +220,24 @@ mod tests {
         let z = DMatrix::zeros(4, 4);
         let open = sampled_loop(&m, &z, &z, &LOOP).unwrap();
         let small = sampled_loop(&m, &z, &(DMatrix::identity(4, 4) * 1e-3), &LOOP).unwrap();
-        assert!(small.stable() && small.radius < open.radius, "{small:?} vs {open:?}");
+        assert!(
+            small.stable() && small.radius < open.radius,
+            "{small:?} vs {open:?}"
+        );
         // Eq. 12 is stable for any positive definite G2, but sampling, the
         // differentiator and the amplifier make a large one unstable.
         let big = DMatrix::identity(4, 4) * 0.5;
         let eq12 = modal::closed_loop(&m, &z, &big).unwrap();
-        assert!(eq12.modes.iter().all(|md| md.zeta > 0.0) && eq12.real.iter().all(|p| p.lambda.re < 0.0));
+        assert!(
+            eq12.modes.iter().all(|md| md.zeta > 0.0)
+                && eq12.real.iter().all(|p| p.lambda.re < 0.0)
+        );
         let sampled = sampled_loop(&m, &z, &big, &LOOP).unwrap();
         assert!(!sampled.stable(), "{sampled:?}");
-        assert!(sampled.omega > m.omega[3], "the unstable pole lies beyond the design band: {sampled:?}");
+        assert!(
+            sampled.omega > m.omega[3],
+            "the unstable pole lies beyond the design band: {sampled:?}"
+        );
         let s = stable_gain_scale(&m, &z, &big, &LOOP, 0.1).unwrap();
         assert!(s > 0.0 && s < 1.0);
         assert!(sampled_loop(&m, &z, &(&big * s), &LOOP).unwrap().stable());

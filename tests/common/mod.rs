@@ -27,8 +27,16 @@ pub fn plant() -> PathBuf {
         let release = dir.ends_with("release");
         let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
         let mut c = Command::new(cargo);
-        c.args(["build", "--quiet", "-p", "plant-sim", "--bin", "flexlink-plant"]);
-        c.arg("--manifest-path").arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
+        c.args([
+            "build",
+            "--quiet",
+            "-p",
+            "plant-sim",
+            "--bin",
+            "flexlink-plant",
+        ]);
+        c.arg("--manifest-path")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
         if release {
             c.arg("--release");
         }
@@ -45,7 +53,11 @@ pub fn plant() -> PathBuf {
 /// A service prefix no other test (or test run) uses.
 pub fn prefix(tag: &str) -> String {
     static N: AtomicU32 = AtomicU32::new(0);
-    format!("flexlink-test-{}-{tag}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "flexlink-test-{}-{tag}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// A child killed (SIGKILL) when dropped, so a failing test leaves nothing.
@@ -106,36 +118,57 @@ impl Drop for Kid {
 /// Writes the default config with TOML edits applied (`key.path = value`
 /// lines replace the default's) into `dir`, with the default gains beside it.
 pub fn config_with(dir: &std::path::Path, edits: &[(&str, &str)]) -> PathBuf {
-    let mut t: toml::Table = flexlink::config::DEFAULT_TOML.parse().expect("default toml");
+    let mut t: toml::Table = flexlink::config::DEFAULT_TOML
+        .parse()
+        .expect("default toml");
     for (path, value) in edits {
-        let v: toml::Value = format!("x = {value}").parse::<toml::Table>().expect("value")["x"].clone();
+        let v: toml::Value = format!("x = {value}")
+            .parse::<toml::Table>()
+            .expect("value")["x"]
+            .clone();
         let mut parts: Vec<&str> = path.split('.').collect();
         let last = parts.pop().expect("key");
         let mut cur = &mut t;
         for p in parts {
-            cur = cur.get_mut(p).and_then(|v| v.as_table_mut()).expect("table");
+            cur = cur
+                .get_mut(p)
+                .and_then(|v| v.as_table_mut())
+                .expect("table");
         }
         cur.insert(last.into(), v);
     }
     let p = dir.join("config.toml");
     std::fs::write(&p, toml::to_string(&t).expect("toml")).expect("write config");
-    std::fs::write(dir.join("gains.toml"), flexlink::config::DEFAULT_GAINS_TOML).expect("write gains");
+    std::fs::write(dir.join("gains.toml"), flexlink::config::DEFAULT_GAINS_TOML)
+        .expect("write gains");
     p
 }
 
 /// Runs `flexlink demo --json` and returns the parsed JSON and stderr.
-pub fn demo_json(out: &std::path::Path, config: Option<&std::path::Path>, extra: &[&str]) -> (serde_json::Value, String) {
+pub fn demo_json(
+    out: &std::path::Path,
+    config: Option<&std::path::Path>,
+    extra: &[&str],
+) -> (serde_json::Value, String) {
     let mut cmd = Command::new(cli());
-    cmd.arg("demo").arg("--json").arg("--no-build").arg("--out").arg(out);
+    cmd.arg("demo")
+        .arg("--json")
+        .arg("--no-build")
+        .arg("--out")
+        .arg(out);
     if let Some(c) = config {
         cmd.arg("--config").arg(c);
     }
     cmd.args(extra);
     plant();
-    let o = Kid::spawn(cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()))
-        .wait_output(Duration::from_secs(900));
+    let o = Kid::spawn(
+        cmd.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(900));
     let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "demo failed: {stderr}");
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("demo JSON: {e}: {stderr}"));
+    let v: serde_json::Value =
+        serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("demo JSON: {e}: {stderr}"));
     (v, stderr)
 }

@@ -5,6 +5,7 @@
 //! failure, 2 bad input (config, arguments).
 
 mod demo;
+mod design;
 mod modes;
 mod ops;
 mod procs;
@@ -29,6 +30,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Print the open-loop modes of the configured link.
     Modes(modes::ModesArgs),
+    /// Synthesise G1 and G2 (paper §3.2) and write a gains file.
+    Design(design::DesignArgs),
     /// Print the controller's status (mode, rate, latency, faults).
     Status(ops::StatusArgs),
     /// Idle/Stopped → Approach.
@@ -88,6 +91,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(a) => demo::run(&a),
         Command::Modes(a) => modes::run(&a),
+        Command::Design(a) => design::run(&a),
         Command::Status(a) => ops::status(&a),
         Command::Start(t) => ops::operator(&t, request_kind::START),
         Command::Stop(t) => ops::operator(&t, request_kind::STOP),

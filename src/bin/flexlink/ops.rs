@@ -59,7 +59,11 @@ fn faults_text(bits: u32) -> String {
     if bits == 0 {
         return "none".into();
     }
-    (0..32).filter(|b| bits & (1 << b) != 0).map(|b| fault_name(1 << b)).collect::<Vec<_>>().join(", ")
+    (0..32)
+        .filter(|b| bits & (1 << b) != 0)
+        .map(|b| fault_name(1 << b))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn print_status(s: &ControllerStatus, json: bool) {
@@ -78,7 +82,10 @@ fn print_status(s: &ControllerStatus, json: bool) {
         return;
     }
     println!("mode         {}", mode_name(s.mode));
-    println!("rate         {} Hz, {} cycles, {} overruns", s.rate_hz, s.cycles, s.overruns);
+    println!(
+        "rate         {} Hz, {} cycles, {} overruns",
+        s.rate_hz, s.cycles, s.overruns
+    );
     println!(
         "latency      p50 {:.1} µs  p99 {:.1} µs  p99.9 {:.1} µs  max {:.1} µs (worst at cycle {})",
         s.latency_ns[0] as f64 / 1e3,
@@ -90,7 +97,16 @@ fn print_status(s: &ControllerStatus, json: bool) {
     println!("faults       {}", faults_text(s.faults));
     println!("first fault  {}", faults_text(s.first_fault));
     println!("rejected     {} measurements", s.rejected_measurements);
-    println!("parameters   f_d = {} N, K_pf = {}, structural {}", s.f_d, s.kpf, if s.structural_enabled == 1 { "on" } else { "off" });
+    println!(
+        "parameters   f_d = {} N, K_pf = {}, structural {}",
+        s.f_d,
+        s.kpf,
+        if s.structural_enabled == 1 {
+            "on"
+        } else {
+            "off"
+        }
+    );
 }
 
 pub fn status(a: &StatusArgs) -> Result<(), Failure> {
@@ -113,7 +129,9 @@ pub fn status(a: &StatusArgs) -> Result<(), Failure> {
 fn send(target: &Target, req: ControlRequest) -> Result<ControlResponse, Failure> {
     let opts = target.options()?;
     let mut client = ControlClient::open(&opts).map_err(Failure::runtime)?;
-    client.request(&req, Duration::from_millis(target.timeout_ms)).map_err(Failure::runtime)
+    client
+        .request(&req, Duration::from_millis(target.timeout_ms))
+        .map_err(Failure::runtime)
 }
 
 fn report_response(r: &ControlResponse) -> Result<(), Failure> {
@@ -127,7 +145,14 @@ fn report_response(r: &ControlResponse) -> Result<(), Failure> {
 
 /// `flexlink start|stop|reset`.
 pub fn operator(target: &Target, kind: u32) -> Result<(), Failure> {
-    report_response(&send(target, ControlRequest { kind, param: 0, value: 0.0 })?)
+    report_response(&send(
+        target,
+        ControlRequest {
+            kind,
+            param: 0,
+            value: 0.0,
+        },
+    )?)
 }
 
 /// `flexlink set`.
@@ -141,37 +166,74 @@ pub struct SetArgs {
 }
 
 fn parse_pair(p: &str) -> Result<(u32, f64), Failure> {
-    let (k, v) = p.split_once('=').ok_or_else(|| Failure::input(format!("{p:?}: expected KEY=VALUE")))?;
+    let (k, v) = p
+        .split_once('=')
+        .ok_or_else(|| Failure::input(format!("{p:?}: expected KEY=VALUE")))?;
     let id = match k.trim() {
         "f_d" | "fd" | "force" => param::FORCE_DESIRED,
         "kpf" | "K_pf" => param::KPF,
         "structural" => param::STRUCTURAL,
-        other => return Err(Failure::input(format!("{other:?}: unknown key, expected f_d, kpf or structural"))),
+        other => {
+            return Err(Failure::input(format!(
+                "{other:?}: unknown key, expected f_d, kpf or structural"
+            )));
+        }
     };
     let value = match (id, v.trim()) {
         (param::STRUCTURAL, "on" | "true" | "1") => 1.0,
         (param::STRUCTURAL, "off" | "false" | "0") => 0.0,
-        (param::STRUCTURAL, other) => return Err(Failure::input(format!("structural = {other:?}: expected on or off"))),
-        (_, s) => s.parse::<f64>().map_err(|_| Failure::input(format!("{k} = {s:?}: expected a number")))?,
+        (param::STRUCTURAL, other) => {
+            return Err(Failure::input(format!(
+                "structural = {other:?}: expected on or off"
+            )));
+        }
+        (_, s) => s
+            .parse::<f64>()
+            .map_err(|_| Failure::input(format!("{k} = {s:?}: expected a number")))?,
     };
     Ok((id, value))
 }
 
 pub fn set(a: &SetArgs) -> Result<(), Failure> {
     // Parse everything first, so that a typo changes nothing.
-    let pairs = a.pairs.iter().map(|p| parse_pair(p)).collect::<Result<Vec<_>, _>>()?;
+    let pairs = a
+        .pairs
+        .iter()
+        .map(|p| parse_pair(p))
+        .collect::<Result<Vec<_>, _>>()?;
     for (id, value) in pairs {
-        report_response(&send(&a.target, ControlRequest { kind: request_kind::SET, param: id, value })?)?;
+        report_response(&send(
+            &a.target,
+            ControlRequest {
+                kind: request_kind::SET,
+                param: id,
+                value,
+            },
+        )?)?;
     }
     Ok(())
 }
 
 pub fn get(target: &Target) -> Result<(), Failure> {
-    let r = send(target, ControlRequest { kind: request_kind::GET, param: 0, value: 0.0 })?;
+    let r = send(
+        target,
+        ControlRequest {
+            kind: request_kind::GET,
+            param: 0,
+            value: 0.0,
+        },
+    )?;
     println!("mode        {}", mode_name(r.mode));
     println!("f_d         {} N", r.f_d);
     println!("kpf         {}", r.kpf);
-    println!("structural  {}", if r.structural_enabled == 1 { "on" } else { "off" });
+    println!(
+        "structural  {}",
+        if r.structural_enabled == 1 {
+            "on"
+        } else {
+            "off"
+        }
+    );
     Ok(())
 }
 
@@ -199,7 +261,8 @@ pub fn export(a: &ExportArgs) -> Result<(), Failure> {
     let rec = read(&a.file)?;
     let result = match &a.out {
         Some(p) => {
-            let f = std::fs::File::create(p).map_err(|e| Failure::runtime(format!("{}: {e}", p.display())))?;
+            let f = std::fs::File::create(p)
+                .map_err(|e| Failure::runtime(format!("{}: {e}", p.display())))?;
             export_csv(&rec, std::io::BufWriter::new(f))
         }
         None => export_csv(&rec, std::io::BufWriter::new(std::io::stdout().lock())),
@@ -226,9 +289,14 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
         let label = match rec.metadata.get("structural").map(String::as_str) {
             Some("true") => "with structural control".to_string(),
             Some("false") => "without structural control".to_string(),
-            _ => path.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned()),
+            _ => path
+                .file_stem()
+                .map_or("run".into(), |s| s.to_string_lossy().into_owned()),
         };
-        let label = if runs.iter().any(|r: &flexlink::report::ReportRun| r.label == label) {
+        let label = if runs
+            .iter()
+            .any(|r: &flexlink::report::ReportRun| r.label == label)
+        {
             path.display().to_string()
         } else {
             label
@@ -236,12 +304,27 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
         runs.push(analysis::run_from_recording(rec, &label, &cfg).map_err(Failure::input)?);
     }
     let (modes, design) = analysis::model_report(&cfg, &gains).map_err(Failure::runtime)?;
-    let labelled: Vec<(&str, &Recording)> = runs.iter().map(|r| r.label.as_str()).zip(recs.iter()).collect();
+    let labelled: Vec<(&str, &Recording)> = runs
+        .iter()
+        .map(|r| r.label.as_str())
+        .zip(recs.iter())
+        .collect();
     let timing = analysis::timing_summary(&labelled);
     let params = MetricParams::from_config(&cfg).map_err(Failure::input)?;
-    let files = flexlink::report::write_report(&a.out, &runs, Some(&modes), Some(&design), &recs[0].config_toml, &timing, &params)
-        .map_err(Failure::runtime)?;
-    let metrics: Vec<_> = runs.iter().map(|r| (r.label.as_str(), &r.metrics)).collect();
+    let files = flexlink::report::write_report(
+        &a.out,
+        &runs,
+        Some(&modes),
+        Some(&design),
+        &recs[0].config_toml,
+        &timing,
+        &params,
+    )
+    .map_err(Failure::runtime)?;
+    let metrics: Vec<_> = runs
+        .iter()
+        .map(|r| (r.label.as_str(), &r.metrics))
+        .collect();
     println!("{}", flexlink::report::format_metrics_table(&metrics));
     eprintln!("report written to {}", files.report_md.display());
     Ok(())

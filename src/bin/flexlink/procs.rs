@@ -11,8 +11,11 @@ use crate::Failure;
 
 /// The directory of the running executable (where cargo puts the siblings).
 pub fn bin_dir() -> Result<PathBuf, Failure> {
-    let exe = std::env::current_exe().map_err(|e| Failure::runtime(format!("cannot locate own executable: {e}")))?;
-    exe.parent().map(Path::to_path_buf).ok_or_else(|| Failure::runtime("own executable has no parent directory"))
+    let exe = std::env::current_exe()
+        .map_err(|e| Failure::runtime(format!("cannot locate own executable: {e}")))?;
+    exe.parent()
+        .map(Path::to_path_buf)
+        .ok_or_else(|| Failure::runtime("own executable has no parent directory"))
 }
 
 /// Builds `flexlinkd` and `flexlink-plant` next to this executable when it
@@ -26,11 +29,19 @@ pub fn ensure_siblings(build: bool) -> Result<(PathBuf, PathBuf), Failure> {
     let plant = dir.join("flexlink-plant");
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
     if build && manifest.exists() {
-        let profile = dir.file_name().and_then(|n| n.to_str()).unwrap_or("release").to_string();
+        let profile = dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("release")
+            .to_string();
         let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.arg("build").arg("--quiet").arg("--manifest-path").arg(&manifest);
-        cmd.args(["--bin", "flexlinkd", "--bin", "flexlink-plant"]).args(["-p", "flexlink", "-p", "plant-sim"]);
+        cmd.arg("build")
+            .arg("--quiet")
+            .arg("--manifest-path")
+            .arg(&manifest);
+        cmd.args(["--bin", "flexlinkd", "--bin", "flexlink-plant"])
+            .args(["-p", "flexlink", "-p", "plant-sim"]);
         match profile.as_str() {
             "debug" => {}
             "release" => {
@@ -45,9 +56,15 @@ pub fn ensure_siblings(build: bool) -> Result<(PathBuf, PathBuf), Failure> {
             cmd.arg("--target-dir").arg(target);
         }
         tracing::info!("building flexlinkd and flexlink-plant ({profile})");
-        let status = cmd.status().map_err(|e| Failure::runtime(format!("cannot run cargo to build the demo's binaries: {e}")))?;
+        let status = cmd.status().map_err(|e| {
+            Failure::runtime(format!(
+                "cannot run cargo to build the demo's binaries: {e}"
+            ))
+        })?;
         if !status.success() {
-            return Err(Failure::runtime(format!("building flexlinkd and flexlink-plant failed ({status})")));
+            return Err(Failure::runtime(format!(
+                "building flexlinkd and flexlink-plant failed ({status})"
+            )));
         }
     }
     for p in [&daemon, &plant] {
@@ -74,16 +91,18 @@ impl Guarded {
         if let Some(path) = log {
             let f = std::fs::File::create(path)
                 .map_err(|e| Failure::runtime(format!("cannot create {}: {e}", path.display())))?;
-            let g = f.try_clone().map_err(|e| Failure::runtime(format!("cannot duplicate log handle: {e}")))?;
+            let g = f
+                .try_clone()
+                .map_err(|e| Failure::runtime(format!("cannot duplicate log handle: {e}")))?;
             cmd.stdout(Stdio::from(f)).stderr(Stdio::from(g));
         }
-        let child = cmd.spawn().map_err(|e| Failure::runtime(format!("cannot start {name}: {e}")))?;
-        Ok(Self { name: name.into(), child: Some(child) })
-    }
-
-    /// The child's pid.
-    pub fn pid(&self) -> u32 {
-        self.child.as_ref().map_or(0, Child::id)
+        let child = cmd
+            .spawn()
+            .map_err(|e| Failure::runtime(format!("cannot start {name}: {e}")))?;
+        Ok(Self {
+            name: name.into(),
+            child: Some(child),
+        })
     }
 
     /// Waits for exit, polling `stop` and giving up after `timeout`.
@@ -93,15 +112,24 @@ impl Guarded {
             let Some(child) = self.child.as_mut() else {
                 return Err(Failure::runtime(format!("{} already reaped", self.name)));
             };
-            if let Some(status) = child.try_wait().map_err(|e| Failure::runtime(format!("{}: {e}", self.name)))? {
+            if let Some(status) = child
+                .try_wait()
+                .map_err(|e| Failure::runtime(format!("{}: {e}", self.name)))?
+            {
                 self.child = None;
                 return Ok(status);
             }
             if stop.load(Ordering::Relaxed) {
-                return Err(Failure { code: 130, message: "interrupted".into() });
+                return Err(Failure {
+                    code: 130,
+                    message: "interrupted".into(),
+                });
             }
             if start.elapsed() > timeout {
-                return Err(Failure::runtime(format!("{} did not finish within {timeout:?}", self.name)));
+                return Err(Failure::runtime(format!(
+                    "{} did not finish within {timeout:?}",
+                    self.name
+                )));
             }
             std::thread::sleep(Duration::from_millis(5));
         }
