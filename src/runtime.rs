@@ -364,13 +364,16 @@ pub fn run<P: PlantIo>(
                         ports.events.code(codes::LOCKSTEP_TIMEOUT, cycle, 0, now_s);
                         break None;
                     }
-                    // Spin briefly, then yield: on a 2-core machine the
-                    // plant needs the other core, or this one.
+                    // Spin briefly (the plant usually answers within
+                    // microseconds), then yield, then nap: on a loaded
+                    // 2-core machine the plant may need this very core.
                     spins = spins.saturating_add(1);
                     if spins < 2000 {
                         core::hint::spin_loop();
-                    } else {
+                    } else if spins < 4000 {
                         std::thread::yield_now();
+                    } else {
+                        std::thread::sleep(std::time::Duration::from_micros(50));
                     }
                 };
                 (None, t0, fresh)

@@ -38,9 +38,13 @@
 //!   negative is beyond sensor noise; slightly negative readings out of
 //!   contact are accepted as they come), or `channels` > 8;
 //! - its sequence number is 0, repeats the last one, runs backwards, or
-//!   jumps (skips one or more); a jump re-anchors the expected sequence at
-//!   the new value, so one lost sample costs one rejection; running
-//!   backwards re-anchors only in a passive mode (a restarted plant);
+//!   jumps over `supervisor.stale_cycles` or more samples; such a jump
+//!   re-anchors the expected sequence at the new value; running backwards
+//!   re-anchors only in a passive mode (a restarted plant). A smaller jump
+//!   (fewer samples lost than `stale_cycles`) is what newest-wins delivery
+//!   between two free-running clocks does now and then: the newer sample is
+//!   valid, so it is accepted and the lost samples are counted
+//!   ([`Supervisor::skipped`]);
 //! - its time stamp does not increase;
 //! - its channel count differs from the configured one, in a passive mode.
 //!
@@ -553,6 +557,7 @@ pub struct Supervisor {
     first_fault: u32,
     autostart_pending: bool,
     last_seq: Option<u64>,
+    skipped: u64,
     last_stamp: Option<u64>,
     last_good: Option<Sample>,
     cycles_since_accept: u32,
@@ -574,6 +579,7 @@ impl Supervisor {
             first_fault: 0,
             autostart_pending: params.autostart,
             last_seq: None,
+            skipped: 0,
             last_stamp: None,
             last_good: None,
             cycles_since_accept: u32::MAX,
@@ -598,6 +604,11 @@ impl Supervisor {
     /// The fault bit that latched first, 0 if none.
     pub fn first_fault(&self) -> u32 {
         self.first_fault
+    }
+
+    /// Samples lost in small forward jumps (accepted, see the module docs).
+    pub fn skipped(&self) -> u64 {
+        self.skipped
     }
 
     /// Measurements rejected since construction.
@@ -674,12 +685,19 @@ impl Supervisor {
                 return Err(Rejection::Backwards { last, got: m.seq });
             }
             if last.checked_add(1) != Some(m.seq) {
-                self.last_seq = Some(m.seq);
-                self.last_stamp = Some(m.stamp_ns);
-                return Err(Rejection::Jumped {
-                    expected: last + 1,
-                    got: m.seq,
-                });
+                let lost = m.seq - last - 1;
+                if lost < u64::from(self.params.stale_cycles) {
+                    // Newest-wins delivery between two free-running clocks
+                    // loses a sample now and then; the newer one is valid.
+                    self.skipped = self.skipped.saturating_add(lost);
+                } else {
+                    self.last_seq = Some(m.seq);
+                    self.last_stamp = Some(m.stamp_ns);
+                    return Err(Rejection::Jumped {
+                        expected: last + 1,
+                        got: m.seq,
+                    });
+                }
             }
         }
         self.last_seq = Some(m.seq);
@@ -1117,24 +1135,28 @@ mod tests {
                 reason: Rejection::Repeated { seq: 1 }
             }
         );
-        // 2 is accepted, then 5 jumps (rejected, re-anchored) and 6 is fine.
+        // 2 is accepted; 4 skips one sample (fewer than stale_cycles = 3):
+        // newest-wins loses samples now and then, so it is accepted and
+        // counted. 10 skips five: rejected and re-anchored; 11 is fine.
         assert!(cycle(&mut s, Some(&meas(2, 0.0)), 2e-4).0.fresh);
-        let (o, ev) = cycle(&mut s, Some(&meas(5, 0.0)), 3e-4);
+        assert!(cycle(&mut s, Some(&meas(4, 0.0)), 3e-4).0.fresh);
+        assert_eq!(s.skipped(), 1);
+        let (o, ev) = cycle(&mut s, Some(&meas(10, 0.0)), 4e-4);
         assert!(!o.fresh);
         assert_eq!(
             ev[0],
             Event::Rejected {
-                seq: 5,
+                seq: 10,
                 reason: Rejection::Jumped {
-                    expected: 3,
-                    got: 5
+                    expected: 5,
+                    got: 10
                 }
             }
         );
-        assert!(cycle(&mut s, Some(&meas(6, 0.0)), 4e-4).0.fresh);
+        assert!(cycle(&mut s, Some(&meas(11, 0.0)), 5e-4).0.fresh);
         // Backwards in an active mode never re-anchors: three in a row fault.
         for k in 0..3 {
-            let (o, _) = cycle(&mut s, Some(&meas(3, 0.0)), 5e-4 + k as f64 * 1e-4);
+            let (o, _) = cycle(&mut s, Some(&meas(3, 0.0)), 6e-4 + k as f64 * 1e-4);
             assert_eq!(o.mode == Mode::Fault, k == 2);
         }
         assert_eq!(s.first_fault(), fault::SEQUENCE);

@@ -54,12 +54,29 @@ fn default_demo_shows_the_structural_improvement_and_is_deterministic() {
     // Lockstep is deterministic: a second run gives bit-identical metrics.
     let (b, _) = demo_json(&dir.path().join("b"), None, &["--no-report"]);
     assert_eq!(a.to_string(), b.to_string());
-}
 
-#[test]
-fn four_mode_plant_gives_at_least_three_times_fewer_impacts() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(dir.path(), &[("plant.modes", "4")]);
+    // The paper's own assumption: a 4-mode plant, and gains designed for it
+    // with the paper's Table 3 targets (feasible there, see config docs).
+    // One test, so that the demos never compete for the two cores.
+    let cfg = config_with(
+        dir.path(),
+        &[
+            ("plant.modes", "4"),
+            ("design.zeta_desired", "[0.30, 0.10, 0.10, 0.10]"),
+        ],
+    );
+    let design = std::process::Command::new(cli())
+        .args(["design", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.path().join("gains.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        design.status.success(),
+        "{}",
+        String::from_utf8_lossy(&design.stdout)
+    );
     let (v, _) = demo_json(&dir.path().join("out"), Some(&cfg), &["--no-report"]);
     let (with, without) = (get(&v, "with", "impacts"), get(&v, "without", "impacts"));
     assert!(

@@ -263,6 +263,23 @@ fn run(args: &Args) -> Result<(), Failure> {
             .spawn(move || supervise(s, d))
             .map_err(|e| (1, format!("cannot start the supervisor thread: {e}")))?
     };
+    if pacing == Pacing::Realtime {
+        // A real amplifier keeps its own hard clock; the simulator gets as
+        // close as the machine allows: SCHED_FIFO one below the controller
+        // (whose thread wants the CPU first), memory locked. Refusals are
+        // warnings: the simulator still runs, only later.
+        let setup = flexlink::rt::RtSetup {
+            priority: (cfg.rt.priority - 1).max(1),
+            cpu: None,
+            ..flexlink::rt::RtSetup::from_config(&cfg.rt, false)
+        };
+        match setup.apply() {
+            Ok(report) => report
+                .failures()
+                .for_each(|f| tracing::warn!("RT set-up: {f}")),
+            Err(e) => tracing::warn!("RT set-up: {e}"),
+        }
+    }
     let outcome = plant_sim::pacing::run(&mut plant, &mut ep, pacing, &signals);
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     done.store(true, Ordering::Relaxed);

@@ -146,9 +146,11 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let opts = LoopOptions {
         pacing: if args.lockstep {
+            // A lockstep plant sets the pace; only a plant silent for
+            // seconds (dead, or starved on a loaded machine) is stale.
             Pacing::Lockstep {
                 period_ns,
-                timeout_ns: 200_000_000,
+                timeout_ns: 2_000_000_000,
             }
         } else {
             Pacing::Periodic { period_ns }
