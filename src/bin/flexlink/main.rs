@@ -4,6 +4,7 @@
 //! with `--json`) and logs on stderr. Exit codes: 0 success, 1 a runtime
 //! failure, 2 bad input (config, arguments).
 
+mod bench;
 mod demo;
 mod design;
 mod modes;
@@ -48,6 +49,8 @@ enum Command {
     Export(ops::ExportArgs),
     /// Write figures and report.md from one or two recordings.
     Report(ops::ReportArgs),
+    /// Measure the RT loop (beside cyclictest), the iceoryx2 round trip and the laws.
+    Bench(bench::BenchArgs),
 }
 
 /// A CLI failure with its exit code.
@@ -100,6 +103,7 @@ fn main() -> ExitCode {
         Command::Get(t) => ops::get(&t),
         Command::Export(a) => ops::export(&a),
         Command::Report(a) => ops::report(&a),
+        Command::Bench(a) => bench::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
