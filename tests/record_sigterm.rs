@@ -29,8 +29,14 @@ fn sigterm_leaves_a_complete_recording() {
     // check.)
     let t = std::time::Instant::now();
     while !rec.exists() {
-        assert!(t.elapsed() < Duration::from_secs(120), "no recording started");
-        assert!(d.0.as_mut().unwrap().try_wait().unwrap().is_none(), "flexlinkd exited");
+        assert!(
+            t.elapsed() < Duration::from_secs(120),
+            "no recording started"
+        );
+        assert!(
+            d.0.as_mut().unwrap().try_wait().unwrap().is_none(),
+            "flexlinkd exited"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_secs(1));

@@ -130,10 +130,7 @@ impl Figures {
 }
 
 fn cyclictest_available() -> bool {
-    Process::new("cyclictest")
-        .arg("--help")
-        .output()
-        .is_ok()
+    Process::new("cyclictest").arg("--help").output().is_ok()
 }
 
 fn rt(a: &RtArgs) -> Result<(), Failure> {
@@ -300,7 +297,9 @@ fn parse_cyclictest(text: &str) -> Result<Figures, String> {
                 continue;
             };
             let (Ok(b), Ok(n)) = (b.parse(), n.parse()) else {
-                return Err(format!("cyclictest histogram line {line:?}: expected `<µs> <count>`"));
+                return Err(format!(
+                    "cyclictest histogram line {line:?}: expected `<µs> <count>`"
+                ));
             };
             buckets.push((b, n));
         }
@@ -439,8 +438,10 @@ fn bare_node() -> Result<Node<ipc::Service>, String> {
 fn bare_service<T: core::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, String>
-{
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    String,
+> {
     let n = ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}"))?;
     node.service_builder(&n)
         .publish_subscribe::<T>()
@@ -540,7 +541,10 @@ fn ipc(a: &IpcArgs) -> Result<(), Failure> {
         return Err(Failure::input("--cycles = 0: must be ≥ 1"));
     }
     let prefix = format!("flexlink-bench-{}", std::process::id());
-    eprintln!("bench ipc: {} round trips over flexlink's services ...", a.cycles);
+    eprintln!(
+        "bench ipc: {} round trips over flexlink's services ...",
+        a.cycles
+    );
     let (fl, fl_resends) = flexlink_rtt(&prefix, a.cycles).map_err(Failure::runtime)?;
     eprintln!("bench ipc: {} round trips over bare iceoryx2 ...", a.cycles);
     let (bare, bare_resends) = iceoryx2_rtt(&prefix, a.cycles).map_err(Failure::runtime)?;
@@ -606,9 +610,15 @@ fn laws_config(channels: usize) -> Result<(Config, Gains), Failure> {
         .collect();
     let zetas: Vec<toml::Value> = (0..channels).map(|_| toml::Value::Float(0.02)).collect();
     let edits = [
-        (vec!["piezo", "actuator", "length"], toml::Value::Float(0.05)),
+        (
+            vec!["piezo", "actuator", "length"],
+            toml::Value::Float(0.05),
+        ),
         (vec!["piezo", "stations"], toml::Value::Array(stations)),
-        (vec!["design", "modes"], toml::Value::Integer(channels as i64)),
+        (
+            vec!["design", "modes"],
+            toml::Value::Integer(channels as i64),
+        ),
         (vec!["design", "zeta_desired"], toml::Value::Array(zetas)),
         (
             vec!["plant", "modes"],
@@ -624,7 +634,11 @@ fn laws_config(channels: usize) -> Result<(Config, Gains), Failure> {
         .map_err(|e| Failure::runtime(format!("{channels}-channel config: {e}")))?;
     let diag = |x: f64| -> Vec<Vec<f64>> {
         (0..channels)
-            .map(|i| (0..channels).map(|j| if i == j { x } else { 0.0 }).collect())
+            .map(|i| {
+                (0..channels)
+                    .map(|j| if i == j { x } else { 0.0 })
+                    .collect()
+            })
             .collect()
     };
     Ok((
