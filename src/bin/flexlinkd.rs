@@ -81,6 +81,14 @@ fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
 fn main() -> ExitCode {
     flexlink::logging::init("info");
     let args = Args::parse();
+    // Signals first: a SIGTERM during start-up must still stop cleanly.
+    let shared = Arc::new(LoopShared::default());
+    {
+        let s = shared.clone();
+        if let Err(e) = ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst)) {
+            return fail(1, format!("cannot install the signal handler: {e}"));
+        }
+    }
     let mut loaded = match Config::load(args.config.as_deref()) {
         Ok(l) => l,
         Err(e) => return fail(2, format!("invalid configuration:\n{e}")),
@@ -99,7 +107,7 @@ fn main() -> ExitCode {
     {
         return fail(2, format!("--duration = {d}: must be > 0"));
     }
-    match run(&args, loaded) {
+    match run(&args, loaded, shared) {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, msg)) => fail(code, msg),
     }
@@ -107,7 +115,7 @@ fn main() -> ExitCode {
 
 type Failure = (u8, String);
 
-fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
+fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failure> {
     let cfg = &loaded.config;
     let structural = cfg.control.piezo.enabled && !args.no_structural;
     // The force-loop margin on the linearised contact model: refuse an
@@ -136,12 +144,6 @@ fn run(args: &Args, loaded: Loaded) -> Result<(), Failure> {
         .map_err(|e| (2, e.to_string()))?;
     let mut controller = Controller::new(params);
 
-    let shared = Arc::new(LoopShared::default());
-    {
-        let s = shared.clone();
-        ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst))
-            .map_err(|e| (1, format!("cannot install the signal handler: {e}")))?;
-    }
 
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let opts = LoopOptions {
