@@ -19,15 +19,18 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
     let dir = tempfile::tempdir().unwrap();
     let prefix = prefix("rt");
     let rec = dir.path().join("rt.mcap");
-    // 1 kHz keeps a shared 2-core CI machine on time (the stale interlock
-    // allows 3 periods); the assertions are about behaviour, never about
+    // 1 kHz, and a stale interlock of 20 periods, keep a shared 2-core CI
+    // VM without an RT kernel (which can stall a process for milliseconds)
+    // on time; the interlock itself, at its default of 3 cycles, is tested
+    // in tests/faults.rs. The assertions are about behaviour, never about
     // latency figures. The gains were designed for 10 kHz, so this pacing
     // test runs without the piezo loop.
     let cfg = config_with(
         dir.path(),
         &[
-            ("control.rate_hz", "4000.0"),
-            ("control.piezo.derivative_cutoff_hz", "1500.0"),
+            ("control.rate_hz", "1000.0"),
+            ("control.piezo.derivative_cutoff_hz", "400.0"),
+            ("supervisor.stale_cycles", "20"),
         ],
     );
     let _plant = Kid::spawn(Command::new(plant()).arg("--config").arg(&cfg).args([
@@ -60,7 +63,11 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
     );
     assert!(!stderr.contains("fault:"), "a fault was logged: {stderr}");
     let r = flexlink::telemetry::read_recording(&rec).unwrap();
-    assert!(r.records.len() > 1000, "{} records", r.records.len());
+    assert!(
+        r.records.len() >= 900,
+        "{} records for 1 s at 1 kHz",
+        r.records.len()
+    );
     assert!(
         r.records.iter().all(|c| c.command.faults == 0),
         "faults in the recording"

@@ -144,7 +144,6 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
         .map_err(|e| (2, e.to_string()))?;
     let mut controller = Controller::new(params);
 
-
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let opts = LoopOptions {
         pacing: if args.lockstep {
