@@ -24,7 +24,7 @@ fn amplifier_bandwidth_and_limit_seen_in_truth() {
     assert_eq!(m0.truth.applied_v_pa, [0.0; MAX_CHANNELS]);
     // 100 V on channel 0, 500 V (beyond ±200 V) on channel 1.
     let c = command(1, 0.0, &[100.0, 500.0, -100.0, 0.0]);
-    let tau_amp = 1.0 / (2.0 * std::f64::consts::PI * 5000.0);
+    let tau_amp = 1.0 / (2.0 * std::f64::consts::PI * cfg().plant.amplifier_bandwidth_hz);
     for k in 1..=4u64 {
         let m = p.step(Some(&c), None);
         let t = k as f64 * 1e-4;
@@ -43,7 +43,7 @@ fn amplifier_bandwidth_and_limit_seen_in_truth() {
         assert_eq!(m.seq, k + 1);
         assert_eq!(m.command_seq, 1);
     }
-    // After one period at 5 kHz the output is 1 − e^(−π) = 95.7 % there.
+    // After many periods the lag has settled on the clamped ±200 V.
     for _ in 0..20 {
         p.step(Some(&c), None);
     }
