@@ -1,0 +1,284 @@
+//! Malformed configurations: `flexlinkd --config FILE` exits with code 2
+//! and a message naming the offending key; `Config::from_toml` never panics
+//! on random input.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::*;
+use proptest::prelude::*;
+
+/// One edit of the default config table.
+enum Edit {
+    /// Replace (or add) `path` with the TOML value text.
+    Set(&'static str, &'static str),
+    /// Remove `path`.
+    Remove(&'static str),
+}
+
+fn table_at<'a>(t: &'a mut toml::Table, parts: &[&str]) -> &'a mut toml::Table {
+    let mut cur = t;
+    for p in parts {
+        cur = cur
+            .get_mut(*p)
+            .and_then(|v| v.as_table_mut())
+            .expect("table");
+    }
+    cur
+}
+
+/// Writes the default config with `edits` applied (and the default gains,
+/// or `gains` if given) into `dir`.
+fn write_config(dir: &Path, edits: &[Edit], gains: Option<&str>) -> PathBuf {
+    let mut t: toml::Table = flexlink::config::DEFAULT_TOML.parse().unwrap();
+    for e in edits {
+        let (path, value) = match e {
+            Edit::Set(p, v) => (*p, Some(*v)),
+            Edit::Remove(p) => (*p, None),
+        };
+        let parts: Vec<&str> = path.split('.').collect();
+        let (last, parents) = parts.split_last().unwrap();
+        let tab = table_at(&mut t, parents);
+        match value {
+            Some(v) => {
+                let v = format!("x = {v}").parse::<toml::Table>().unwrap()["x"].clone();
+                tab.insert((*last).into(), v);
+            }
+            None => {
+                assert!(tab.remove(*last).is_some(), "{path} not in the default");
+            }
+        }
+    }
+    let p = dir.join("config.toml");
+    std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
+    std::fs::write(
+        dir.join("gains.toml"),
+        gains.unwrap_or(flexlink::config::DEFAULT_GAINS_TOML),
+    )
+    .unwrap();
+    p
+}
+
+/// Gains whose G2 has a negative eigenvalue (not positive semi-definite).
+const NOT_PSD_GAINS: &str = r#"
+source = "hand-written, not positive semi-definite"
+g1 = [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
+g2 = [[-1.0e-3, 0.0, 0.0, 0.0], [0.0, 1.0e-3, 0.0, 0.0], [0.0, 0.0, 1.0e-3, 0.0], [0.0, 0.0, 0.0, 1.0e-3]]
+"#;
+
+#[test]
+fn each_malformed_config_exits_2_naming_the_key() {
+    use Edit::*;
+    let cases: Vec<(&str, Vec<Edit>, Option<&str>, &str)> = vec![
+        (
+            "wrong type (string for a float)",
+            vec![Set("beam.length", "\"half a metre\"")],
+            None,
+            "length",
+        ),
+        (
+            "wrong type (float for a bool)",
+            vec![Set("control.piezo.enabled", "1.0")],
+            None,
+            "enabled",
+        ),
+        (
+            "wrong type (table for a float)",
+            vec![Set("hub.inertia", "{ a = 1 }")],
+            None,
+            "inertia",
+        ),
+        (
+            "missing key",
+            vec![Remove("beam.flexural_rigidity")],
+            None,
+            "flexural_rigidity",
+        ),
+        (
+            "missing key (supervisor)",
+            vec![Remove("supervisor.stale_cycles")],
+            None,
+            "stale_cycles",
+        ),
+        (
+            "unknown key",
+            vec![Set("beam.colour", "\"red\"")],
+            None,
+            "colour",
+        ),
+        (
+            "unknown table",
+            vec![Set("gearbox", "{ ratio = 3.0 }")],
+            None,
+            "gearbox",
+        ),
+        (
+            "negative length",
+            vec![Set("beam.length", "-0.5")],
+            None,
+            "beam.length",
+        ),
+        (
+            "negative plate thickness",
+            vec![Set("piezo.actuator.thickness", "-0.001")],
+            None,
+            "piezo.actuator.thickness",
+        ),
+        (
+            "negative tip mass",
+            vec![Set("tip.mass", "-0.5")],
+            None,
+            "tip.mass",
+        ),
+        (
+            "non-positive-definite gains file",
+            vec![],
+            Some(NOT_PSD_GAINS),
+            "g2",
+        ),
+        (
+            "rate the hardware cannot do",
+            vec![Set("control.rate_hz", "1e6")],
+            None,
+            "control.rate_hz",
+        ),
+        (
+            "unstable force gain",
+            vec![Set("control.force.kpf", "0.6")],
+            None,
+            "K_pf",
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (what, edits, gains, key) in &cases {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = write_config(dir.path(), edits, *gains);
+        let out = Kid::spawn(
+            Command::new(daemon())
+                .arg("--config")
+                .arg(&cfg)
+                .args(["--prefix", &prefix("badcfg"), "--duration", "0.01"])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped()),
+        )
+        .wait_output(Duration::from_secs(120));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if out.status.code() != Some(2) {
+            failures.push(format!(
+                "{what}: exit {:?}, expected 2: {stderr}",
+                out.status.code()
+            ));
+        } else if !stderr.to_lowercase().contains(&key.to_lowercase()) {
+            failures.push(format!("{what}: message does not name {key:?}: {stderr}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn a_missing_config_file_exits_2_naming_it() {
+    let out = Kid::spawn(
+        Command::new(daemon())
+            .args(["--config", "/nonexistent/flexlink.toml"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("/nonexistent/flexlink.toml"), "{stderr}");
+}
+
+/// A random TOML value, nested up to a small depth.
+fn value() -> impl Strategy<Value = toml::Value> {
+    let leaf = prop_oneof![
+        any::<i64>().prop_map(toml::Value::Integer),
+        any::<f64>().prop_map(toml::Value::Float),
+        any::<bool>().prop_map(toml::Value::Boolean),
+        "[a-z_ .0-9]{0,12}".prop_map(toml::Value::String),
+    ];
+    leaf.prop_recursive(3, 24, 6, |inner| {
+        prop_oneof![
+            prop::collection::vec(inner.clone(), 0..6).prop_map(toml::Value::Array),
+            prop::collection::btree_map("[a-z_]{1,10}", inner, 0..6)
+                .prop_map(|m| toml::Value::Table(m.into_iter().collect())),
+        ]
+    })
+}
+
+/// Every (table path, key) of the default config.
+fn default_keys() -> Vec<(Vec<String>, String)> {
+    fn walk(t: &toml::Table, path: &mut Vec<String>, out: &mut Vec<(Vec<String>, String)>) {
+        for (k, v) in t {
+            out.push((path.clone(), k.clone()));
+            if let Some(sub) = v.as_table() {
+                path.push(k.clone());
+                walk(sub, path, out);
+                path.pop();
+            }
+        }
+    }
+    let t: toml::Table = flexlink::config::DEFAULT_TOML.parse().unwrap();
+    let mut out = Vec::new();
+    walk(&t, &mut Vec::new(), &mut out);
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_tables_never_panic(t in prop::collection::btree_map("[a-z_.]{1,12}", value(), 0..8)) {
+        let table: toml::Table = t.into_iter().collect();
+        if let Ok(text) = toml::to_string(&table) {
+            let _ = flexlink::config::Config::from_toml(&text);
+        }
+    }
+
+    #[test]
+    fn random_text_never_panics(text in "\\PC{0,200}") {
+        let _ = flexlink::config::Config::from_toml(&text);
+    }
+
+    #[test]
+    fn mutated_default_never_panics(
+        picks in prop::collection::vec((any::<prop::sample::Index>(), prop::option::of(value())), 1..5)
+    ) {
+        let keys = default_keys();
+        let mut t: toml::Table = flexlink::config::DEFAULT_TOML.parse().unwrap();
+        for (idx, new) in picks {
+            let (path, key) = idx.get(&keys);
+            // An earlier pick may have replaced a parent table: skip then.
+            let mut probe = &t;
+            let mut ok = true;
+            for p in path {
+                match probe.get(p).and_then(|v| v.as_table()) {
+                    Some(next) => probe = next,
+                    None => { ok = false; break; }
+                }
+            }
+            if !ok { continue; }
+            let parts: Vec<&str> = path.iter().map(String::as_str).collect();
+            let cur = table_at(&mut t, &parts);
+            match new {
+                Some(v) => { cur.insert(key.clone(), v); }
+                None => { cur.remove(key); }
+            }
+        }
+        if let Ok(text) = toml::to_string(&t) {
+            let _ = flexlink::config::Config::from_toml(&text);
+        }
+    }
+
+    #[test]
+    fn mutated_default_text_never_panics(cut in 0usize..4000, insert in "\\PC{0,8}") {
+        let d = flexlink::config::DEFAULT_TOML;
+        let mut at = cut.min(d.len());
+        while !d.is_char_boundary(at) { at -= 1; }
+        let text = format!("{}{}{}", &d[..at], insert, &d[at..]);
+        let _ = flexlink::config::Config::from_toml(&text);
+    }
+}
