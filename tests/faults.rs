@@ -1,0 +1,501 @@
+//! End-to-end fault tests with the real binaries: bad measurements and
+//! limits (lockstep, deterministic), a second controller on one prefix,
+//! and crashed peers in real time (kill -9 of the plant, of the controller).
+
+mod common;
+
+use std::fs::File;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+use flexlink::protocol::{Measurement, mode, plant_status};
+use flexlink::telemetry::{Recording, read_recording};
+
+/// The outcome of one lockstep run.
+struct Run {
+    rec: Recording,
+    stderr: String,
+}
+
+/// Runs plant and controller in lockstep for `duration` s of plant time.
+fn lockstep(dir: &Path, cfg: &Path, plant_args: &[&str], duration: &str) -> Run {
+    let p = prefix("ls");
+    let rec = dir.join("run.mcap");
+    let _plant = Kid::spawn(
+        Command::new(plant())
+            .arg("--config")
+            .arg(cfg)
+            .args(["--prefix", &p, "--lockstep", "--duration", duration])
+            .args(plant_args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let out = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(cfg)
+            .args(["--prefix", &p, "--lockstep", "--duration", duration])
+            .arg("--record")
+            .arg(&rec)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(300));
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "controller failed: {stderr}");
+    Run {
+        rec: read_recording(&rec).unwrap(),
+        stderr,
+    }
+}
+
+/// Every recorded command is finite and inside the saturation limits, and
+/// every passive-mode command is safe.
+fn assert_commands_sane(r: &Recording, torque_limit: f64, voltage_limit: f64) {
+    for c in &r.records {
+        let cmd = &c.command;
+        let n = cmd.channels as usize;
+        assert!(
+            cmd.torque.is_finite() && cmd.torque.abs() <= torque_limit,
+            "cycle {}: torque {}",
+            c.cycle,
+            cmd.torque
+        );
+        for v in &cmd.v_pa[..n] {
+            assert!(
+                v.is_finite() && v.abs() <= voltage_limit,
+                "cycle {}: voltage {v}",
+                c.cycle
+            );
+        }
+        if cmd.mode == mode::FAULT {
+            assert_eq!(cmd.enable, 0, "cycle {}: enabled in Fault", c.cycle);
+            assert_eq!(cmd.torque, 0.0, "cycle {}: torque in Fault", c.cycle);
+            assert!(cmd.v_pa.iter().all(|v| *v == 0.0), "voltage in Fault");
+        }
+    }
+}
+
+#[test]
+fn bad_measurements_are_rejected_or_fault_and_never_reach_the_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0")]);
+    let mut specs: Vec<String> = Vec::new();
+    for field in ["theta", "theta_dot", "force", "vps", "vps.1"] {
+        let out_of_range = match field {
+            "theta" => "value=10",
+            "theta_dot" => "value=1000",
+            "force" => "value=-10",
+            _ => "value=5000",
+        };
+        for kind in ["nan", "inf", "-inf", out_of_range] {
+            // Once (a counted rejection) and five times (a latched fault).
+            specs.push(format!("{field}:{kind}@0.2"));
+            specs.push(format!("{field}:{kind}@0.2x5"));
+        }
+    }
+    for kind in ["jump", "repeat", "back"] {
+        specs.push(format!("seq:{kind}@0.2"));
+        specs.push(format!("seq:{kind}@0.2x5"));
+    }
+    let mut failures = Vec::new();
+    for spec in &specs {
+        let run = lockstep(dir.path(), &cfg, &["--inject", spec], "0.3");
+        assert_commands_sane(&run.rec, 5.0, 200.0);
+        let faulted = run.rec.records.iter().any(|c| c.command.mode == mode::FAULT);
+        let rejected = run.stderr.contains("measurement rejected");
+        let fault_logged = run.stderr.contains("fault: ");
+        if !(rejected || faulted) {
+            failures.push(format!("{spec}: neither rejected nor faulted"));
+        }
+        if faulted != fault_logged {
+            failures.push(format!("{spec}: Fault {faulted} but fault logged {fault_logged}"));
+        }
+        if spec.ends_with("x5") && !faulted {
+            failures.push(format!("{spec}: five bad samples in a row did not fault"));
+        }
+        if spec.contains("seq:") && spec.ends_with("x5") && !run.stderr.contains("sequence error") {
+            failures.push(format!("{spec}: no sequence fault: {}", run.stderr));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn limits_each_give_a_named_fault() {
+    let cases: [(&str, Vec<(&str, &str)>, Vec<&str>, &str, &str); 4] = [
+        (
+            "force limit",
+            vec![("supervisor.force_limit", "5.0")],
+            vec![],
+            "1.5",
+            "fault: contact force over its limit",
+        ),
+        (
+            "torque request",
+            vec![("supervisor.torque_fault", "0.05")],
+            vec![],
+            "0.3",
+            "fault: torque request over its limit",
+        ),
+        (
+            "voltage request",
+            vec![("supervisor.voltage_fault", "1.0e-3")],
+            vec![],
+            "1.0",
+            "fault: voltage request over its limit",
+        ),
+        (
+            "plate channel count",
+            vec![],
+            vec!["--channels", "3"],
+            "0.3",
+            "fault: piezo channel count differs from config",
+        ),
+    ];
+    for (what, edits, plant_args, duration, message) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        let mut edits = edits;
+        edits.push(("control.rate_hz", "2000.0"));
+        edits.push(("control.piezo.derivative_cutoff_hz", "500.0"));
+        let cfg = config_with(dir.path(), &edits);
+        let run = lockstep(dir.path(), &cfg, &plant_args, duration);
+        assert!(
+            run.stderr.contains(message),
+            "{what}: no {message:?} in: {}",
+            run.stderr
+        );
+        assert!(
+            run.rec.records.iter().any(|c| c.command.mode == mode::FAULT),
+            "{what}: no Fault in the recording"
+        );
+        assert_eq!(
+            run.rec.records.last().unwrap().command.mode,
+            mode::FAULT,
+            "{what}: the fault must stay latched"
+        );
+        assert_commands_sane(&run.rec, 5.0, 200.0);
+    }
+}
+
+#[test]
+fn a_second_controller_on_the_same_prefix_refuses_to_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0")]);
+    let p = prefix("single");
+    let log = dir.path().join("first.log");
+    let _first = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p])
+            .stdout(Stdio::null())
+            .stderr(File::create(&log).unwrap()),
+    );
+    wait_for(Duration::from_secs(120), "the first controller", || {
+        std::fs::read_to_string(&log).is_ok_and(|s| s.contains("flexlinkd running"))
+    });
+    let out = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "second controller ran: {stderr}");
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains(&p), "message does not name the prefix: {stderr}");
+    assert!(
+        stderr.contains("already") || stderr.contains("another live process"),
+        "{stderr}"
+    );
+}
+
+/// Polls `f` every 20 ms until it holds; panics after `timeout` (a guard
+/// against hangs, not a timing assertion).
+fn wait_for(timeout: Duration, what: &str, mut f: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        if f() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("timed out waiting for {what}");
+}
+
+/// `flexlink status --json` for `prefix`, if a controller answers.
+fn status(prefix: &str) -> Option<serde_json::Value> {
+    let out = Command::new(cli())
+        .args(["status", "--json", "--prefix", prefix, "--timeout-ms", "2000"])
+        .stdin(Stdio::null())
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    serde_json::from_slice(&out.stdout).ok()
+}
+
+fn mode_of(prefix: &str) -> Option<String> {
+    status(prefix).and_then(|s| s["mode"].as_str().map(str::to_owned))
+}
+
+fn op(prefix: &str, args: &[&str]) -> std::process::Output {
+    Command::new(cli())
+        .args(args)
+        .args(["--prefix", prefix, "--timeout-ms", "3000"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap()
+}
+
+fn realtime_plant(cfg: &Path, p: &str) -> Kid {
+    Kid::spawn(
+        Command::new(plant())
+            .arg("--config")
+            .arg(cfg)
+            .args(["--prefix", p, "--realtime"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+}
+
+#[test]
+fn killed_plant_latches_a_stale_fault_until_reset() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(
+        dir.path(),
+        &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0"), ("scenario.duration", "600.0")],
+    );
+    let p = prefix("stale");
+    let rec = dir.path().join("stale.mcap");
+    let log = dir.path().join("daemon.log");
+    let active = |m: &str| matches!(m, "Approach" | "Contact" | "Regulate");
+    let plant1 = realtime_plant(&cfg, &p);
+    let mut d = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p, "--record"])
+            .arg(&rec)
+            .stdout(Stdio::null())
+            .stderr(File::create(&log).unwrap()),
+    );
+    wait_for(Duration::from_secs(120), "an active mode", || {
+        mode_of(&p).is_some_and(|m| active(&m))
+    });
+    drop(plant1); // SIGKILL
+    wait_for(Duration::from_secs(60), "Fault", || {
+        mode_of(&p).as_deref() == Some("Fault")
+    });
+    let s = status(&p).unwrap();
+    assert!(
+        s["faults"].as_str().unwrap().contains("stale"),
+        "faults: {s}"
+    );
+    // A new plant: the controller stays in Fault, outputs safe.
+    let _plant2 = realtime_plant(&cfg, &p);
+    for _ in 0..10 {
+        std::thread::sleep(Duration::from_millis(100));
+        assert_eq!(mode_of(&p).as_deref(), Some("Fault"), "left Fault without reset");
+    }
+    let r = op(&p, &["reset"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    wait_for(Duration::from_secs(30), "Idle", || {
+        mode_of(&p).as_deref() == Some("Idle")
+    });
+    let r = op(&p, &["start"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    wait_for(Duration::from_secs(30), "Approach again", || {
+        mode_of(&p).is_some_and(|m| active(&m))
+    });
+    d.signal(libc::SIGINT);
+    assert!(
+        d.wait(Duration::from_secs(60)).is_some_and(|s| s.success()),
+        "controller did not stop cleanly"
+    );
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(
+        stderr.matches("fault: stale").count(),
+        1,
+        "the stale fault must be logged once: {stderr}"
+    );
+    let rec = read_recording(&rec).unwrap();
+    let recs = &rec.records;
+    let first_fault = recs
+        .iter()
+        .position(|c| c.command.mode == mode::FAULT)
+        .expect("Fault in the recording");
+    // The stale fault latched within stale_cycles of the last new sample.
+    let last_seq = recs[first_fault].measurement.seq;
+    let last_new = recs[..first_fault]
+        .iter()
+        .rposition(|c| c.measurement.seq != last_seq)
+        .map_or(0, |i| i + 1);
+    let cycles = recs[first_fault].cycle - recs[last_new].cycle;
+    assert!(
+        cycles <= 3,
+        "stale fault {cycles} cycles after the last sample (stale_cycles = 3)"
+    );
+    // Safe outputs from the fault until the reset, then motion again.
+    let reset = recs[first_fault..]
+        .iter()
+        .position(|c| c.command.mode != mode::FAULT)
+        .map(|i| i + first_fault)
+        .expect("reset in the recording");
+    for c in &recs[first_fault..reset] {
+        assert_eq!(c.command.enable, 0, "cycle {}: enabled in Fault", c.cycle);
+        assert_eq!(c.command.torque, 0.0);
+        assert!(c.command.v_pa.iter().all(|v| *v == 0.0));
+        assert_ne!(c.command.faults & flexlink::protocol::fault::STALE_MEASUREMENT, 0);
+    }
+    assert!(
+        recs[reset..]
+            .iter()
+            .any(|c| c.command.mode == mode::APPROACH && c.command.enable == 1),
+        "no motion after reset + start"
+    );
+    assert_commands_sane(&rec, 5.0, 200.0);
+}
+
+/// Subscribes to `<prefix>/measurement` as a plain iceoryx2 reader (the
+/// documented QoS) and collects every sample on a thread.
+struct Tap {
+    samples: std::sync::Arc<std::sync::Mutex<Vec<Measurement>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Tap {
+    fn open(prefix: &str) -> Self {
+        use iceoryx2::prelude::*;
+        let samples = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (s, st) = (samples.clone(), stop.clone());
+        let name = format!("{prefix}/measurement");
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let node = NodeBuilder::new()
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<ipc::Service>()
+                .unwrap();
+            let service = node
+                .service_builder(&ServiceName::new(&name).unwrap())
+                .publish_subscribe::<Measurement>()
+                .max_publishers(1)
+                .max_subscribers(8)
+                .subscriber_max_buffer_size(2)
+                .history_size(0)
+                .enable_safe_overflow(true)
+                .open_or_create()
+                .unwrap();
+            let sub = service.subscriber_builder().create().unwrap();
+            ready_tx.send(()).unwrap();
+            while !st.load(std::sync::atomic::Ordering::Relaxed) {
+                while let Some(m) = sub.receive().unwrap() {
+                    s.lock().unwrap().push(*m.payload());
+                }
+                std::thread::sleep(Duration::from_micros(100));
+            }
+        });
+        ready_rx.recv().unwrap();
+        Self {
+            samples,
+            stop,
+            thread: Some(thread),
+        }
+    }
+    fn snapshot(&self) -> Vec<Measurement> {
+        self.samples.lock().unwrap().clone()
+    }
+}
+
+impl Drop for Tap {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[test]
+fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(
+        dir.path(),
+        &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0"), ("scenario.duration", "600.0")],
+    );
+    let p = prefix("wdog");
+    let _plant = realtime_plant(&cfg, &p);
+    let tap = Tap::open(&p);
+    let enabled = |m: &Measurement| m.status & plant_status::ACTUATORS_ENABLED != 0;
+    let tripped = |m: &Measurement| m.status & plant_status::WATCHDOG_TRIPPED != 0;
+    let mut previous_pid = None;
+    for round in 0..20 {
+        let log = dir.path().join(format!("daemon-{round}.log"));
+        let d = Kid::spawn(
+            Command::new(daemon())
+                .arg("--config")
+                .arg(&cfg)
+                .args(["--prefix", &p])
+                .stdout(Stdio::null())
+                .stderr(File::create(&log).unwrap()),
+        );
+        let from = tap.snapshot().len();
+        // Runs normally: the plant applies its commands, watchdog clear.
+        wait_for(Duration::from_secs(120), "the plant to follow commands", || {
+            let s = tap.snapshot();
+            s.len() > from + 50 && s[s.len() - 50..].iter().all(|m| enabled(m) && !tripped(m))
+        });
+        let log_text = std::fs::read_to_string(&log).unwrap();
+        assert!(!log_text.contains("fault:"), "round {round}: {log_text}");
+        // The dead node of the previous controller is gone.
+        if let Some(pid) = previous_pid {
+            use iceoryx2::node::NodeView;
+            use iceoryx2::prelude::*;
+            let mut stale = false;
+            Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
+                if let NodeState::Dead(view) = &state
+                    && view.id().pid::<ipc::Service>().is_ok_and(|p| p.value() == pid)
+                {
+                    stale = true;
+                }
+                CallbackProgression::Continue
+            })
+            .unwrap();
+            assert!(!stale, "round {round}: dead node of {pid} left behind");
+        }
+        previous_pid = Some(d.pid());
+        let kill_at = tap.snapshot().len();
+        drop(d); // SIGKILL
+        wait_for(Duration::from_secs(60), "the watchdog to trip", || {
+            tap.snapshot()[kill_at..].iter().any(|m| tripped(m))
+        });
+        let s = tap.snapshot();
+        let last_cmd = s.iter().map(|m| m.command_seq).max().unwrap();
+        let applied = s
+            .iter()
+            .find(|m| m.command_seq == last_cmd)
+            .expect("the last command's measurement");
+        let trip = s[kill_at..].iter().find(|m| tripped(m)).unwrap();
+        assert_eq!(trip.truth.applied_torque, 0.0, "round {round}");
+        assert!(trip.truth.applied_v_pa.iter().all(|v| *v == 0.0), "round {round}");
+        assert_eq!(trip.status & plant_status::ACTUATORS_ENABLED, 0);
+        let dt_ns = trip.stamp_ns.saturating_sub(applied.stamp_ns);
+        assert!(
+            dt_ns <= 10_000_000,
+            "round {round}: watchdog tripped {} ms of plant time after the last command",
+            dt_ns as f64 * 1e-6
+        );
+        // Tripped it stays zeroed.
+        let after: Vec<_> = s.iter().filter(|m| m.stamp_ns >= trip.stamp_ns).collect();
+        assert!(after.iter().all(|m| tripped(m) && m.truth.applied_torque == 0.0));
+    }
+}
