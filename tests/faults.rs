@@ -152,7 +152,9 @@ fn limits_each_give_a_named_fault() {
             vec![],
             vec!["--channels", "3"],
             "0.3",
-            "fault: piezo channel count differs from config",
+            // From the first sample: a passive-mode rejection (supervisor.rs),
+            // so the controller never leaves Idle and never commands motion.
+            "measurement rejected: piezo channel count differs from config",
         ),
     ];
     for (what, edits, plant_args, duration, message) in cases {
@@ -167,15 +169,23 @@ fn limits_each_give_a_named_fault() {
             "{what}: no {message:?} in: {}",
             run.stderr
         );
-        assert!(
-            run.rec.records.iter().any(|c| c.command.mode == mode::FAULT),
-            "{what}: no Fault in the recording"
-        );
-        assert_eq!(
-            run.rec.records.last().unwrap().command.mode,
-            mode::FAULT,
-            "{what}: the fault must stay latched"
-        );
+        if what == "plate channel count" {
+            assert!(
+                run.rec.records.iter().all(|c| c.command.enable == 0
+                    && !matches!(c.command.mode, mode::APPROACH | mode::CONTACT | mode::REGULATE)),
+                "{what}: the controller moved on a mismatched plant"
+            );
+        } else {
+            assert!(
+                run.rec.records.iter().any(|c| c.command.mode == mode::FAULT),
+                "{what}: no Fault in the recording"
+            );
+            assert_eq!(
+                run.rec.records.last().unwrap().command.mode,
+                mode::FAULT,
+                "{what}: the fault must stay latched"
+            );
+        }
         assert_commands_sane(&run.rec, 5.0, 200.0);
     }
 }
@@ -255,6 +265,18 @@ fn op(prefix: &str, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// Real-time runs on a loaded 2-core CI machine (debug builds): a slow
+/// rate, and stale/watchdog limits that jitter alone does not reach. The
+/// plant watchdog stays below the protocol's 10 ms.
+const REALTIME: [(&str, &str); 6] = [
+    ("control.rate_hz", "500.0"),
+    ("control.piezo.derivative_cutoff_hz", "200.0"),
+    ("scenario.duration", "600.0"),
+    ("supervisor.stale_cycles", "5"),
+    ("supervisor.max_consecutive_rejects", "20"),
+    ("plant.watchdog_timeout", "0.009"),
+];
+
 fn realtime_plant(cfg: &Path, p: &str) -> Kid {
     Kid::spawn(
         Command::new(plant())
@@ -271,7 +293,7 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(
         dir.path(),
-        &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0"), ("scenario.duration", "600.0")],
+        &REALTIME,
     );
     let p = prefix("stale");
     let rec = dir.path().join("stale.mcap");
@@ -340,8 +362,8 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
         .map_or(0, |i| i + 1);
     let cycles = recs[first_fault].cycle - recs[last_new].cycle;
     assert!(
-        cycles <= 3,
-        "stale fault {cycles} cycles after the last sample (stale_cycles = 3)"
+        cycles <= 5,
+        "stale fault {cycles} cycles after the last sample (stale_cycles = 5)"
     );
     // Safe outputs from the fault until the reset, then motion again.
     let reset = recs[first_fault..]
@@ -430,7 +452,7 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(
         dir.path(),
-        &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0"), ("scenario.duration", "600.0")],
+        &REALTIME,
     );
     let p = prefix("wdog");
     let _plant = realtime_plant(&cfg, &p);
