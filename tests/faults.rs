@@ -81,7 +81,13 @@ fn assert_commands_sane(r: &Recording, torque_limit: f64, voltage_limit: f64) {
 #[test]
 fn bad_measurements_are_rejected_or_fault_and_never_reach_the_outputs() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(dir.path(), &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0")]);
+    let cfg = config_with(
+        dir.path(),
+        &[
+            ("control.rate_hz", "2000.0"),
+            ("control.piezo.derivative_cutoff_hz", "500.0"),
+        ],
+    );
     let mut specs: Vec<String> = Vec::new();
     for field in ["theta", "theta_dot", "force", "vps", "vps.1"] {
         let out_of_range = match field {
@@ -104,14 +110,20 @@ fn bad_measurements_are_rejected_or_fault_and_never_reach_the_outputs() {
     for spec in &specs {
         let run = lockstep(dir.path(), &cfg, &["--inject", spec], "0.3");
         assert_commands_sane(&run.rec, 5.0, 200.0);
-        let faulted = run.rec.records.iter().any(|c| c.command.mode == mode::FAULT);
+        let faulted = run
+            .rec
+            .records
+            .iter()
+            .any(|c| c.command.mode == mode::FAULT);
         let rejected = run.stderr.contains("measurement rejected");
         let fault_logged = run.stderr.contains("fault: ");
         if !(rejected || faulted) {
             failures.push(format!("{spec}: neither rejected nor faulted"));
         }
         if faulted != fault_logged {
-            failures.push(format!("{spec}: Fault {faulted} but fault logged {fault_logged}"));
+            failures.push(format!(
+                "{spec}: Fault {faulted} but fault logged {fault_logged}"
+            ));
         }
         if spec.ends_with("x5") && !faulted {
             failures.push(format!("{spec}: five bad samples in a row did not fault"));
@@ -172,12 +184,18 @@ fn limits_each_give_a_named_fault() {
         if what == "plate channel count" {
             assert!(
                 run.rec.records.iter().all(|c| c.command.enable == 0
-                    && !matches!(c.command.mode, mode::APPROACH | mode::CONTACT | mode::REGULATE)),
+                    && !matches!(
+                        c.command.mode,
+                        mode::APPROACH | mode::CONTACT | mode::REGULATE
+                    )),
                 "{what}: the controller moved on a mismatched plant"
             );
         } else {
             assert!(
-                run.rec.records.iter().any(|c| c.command.mode == mode::FAULT),
+                run.rec
+                    .records
+                    .iter()
+                    .any(|c| c.command.mode == mode::FAULT),
                 "{what}: no Fault in the recording"
             );
             assert_eq!(
@@ -193,7 +211,13 @@ fn limits_each_give_a_named_fault() {
 #[test]
 fn a_second_controller_on_the_same_prefix_refuses_to_start() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(dir.path(), &[("control.rate_hz", "2000.0"), ("control.piezo.derivative_cutoff_hz", "500.0")]);
+    let cfg = config_with(
+        dir.path(),
+        &[
+            ("control.rate_hz", "2000.0"),
+            ("control.piezo.derivative_cutoff_hz", "500.0"),
+        ],
+    );
     let p = prefix("single");
     let log = dir.path().join("first.log");
     let _first = Kid::spawn(
@@ -219,7 +243,10 @@ fn a_second_controller_on_the_same_prefix_refuses_to_start() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "second controller ran: {stderr}");
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains(&p), "message does not name the prefix: {stderr}");
+    assert!(
+        stderr.contains(&p),
+        "message does not name the prefix: {stderr}"
+    );
     assert!(
         stderr.contains("already") || stderr.contains("another live process"),
         "{stderr}"
@@ -242,7 +269,14 @@ fn wait_for(timeout: Duration, what: &str, mut f: impl FnMut() -> bool) {
 /// `flexlink status --json` for `prefix`, if a controller answers.
 fn status(prefix: &str) -> Option<serde_json::Value> {
     let out = Command::new(cli())
-        .args(["status", "--json", "--prefix", prefix, "--timeout-ms", "2000"])
+        .args([
+            "status",
+            "--json",
+            "--prefix",
+            prefix,
+            "--timeout-ms",
+            "2000",
+        ])
         .stdin(Stdio::null())
         .output()
         .ok()?;
@@ -291,10 +325,7 @@ fn realtime_plant(cfg: &Path, p: &str) -> Kid {
 #[test]
 fn killed_plant_latches_a_stale_fault_until_reset() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(
-        dir.path(),
-        &REALTIME,
-    );
+    let cfg = config_with(dir.path(), &REALTIME);
     let p = prefix("stale");
     let rec = dir.path().join("stale.mcap");
     let log = dir.path().join("daemon.log");
@@ -325,7 +356,11 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
     let _plant2 = realtime_plant(&cfg, &p);
     for _ in 0..10 {
         std::thread::sleep(Duration::from_millis(100));
-        assert_eq!(mode_of(&p).as_deref(), Some("Fault"), "left Fault without reset");
+        assert_eq!(
+            mode_of(&p).as_deref(),
+            Some("Fault"),
+            "left Fault without reset"
+        );
     }
     let r = op(&p, &["reset"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
@@ -375,7 +410,10 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
         assert_eq!(c.command.enable, 0, "cycle {}: enabled in Fault", c.cycle);
         assert_eq!(c.command.torque, 0.0);
         assert!(c.command.v_pa.iter().all(|v| *v == 0.0));
-        assert_ne!(c.command.faults & flexlink::protocol::fault::STALE_MEASUREMENT, 0);
+        assert_ne!(
+            c.command.faults & flexlink::protocol::fault::STALE_MEASUREMENT,
+            0
+        );
     }
     assert!(
         recs[reset..]
@@ -450,10 +488,7 @@ impl Drop for Tap {
 #[test]
 fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(
-        dir.path(),
-        &REALTIME,
-    );
+    let cfg = config_with(dir.path(), &REALTIME);
     let p = prefix("wdog");
     let _plant = realtime_plant(&cfg, &p);
     let tap = Tap::open(&p);
@@ -472,10 +507,14 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
         );
         let from = tap.snapshot().len();
         // Runs normally: the plant applies its commands, watchdog clear.
-        wait_for(Duration::from_secs(120), "the plant to follow commands", || {
-            let s = tap.snapshot();
-            s.len() > from + 50 && s[s.len() - 50..].iter().all(|m| enabled(m) && !tripped(m))
-        });
+        wait_for(
+            Duration::from_secs(120),
+            "the plant to follow commands",
+            || {
+                let s = tap.snapshot();
+                s.len() > from + 50 && s[s.len() - 50..].iter().all(|m| enabled(m) && !tripped(m))
+            },
+        );
         let log_text = std::fs::read_to_string(&log).unwrap();
         assert!(!log_text.contains("fault:"), "round {round}: {log_text}");
         // The dead node of the previous controller is gone.
@@ -485,7 +524,10 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
             let mut stale = false;
             Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
                 if let NodeState::Dead(view) = &state
-                    && view.id().pid::<ipc::Service>().is_ok_and(|p| p.value() == pid)
+                    && view
+                        .id()
+                        .pid::<ipc::Service>()
+                        .is_ok_and(|p| p.value() == pid)
                 {
                     stale = true;
                 }
@@ -508,7 +550,10 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
             .expect("the last command's measurement");
         let trip = s[kill_at..].iter().find(|m| tripped(m)).unwrap();
         assert_eq!(trip.truth.applied_torque, 0.0, "round {round}");
-        assert!(trip.truth.applied_v_pa.iter().all(|v| *v == 0.0), "round {round}");
+        assert!(
+            trip.truth.applied_v_pa.iter().all(|v| *v == 0.0),
+            "round {round}"
+        );
         assert_eq!(trip.status & plant_status::ACTUATORS_ENABLED, 0);
         let dt_ns = trip.stamp_ns.saturating_sub(applied.stamp_ns);
         assert!(
@@ -518,6 +563,10 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
         );
         // Tripped it stays zeroed.
         let after: Vec<_> = s.iter().filter(|m| m.stamp_ns >= trip.stamp_ns).collect();
-        assert!(after.iter().all(|m| tripped(m) && m.truth.applied_torque == 0.0));
+        assert!(
+            after
+                .iter()
+                .all(|m| tripped(m) && m.truth.applied_torque == 0.0)
+        );
     }
 }

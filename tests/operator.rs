@@ -96,7 +96,10 @@ fn operator_cli_against_a_realtime_controller() {
 
     ok(&p, &["start"]);
     wait_status(&p, "Approach", |s| {
-        matches!(s["mode"].as_str(), Some("Approach" | "Contact" | "Regulate"))
+        matches!(
+            s["mode"].as_str(),
+            Some("Approach" | "Contact" | "Regulate")
+        )
     });
     ok(&p, &["stop"]);
     wait_status(&p, "Stopped", mode_is("Stopped"));
@@ -118,9 +121,15 @@ fn operator_cli_against_a_realtime_controller() {
     assert!(!o.status.success(), "kpf=0.9 accepted");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("refused"), "no reason: {err}");
-    assert!(err.to_lowercase().contains("k_pf") || err.contains("kpf"), "{err}");
+    assert!(
+        err.to_lowercase().contains("k_pf") || err.contains("kpf"),
+        "{err}"
+    );
     let got = ok(&p, &["get"]);
-    assert!(got.contains("kpf         0.25"), "the refused set changed K_pf: {got}");
+    assert!(
+        got.contains("kpf         0.25"),
+        "the refused set changed K_pf: {got}"
+    );
 
     // reset from Idle is refused (nothing to reset) and says so.
     let o = run(&p, &["reset"]);

@@ -91,8 +91,15 @@ fn another_user_cannot_open_the_controller_services() {
     // The other user cannot, and is told so.
     let o = status(true);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "{OTHER} read the status: {}", String::from_utf8_lossy(&o.stdout));
-    assert!(!err.contains("failed to execute"), "runuser could not run the CLI: {err}");
+    assert!(
+        !o.status.success(),
+        "{OTHER} read the status: {}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert!(
+        !err.contains("failed to execute"),
+        "runuser could not run the CLI: {err}"
+    );
     assert!(err.contains("error"), "no error message: {err}");
     // Nor the control service.
     let o = {
