@@ -117,6 +117,16 @@ fn bad_measurements_are_rejected_or_fault_and_never_reach_the_outputs() {
             .any(|c| c.command.mode == mode::FAULT);
         let rejected = run.stderr.contains("measurement rejected");
         let fault_logged = run.stderr.contains("fault: ");
+        if spec.starts_with("seq:jump") {
+            // The plant's jump skips one number: fewer samples lost than
+            // supervisor.stale_cycles is what newest-wins delivery does,
+            // so the newer sample is accepted and counted, never a fault
+            // (supervisor docs; a large jump is rejected, see its unit test).
+            if faulted || rejected {
+                failures.push(format!("{spec}: a one-sample skip must be accepted"));
+            }
+            continue;
+        }
         if !(rejected || faulted) {
             failures.push(format!("{spec}: neither rejected nor faulted"));
         }
@@ -496,6 +506,7 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
     let tripped = |m: &Measurement| m.status & plant_status::WATCHDOG_TRIPPED != 0;
     let mut previous_pid = None;
     for round in 0..20 {
+        eprintln!("round {round}");
         let log = dir.path().join(format!("daemon-{round}.log"));
         let d = Kid::spawn(
             Command::new(daemon())
@@ -507,13 +518,18 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
         );
         let from = tap.snapshot().len();
         // Runs normally: the plant applies its commands, watchdog clear.
-        wait_for(
-            Duration::from_secs(120),
-            "the plant to follow commands",
-            || {
-                let s = tap.snapshot();
-                s.len() > from + 50 && s[s.len() - 50..].iter().all(|m| enabled(m) && !tripped(m))
-            },
+        let ok = (0..24_000).any(|_| {
+            let s = tap.snapshot();
+            if s.len() > from + 50 && s[s.len() - 50..].iter().all(|m| enabled(m) && !tripped(m)) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+            false
+        });
+        assert!(
+            ok,
+            "round {round}: the plant never followed the new controller: {}",
+            std::fs::read_to_string(&log).unwrap_or_default()
         );
         let log_text = std::fs::read_to_string(&log).unwrap();
         assert!(!log_text.contains("fault:"), "round {round}: {log_text}");
@@ -543,16 +559,32 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
             tap.snapshot()[kill_at..].iter().any(|m| tripped(m))
         });
         let s = tap.snapshot();
-        let last_cmd = s.iter().map(|m| m.command_seq).max().unwrap();
-        let applied = s
-            .iter()
-            .find(|m| m.command_seq == last_cmd)
-            .expect("the last command's measurement");
+        // The last command this controller sent is the last change of
+        // `command_seq` before the trip (each controller counts from 1).
+        let trip_at = kill_at + s[kill_at..].iter().position(|m| tripped(m)).unwrap();
+        let changed = (1..=trip_at)
+            .rev()
+            .find(|&i| s[i].command_seq != s[i - 1].command_seq)
+            .expect("a command before the trip");
+        let applied = &s[changed];
         let trip = s[kill_at..].iter().find(|m| tripped(m)).unwrap();
         assert_eq!(trip.truth.applied_torque, 0.0, "round {round}");
+        // The amplifiers' targets go to zero at the trip; their outputs
+        // follow with the amplifier's first-order lag (τ = 8 µs at 20 kHz),
+        // so they are zero to within a microvolt a period later.
         assert!(
-            trip.truth.applied_v_pa.iter().all(|v| *v == 0.0),
+            trip.truth.applied_v_pa.iter().all(|v| v.abs() < 200.0),
             "round {round}"
+        );
+        let settled = s
+            .iter()
+            .find(|m| m.stamp_ns > trip.stamp_ns)
+            .map_or(true, |m| {
+                m.truth.applied_v_pa.iter().all(|v| v.abs() < 1e-6)
+            });
+        assert!(
+            settled,
+            "round {round}: voltages not zeroed a period after the trip"
         );
         assert_eq!(trip.status & plant_status::ACTUATORS_ENABLED, 0);
         let dt_ns = trip.stamp_ns.saturating_sub(applied.stamp_ns);
