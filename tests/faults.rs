@@ -147,6 +147,7 @@ fn bad_measurements_are_rejected_or_fault_and_never_reach_the_outputs() {
 
 #[test]
 fn limits_each_give_a_named_fault() {
+    #[allow(clippy::type_complexity)] // (name, edits, plant args, fault, log text)
     let cases: [(&str, Vec<(&str, &str)>, Vec<&str>, &str, &str); 4] = [
         (
             "force limit",
@@ -556,12 +557,12 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
         let kill_at = tap.snapshot().len();
         drop(d); // SIGKILL
         wait_for(Duration::from_secs(60), "the watchdog to trip", || {
-            tap.snapshot()[kill_at..].iter().any(|m| tripped(m))
+            tap.snapshot()[kill_at..].iter().any(tripped)
         });
         let s = tap.snapshot();
         // The last command this controller sent is the last change of
         // `command_seq` before the trip (each controller counts from 1).
-        let trip_at = kill_at + s[kill_at..].iter().position(|m| tripped(m)).unwrap();
+        let trip_at = kill_at + s[kill_at..].iter().position(tripped).unwrap();
         let changed = (1..=trip_at)
             .rev()
             .find(|&i| s[i].command_seq != s[i - 1].command_seq)
@@ -579,9 +580,7 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
         let settled = s
             .iter()
             .find(|m| m.stamp_ns > trip.stamp_ns)
-            .map_or(true, |m| {
-                m.truth.applied_v_pa.iter().all(|v| v.abs() < 1e-6)
-            });
+            .is_none_or(|m| m.truth.applied_v_pa.iter().all(|v| v.abs() < 1e-6));
         assert!(
             settled,
             "round {round}: voltages not zeroed a period after the trip"
