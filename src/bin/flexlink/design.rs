@@ -16,6 +16,14 @@ pub struct DesignArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+    /// Minimise the energy-scaled κ (eigenvectors of T·Â·T⁻¹) instead of the
+    /// paper's (sets `design.energy_scaled`).
+    #[arg(long)]
+    energy_scaled: bool,
+    /// Keep the predicted |v_pa| for `design.vibration_amplitude` within the
+    /// amplifier range (sets `design.amplifier_constraint`).
+    #[arg(long)]
+    amplifier_constraint: bool,
 }
 
 pub fn run(a: &DesignArgs) -> Result<(), Failure> {
@@ -31,6 +39,9 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
             })?
         }
     };
+    let mut config = config;
+    config.design.energy_scaled |= a.energy_scaled;
+    config.design.amplifier_constraint |= a.amplifier_constraint;
     let label = a
         .config
         .as_ref()
