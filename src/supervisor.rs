@@ -46,7 +46,8 @@
 //!   valid, so it is accepted and the lost samples are counted
 //!   ([`Supervisor::skipped`]);
 //! - its time stamp does not increase;
-//! - its channel count differs from the configured one, in a passive mode.
+//! - its channel count differs from the configured one in Stopped (in Idle
+//!   and the active modes that is a fault, see below).
 //!
 //! `supervisor.max_consecutive_rejects` rejections in a row, in an active
 //! mode, latch [`fault::INVALID_MEASUREMENT`] or [`fault::SEQUENCE`]
@@ -62,7 +63,8 @@
 //!   before saturation, above `supervisor.torque_fault` or `voltage_fault`;
 //! - [`fault::NON_FINITE_OUTPUT`]: a law produced NaN or ±∞ (a bug guard);
 //! - [`fault::CHANNEL_MISMATCH`]: a measurement with a channel count other
-//!   than the configured one;
+//!   than the configured one, also in Idle (the two sides disagree about the
+//!   hardware, so nothing may start);
 //! - [`fault::PLANT_WATCHDOG`]: the plant reports its watchdog tripped on a
 //!   measurement that acknowledges a command sent in this activation (so a
 //!   trip left over from before `start` does not count).
@@ -784,6 +786,11 @@ impl Supervisor {
         }
         if accepted.is_none() {
             self.cycles_since_accept = self.cycles_since_accept.saturating_add(1);
+        }
+        // The two sides disagree about the hardware: nothing may start, so
+        // a channel mismatch latches in Idle as well as in an active mode.
+        if self.mode == Mode::Idle && matches!(rejection, Some(Rejection::ChannelMismatch { .. })) {
+            self.latch(fault::CHANNEL_MISMATCH, events);
         }
         if self.mode.is_active() {
             let p = self.params;
