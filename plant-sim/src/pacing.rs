@@ -253,26 +253,9 @@ pub fn monotonic_ns() -> u64 {
 }
 
 /// Sleeps until `CLOCK_MONOTONIC` reaches `deadline_ns` (absolute), resuming
-/// after signals.
+/// after signals (the library's `clock_nanosleep(TIMER_ABSTIME)` wrapper).
 pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: ts is a valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                core::ptr::null_mut(),
-            )
-        };
-        if rc != libc::EINTR {
-            return;
-        }
-    }
+    flexlink::rt::clock::sleep_until(deadline_ns);
 }
 
 /// The most periods one late wake-up integrates (1 s at 10 kHz); beyond

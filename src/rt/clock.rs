@@ -239,8 +239,10 @@ impl PeriodicClock {
     }
 }
 
-/// Sleeps until `deadline_ns` on `CLOCK_MONOTONIC`, restarting on `EINTR`.
-fn sleep_until(deadline_ns: u64) {
+/// Sleeps until `deadline_ns` on `CLOCK_MONOTONIC` (absolute,
+/// `TIMER_ABSTIME`), restarting on `EINTR`. Shared with the plant simulator's
+/// real-time pacing.
+pub fn sleep_until(deadline_ns: u64) {
     let ts = ns_to_timespec(deadline_ns);
     loop {
         // SAFETY: `ts` is a valid timespec; the remainder pointer may be
