@@ -311,29 +311,6 @@ fn op(prefix: &str, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-/// Real-time runs on a loaded 2-core CI machine (debug builds): a slow
-/// rate, and stale/watchdog limits that jitter alone does not reach. The
-/// plant watchdog stays below the protocol's 10 ms.
-const REALTIME: [(&str, &str); 6] = [
-    ("control.rate_hz", "500.0"),
-    ("control.piezo.derivative_cutoff_hz", "200.0"),
-    ("scenario.duration", "600.0"),
-    ("supervisor.stale_cycles", "5"),
-    ("supervisor.max_consecutive_rejects", "20"),
-    ("plant.watchdog_timeout", "0.009"),
-];
-
-fn realtime_plant(cfg: &Path, p: &str) -> Kid {
-    Kid::spawn(
-        Command::new(plant())
-            .arg("--config")
-            .arg(cfg)
-            .args(["--prefix", p, "--realtime"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    )
-}
-
 #[test]
 fn killed_plant_latches_a_stale_fault_until_reset() {
     let dir = tempfile::tempdir().unwrap();

@@ -58,27 +58,11 @@ fn mode_is(m: &'static str) -> impl Fn(&serde_json::Value) -> bool {
 #[test]
 fn operator_cli_against_a_realtime_controller() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(
-        dir.path(),
-        &[
-            ("control.rate_hz", "500.0"),
-            ("control.piezo.derivative_cutoff_hz", "200.0"),
-            ("scenario.duration", "600.0"),
-            ("supervisor.autostart", "false"),
-            ("supervisor.stale_cycles", "5"),
-            ("supervisor.max_consecutive_rejects", "20"),
-            ("plant.watchdog_timeout", "0.009"),
-        ],
-    );
+    let mut edits = REALTIME.to_vec();
+    edits.push(("supervisor.autostart", "false"));
+    let cfg = config_with(dir.path(), &edits);
     let p = prefix("op");
-    let _plant = Kid::spawn(
-        Command::new(plant())
-            .arg("--config")
-            .arg(&cfg)
-            .args(["--prefix", &p, "--realtime"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    );
+    let _plant = realtime_plant(&cfg, &p);
     let _d = Kid::spawn(
         Command::new(daemon())
             .arg("--config")

@@ -172,3 +172,27 @@ pub fn demo_json(
         serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("demo JSON: {e}: {stderr}"));
     (v, stderr)
 }
+
+/// Real-time runs on a loaded 2-core CI machine (debug builds): a slow
+/// rate, and stale/watchdog limits that jitter alone does not reach. The
+/// plant watchdog stays below the protocol's 10 ms.
+pub const REALTIME: [(&str, &str); 6] = [
+    ("control.rate_hz", "500.0"),
+    ("control.piezo.derivative_cutoff_hz", "200.0"),
+    ("scenario.duration", "600.0"),
+    ("supervisor.stale_cycles", "5"),
+    ("supervisor.max_consecutive_rejects", "20"),
+    ("plant.watchdog_timeout", "0.009"),
+];
+
+/// A `flexlink-plant --realtime` on `p` with `cfg`, output discarded.
+pub fn realtime_plant(cfg: &std::path::Path, p: &str) -> Kid {
+    Kid::spawn(
+        std::process::Command::new(plant())
+            .arg("--config")
+            .arg(cfg)
+            .args(["--prefix", p, "--realtime"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    )
+}
