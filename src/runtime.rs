@@ -27,7 +27,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::controller::{Controller, LiveParams, ParamUpdate, Refusal};
 use crate::io::PlantIo;
-use crate::protocol::{Command, ControlRequest, ControllerStatus, Measurement, mode, request_kind};
+use crate::protocol::{Command, ControlRequest, ControllerStatus, Measurement, request_kind};
 use crate::rt::alloc;
 use crate::rt::clock::{ClockError, PeriodicClock, Tick, now_ns};
 use crate::rt::events::{EventCode, EventLevel, EventQueue};
@@ -197,35 +197,13 @@ pub const EVENT_CATALOG: &[EventCode] = &[
     },
 ];
 
-/// A mode's name for logs.
-pub fn mode_name(m: u32) -> &'static str {
-    match m {
-        mode::IDLE => "Idle",
-        mode::APPROACH => "Approach",
-        mode::CONTACT => "Contact",
-        mode::REGULATE => "Regulate",
-        mode::FAULT => "Fault",
-        mode::STOPPED => "Stopped",
-        _ => "unknown",
-    }
-}
+/// A mode's name for logs ("Idle", "Regulate"…; "unknown" for other
+/// values), from the protocol's one table ([`crate::protocol::mode::NAMES`]).
+pub use crate::protocol::mode::name as mode_name;
 
-/// A fault bit's name for logs.
-pub fn fault_name(bit: u32) -> &'static str {
-    use crate::protocol::fault::*;
-    match bit {
-        STALE_MEASUREMENT => "stale measurement",
-        INVALID_MEASUREMENT => "invalid measurement",
-        SEQUENCE => "sequence error",
-        FORCE_LIMIT => "contact force over its limit",
-        TORQUE_LIMIT => "torque request over its limit",
-        VOLTAGE_LIMIT => "voltage request over its limit",
-        CHANNEL_MISMATCH => "piezo channel count differs from config",
-        PLANT_WATCHDOG => "plant watchdog tripped",
-        NON_FINITE_OUTPUT => "non-finite law output",
-        _ => "unknown fault",
-    }
-}
+/// A fault bit's name for logs ("unknown fault" for other values), from the
+/// protocol's one table ([`crate::protocol::fault::NAMES`]).
+pub use crate::protocol::fault::name as fault_name;
 
 /// Formats one loop event for the log (non-RT side).
 pub fn describe_event(code: u32, arg: u64, value: f64) -> String {

@@ -152,16 +152,11 @@ impl Mode {
         matches!(self, Self::Approach | Self::Contact | Self::Regulate)
     }
 
-    /// The mode's name in lower case.
+    /// The mode's name in lower case, from the protocol's one table of
+    /// mode names ([`crate::protocol::mode::NAMES`]).
     pub const fn name(self) -> &'static str {
-        match self {
-            Self::Idle => "idle",
-            Self::Approach => "approach",
-            Self::Contact => "contact",
-            Self::Regulate => "regulate",
-            Self::Fault => "fault",
-            Self::Stopped => "stopped",
-        }
+        let names = &mode::NAMES[self.wire() as usize];
+        names.lower
     }
 }
 

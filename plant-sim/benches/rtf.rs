@@ -12,7 +12,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use flexlink::config::Config;
-use flexlink::protocol::{Command, MAX_CHANNELS, Measurement};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
 use plant_sim::{Plant, PlantOptions};
 
 fn answer(m: &Measurement, prev: &mut [f64; MAX_CHANNELS], seq: u64) -> Command {

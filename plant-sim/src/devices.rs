@@ -21,7 +21,7 @@
 //! one.
 
 use flexlink::model::StructuralModel;
-use flexlink::protocol::MAX_CHANNELS;
+use flexlink_protocol::MAX_CHANNELS;
 use nalgebra::DMatrix;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};

@@ -67,7 +67,7 @@
 use core::fmt;
 
 use flexlink::model::RotatingModel;
-use flexlink::protocol::MAX_CHANNELS;
+use flexlink_protocol::MAX_CHANNELS;
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
 /// The smallest link dimension D = 1 + N (one flexible mode).

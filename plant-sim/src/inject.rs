@@ -19,7 +19,7 @@
 use core::fmt;
 use core::str::FromStr;
 
-use flexlink::protocol::{MAX_CHANNELS, Measurement};
+use flexlink_protocol::{MAX_CHANNELS, Measurement};
 
 /// A measured field that a fault can hit.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -8,9 +8,10 @@
 //! clock-free [`plant::Plant`] that [`pacing`] drives in lockstep or in real
 //! time over any [`pacing::Endpoint`].
 //!
-//! It links only `protocol`, `config` and `model` of the `flexlink`
-//! library (and its I/O in the binary); the controller never links this
-//! crate. It integrates more modes than the controller was designed with
+//! It takes the wire contract from `flexlink-protocol`, and only `config`
+//! and `model` (plus the RT clock, and the I/O and logging in the binary)
+//! from the `flexlink` library; the controller never links this crate, and
+//! neither does this crate link the offline tools (`flexlink-tools`). It integrates more modes than the controller was designed with
 //! (default 8 against 4), so that spillover into unmodelled modes shows.
 #![deny(missing_docs)]
 

@@ -24,7 +24,7 @@ use clap::Parser;
 use flexlink::config::Config;
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint};
 use flexlink::io::{IoError, PlantEndpoint};
-use flexlink::protocol::{Command, MAX_CHANNELS, Measurement};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
 use plant_sim::inject::Injection;
 use plant_sim::{Endpoint, Pacing, Plant, PlantOptions, RunEnd, RunSignals};
 

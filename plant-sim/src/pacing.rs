@@ -22,7 +22,7 @@ use core::fmt;
 use core::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use flexlink::protocol::{Command, Measurement, plant_status};
+use flexlink_protocol::{Command, Measurement, plant_status};
 
 use crate::plant::Plant;
 

@@ -23,7 +23,7 @@ use core::fmt;
 
 use flexlink::config::Config;
 use flexlink::model::{ModelError, StructuralModel};
-use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_status};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_status};
 
 use crate::devices::{Amplifiers, MotorDrive, SensorModel, Sensors, sensor_matrix};
 use crate::dynamics::{self, Drive, Dynamics, LinkError, LinkParams};

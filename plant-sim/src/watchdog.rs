@@ -11,7 +11,7 @@
 //!   anyway and it never trips;
 //! - it trips when no new command arrived for `plant.watchdog_timeout`
 //!   (default 5 ms): the plant then zeroes the amplifier targets and the
-//!   torque and sets [`flexlink::protocol::plant_status::WATCHDOG_TRIPPED`];
+//!   torque and sets [`flexlink_protocol::plant_status::WATCHDOG_TRIPPED`];
 //! - it clears on the next fresh command, which is applied at once (a
 //!   drive re-enables when valid commands resume).
 //!

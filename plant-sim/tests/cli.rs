@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use flexlink::io::PlantIo;
 use flexlink::io::ipc::{IpcOptions, IpcPlantIo};
-use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
 
 const BIN: &str = env!("CARGO_BIN_EXE_flexlink-plant");
 /// Generous: a debug build on a loaded 2-core machine starts slowly.

@@ -6,7 +6,7 @@ mod common;
 use std::collections::VecDeque;
 
 use common::*;
-use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
 use plant_sim::inject::Injection;
 use plant_sim::pacing::{self, Endpoint, Pacing, RunEnd, RunSignals};
 use plant_sim::{Plant, PlantOptions};

@@ -1,4 +1,18 @@
-//! The wire contract between `flexlinkd` and whatever drives the hardware.
+//! flexlink-protocol: the wire contract between `flexlinkd` and whatever
+//! drives the hardware.
+//!
+//! This crate is what a driver author links, and all that a driver needs:
+//! the payload types of every service (this file), the service names
+//! ([`ServiceNames`]) and their quality of service ([`service`]), the one
+//! table of mode and fault names ([`mode::NAMES`], [`fault::NAMES`]), and
+//! the helpers that open the services the way `docs/protocol.md` says
+//! ([`service`]: node creation, `open_or_create` with the contract's QoS,
+//! the clean-up of dead nodes, the single-instance check, and the
+//! allocation-free [`rt_service`]). Its only heavy dependency is iceoryx2:
+//! no linear algebra, no plotting, no optimisation, no recording. The
+//! controller (`flexlink`, which re-exports this crate as
+//! `flexlink::protocol`), the plant simulator (`plant-sim`) and the CLI
+//! (`flexlink-tools`) all use it; the arrows point only towards it.
 //!
 //! Every type here crosses a process boundary through iceoryx2 shared memory,
 //! so each one is `#[repr(C)]`, self-contained (no pointers, no heap), made
@@ -29,6 +43,11 @@
 //! | `<p>/command`      | publish-subscribe | [`Command`]             | controller → plant   |
 //! | `<p>/status`       | publish-subscribe | [`ControllerStatus`]    | controller → anyone  |
 //! | `<p>/control`      | request-response  | [`ControlRequest`] → [`ControlResponse`] | operator → controller |
+
+#![deny(missing_docs)]
+
+pub mod rt_service;
+pub mod service;
 
 use iceoryx2::prelude::*;
 
@@ -80,6 +99,34 @@ pub mod fault {
     pub const PLANT_WATCHDOG: u32 = 1 << 7;
     /// A law produced a non-finite output (a bug guard; never expected).
     pub const NON_FINITE_OUTPUT: u32 = 1 << 8;
+
+    /// The one table of fault names, `(bit, name)` for every bit above:
+    /// the daemon's log (`fault: <name>`), `flexlink status` and every other
+    /// place that names a fault read it through [`name`].
+    pub const NAMES: [(u32, &str); 9] = [
+        (STALE_MEASUREMENT, "stale measurement"),
+        (INVALID_MEASUREMENT, "invalid measurement"),
+        (SEQUENCE, "sequence error"),
+        (FORCE_LIMIT, "contact force over its limit"),
+        (TORQUE_LIMIT, "torque request over its limit"),
+        (VOLTAGE_LIMIT, "voltage request over its limit"),
+        (CHANNEL_MISMATCH, "piezo channel count differs from config"),
+        (PLANT_WATCHDOG, "plant watchdog tripped"),
+        (NON_FINITE_OUTPUT, "non-finite law output"),
+    ];
+
+    /// The name of one fault bit (`"unknown fault"` for anything else,
+    /// several bits included).
+    pub const fn name(bit: u32) -> &'static str {
+        let mut i = 0;
+        while i < NAMES.len() {
+            if NAMES[i].0 == bit {
+                return NAMES[i].1;
+            }
+            i += 1;
+        }
+        "unknown fault"
+    }
 }
 
 /// Controller modes as they appear on the wire ([`Command::mode`],
@@ -98,6 +145,87 @@ pub mod mode {
     pub const FAULT: u32 = 4;
     /// Stopped by an operator or at the end of the run; outputs safe.
     pub const STOPPED: u32 = 5;
+
+    /// The names of one mode, one row of [`NAMES`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Names {
+        /// The wire value.
+        pub value: u32,
+        /// For logs and the CLI: `"Idle"`, `"Regulate"`…
+        pub name: &'static str,
+        /// Inside sentences (the supervisor's refusals): `"idle"`…
+        pub lower: &'static str,
+        /// In recordings (the MCAP `/mode` channel, the CSV `mode_name`
+        /// column): `"IDLE"`…
+        pub tag: &'static str,
+    }
+
+    /// The one table of mode names, indexed by wire value. The spellings
+    /// differ by use (and are kept as they have always been printed), but
+    /// they live here only.
+    pub const NAMES: [Names; 6] = [
+        Names {
+            value: IDLE,
+            name: "Idle",
+            lower: "idle",
+            tag: "IDLE",
+        },
+        Names {
+            value: APPROACH,
+            name: "Approach",
+            lower: "approach",
+            tag: "APPROACH",
+        },
+        Names {
+            value: CONTACT,
+            name: "Contact",
+            lower: "contact",
+            tag: "CONTACT",
+        },
+        Names {
+            value: REGULATE,
+            name: "Regulate",
+            lower: "regulate",
+            tag: "REGULATE",
+        },
+        Names {
+            value: FAULT,
+            name: "Fault",
+            lower: "fault",
+            tag: "FAULT",
+        },
+        Names {
+            value: STOPPED,
+            name: "Stopped",
+            lower: "stopped",
+            tag: "STOPPED",
+        },
+    ];
+
+    /// The row of [`NAMES`] for a wire value, if it is a mode.
+    pub const fn names(m: u32) -> Option<&'static Names> {
+        if (m as usize) < NAMES.len() {
+            Some(&NAMES[m as usize])
+        } else {
+            None
+        }
+    }
+
+    /// A mode's name for logs and the CLI (`"unknown"` for other values).
+    pub const fn name(m: u32) -> &'static str {
+        match names(m) {
+            Some(n) => n.name,
+            None => "unknown",
+        }
+    }
+
+    /// A mode's name in recordings (`"UNKNOWN"` for other values).
+    pub const fn tag(m: u32) -> &'static str {
+        match names(m) {
+            Some(n) => n.tag,
+            None => "UNKNOWN",
+        }
+    }
 }
 
 /// Ground truth that a simulator can publish beside its measurements, so
@@ -424,6 +552,36 @@ mod tests {
             8 * 4 + 8 * MAX_CHANNELS + 16
         );
         assert_eq!(core::mem::align_of::<Measurement>(), 8);
+    }
+
+    #[test]
+    fn name_tables_cover_every_wire_value() {
+        for (i, n) in mode::NAMES.iter().enumerate() {
+            assert_eq!(n.value as usize, i, "mode::NAMES is indexed by wire value");
+            assert_eq!(mode::name(n.value), n.name);
+            assert_eq!(n.lower, n.name.to_lowercase());
+            assert_eq!(n.tag, n.name.to_uppercase());
+        }
+        assert_eq!(mode::name(mode::REGULATE), "Regulate");
+        assert_eq!(mode::tag(mode::IDLE), "IDLE");
+        assert_eq!(mode::name(99), "unknown");
+        assert_eq!(mode::tag(99), "UNKNOWN");
+        let mut bits = 0;
+        for (bit, name) in fault::NAMES {
+            assert_eq!(bit.count_ones(), 1, "{name}");
+            assert_eq!(fault::name(bit), name);
+            bits |= bit;
+        }
+        assert_eq!(
+            bits,
+            (1 << fault::NAMES.len()) - 1,
+            "every fault bit is named"
+        );
+        assert_eq!(fault::name(0), "unknown fault");
+        assert_eq!(
+            fault::name(fault::SEQUENCE | fault::FORCE_LIMIT),
+            "unknown fault"
+        );
     }
 
     #[test]

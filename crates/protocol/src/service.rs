@@ -1,18 +1,21 @@
-//! The iceoryx2 shared-memory backend (inter-process `ipc` services) of
-//! the flexlink protocol.
+//! Opening the flexlink services over iceoryx2 the way `docs/protocol.md`
+//! says: node creation, `open_or_create` with the contract's quality of
+//! service, the clean-up of dead nodes, and the single-instance check.
 //!
 //! This is how `flexlinkd` and a plant process (`flexlink-plant` or a real
-//! driver) talk. Zero-copy shared memory is the only transport that keeps a
-//! 10 kHz round trip within a few µs on a PC; iceoryx2 also gives us
-//! crash-safe resource clean-up and per-user permissions. The wire types are
-//! [`crate::protocol`]'s, the service names come from
-//! [`crate::protocol::ServiceNames`], and `docs/protocol.md` spells out the
-//! contract for foreign drivers.
+//! driver) find each other. Zero-copy shared memory is the only transport
+//! that keeps a 10 kHz round trip within a few µs on a PC; iceoryx2 also
+//! gives us crash-safe resource clean-up and per-user permissions. The wire
+//! types are [`crate`]'s, the service names come from
+//! [`crate::ServiceNames`], and `docs/protocol.md` spells out the contract
+//! for foreign drivers. The controller's ports built on these helpers
+//! (`flexlink::io::ipc`) live in the `flexlink` crate; a Rust driver can use
+//! the same helpers without linking the controller.
 //!
 //! # Ports and quality of service
 //!
 //! The controller and the plant use `open_or_create` with the values below
-//! (a foreign driver must use the same); the CLI side only opens. The hot paths never block: the
+//! ([`open_pubsub`]; a foreign driver must use the same); the CLI side only opens. The hot paths never block: the
 //! buffers overflow safely (the oldest sample is dropped), and publishers
 //! discard rather than wait if a foreign peer created a service without
 //! safe overflow.
@@ -29,45 +32,33 @@
 //! readers drain and keep the newest anyway, so a larger buffer would only
 //! cost more `receive` calls after an overrun.
 //!
-//! # Threads and allocation
-//!
-//! The per-cycle types ([`IpcPlantIo`], [`IpcPlantEndpoint`]) and the
-//! [`StatusPublisher`] run on [`rt_service::RtService`], which is
-//! `ipc::Service` with allocation-free sample loans (iceoryx2 0.10 allocates
-//! on every `loan_uninit` otherwise; see that module). Their `read`/`write`
-//! and `publish` do not allocate once connected. One exception remains
-//! inside iceoryx2: the first cycle after a peer (re)connects maps the new
-//! peer's segment and allocates while doing so (about 50 small allocations,
-//! once). The operator services run on plain `ipc::Service`.
-//!
-//! iceoryx2 ports are single-threaded (`!Send`): construct each type on the
-//! thread that uses it — [`IpcPlantIo`] on the RT thread before the loop
-//! starts, [`StatusPublisher`] and [`ControlServer`] on the non-RT thread.
-//! Each type owns its own node, so they are independent.
+//! The per-cycle services run on [`crate::rt_service::RtService`], which is
+//! `ipc::Service` with allocation-free sample loans (iceoryx2 0.10
+//! allocates on every `loan_uninit` otherwise; see that module); every
+//! helper here is generic over the service type.
 //!
 //! # Single instance and crashed peers
 //!
 //! Before opening, every constructor removes the stale resources of dead
-//! nodes ([`cleanup_dead_nodes`]), so that a controller restarted after a
-//! `kill -9` starts normally. Each single-port role is then checked twice:
-//! the service allows only one such port, and the count is checked before
-//! and after our port is created. A second live controller on the same
-//! prefix gets [`IoError::AlreadyRunning`].
+//! nodes ([`cleanup_dead_nodes`], called by [`Setup::new`]), so that a
+//! controller restarted after a `kill -9` starts normally. Each single-port
+//! role is then checked twice ([`single_publisher`]): the service allows
+//! only one such port, and the count is checked before and after our port
+//! is created. A second live controller on the same prefix gets
+//! [`IoError::AlreadyRunning`].
 
-mod operator;
-mod plant;
-pub mod rt_service;
-
-pub use operator::{ControlClient, ControlServer, StatusPublisher, StatusSubscriber};
-pub use plant::{IpcPlantEndpoint, IpcPlantIo};
-
+use core::fmt;
+use core::fmt::Debug;
+use core::time::Duration;
 use std::path::PathBuf;
 
 use iceoryx2::config::Config;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use super::{IoError, PortKind, ServiceKind};
-use crate::protocol::ServiceNames;
+use crate::{PrefixError, ServiceNames};
 
 /// Subscriber buffer of every publish-subscribe service, in samples. It is
 /// also iceoryx2's default, so a driver that keeps the default opens
@@ -128,12 +119,6 @@ impl IpcOptions {
     }
 }
 
-impl From<&crate::config::IpcConfig> for IpcOptions {
-    fn from(c: &crate::config::IpcConfig) -> Self {
-        Self::new(c.prefix.clone())
-    }
-}
-
 /// Removes the stale resources of every dead iceoryx2 node under `config`
 /// (processes that died without cleaning up, e.g. after `kill -9`) and
 /// returns how many nodes were cleaned. Nodes that another process is
@@ -162,13 +147,17 @@ pub fn cleanup_dead_nodes(config: &Config) -> usize {
 /// The parts every constructor needs: checked names, the config (after
 /// the dead-node clean-up) and a node with signal handling disabled (the
 /// binaries handle signals with `ctrlc`).
-struct Setup<S: iceoryx2::service::Service = ipc::Service> {
-    names: ServiceNames,
-    node: Node<S>,
+pub struct Setup<S: iceoryx2::service::Service = ipc::Service> {
+    /// The checked service names under the prefix.
+    pub names: ServiceNames,
+    /// The node every service and port of this role hangs off.
+    pub node: Node<S>,
 }
 
 impl<S: iceoryx2::service::Service> Setup<S> {
-    fn new(opts: &IpcOptions, node_name: &str) -> Result<Self, IoError> {
+    /// Checks the names, loads the iceoryx2 config, cleans up dead nodes
+    /// and creates a node called `node_name`.
+    pub fn new(opts: &IpcOptions, node_name: &str) -> Result<Self, IoError> {
         let names = opts.service_names()?;
         let config = opts.load_config()?;
         cleanup_dead_nodes(&config);
@@ -186,7 +175,8 @@ impl<S: iceoryx2::service::Service> Setup<S> {
         Ok(Self { names, node })
     }
 
-    fn name(&self, kind: ServiceKind) -> &str {
+    /// The full name of one service, `<prefix>/<service>`.
+    pub fn name(&self, kind: ServiceKind) -> &str {
         match kind {
             ServiceKind::Measurement => &self.names.measurement,
             ServiceKind::Command => &self.names.command,
@@ -195,7 +185,8 @@ impl<S: iceoryx2::service::Service> Setup<S> {
         }
     }
 
-    fn service_name(&self, kind: ServiceKind) -> Result<ServiceName, IoError> {
+    /// The iceoryx2 service name of one service.
+    pub fn service_name(&self, kind: ServiceKind) -> Result<ServiceName, IoError> {
         let name = self.name(kind);
         ServiceName::new(name).map_err(|e| IoError::OpenService {
             service: kind,
@@ -204,7 +195,8 @@ impl<S: iceoryx2::service::Service> Setup<S> {
         })
     }
 
-    fn open_error(&self, kind: ServiceKind, reason: impl ToString) -> IoError {
+    /// An [`IoError::OpenService`] for one service.
+    pub fn open_error(&self, kind: ServiceKind, reason: impl ToString) -> IoError {
         IoError::OpenService {
             service: kind,
             name: self.name(kind).to_owned(),
@@ -216,7 +208,7 @@ impl<S: iceoryx2::service::Service> Setup<S> {
 /// Refuses a second holder of a single-port role: `count` is the number of
 /// such ports already registered (ours excluded before creation, included
 /// after).
-fn ensure_single(
+pub fn ensure_single(
     prefix: &str,
     service: ServiceKind,
     port: PortKind,
@@ -233,10 +225,296 @@ fn ensure_single(
     Ok(())
 }
 
-fn port_error(service: ServiceKind, port: PortKind, reason: impl ToString) -> IoError {
+/// An [`IoError::CreatePort`] for one port.
+pub fn port_error(service: ServiceKind, port: PortKind, reason: impl ToString) -> IoError {
     IoError::CreatePort {
         service,
         port,
         reason: reason.to_string(),
     }
 }
+
+/// The port factory of one publish-subscribe service (no user header).
+pub type Factory<S, T> = PubSubFactory<S, T, ()>;
+
+/// Opens (or creates) one of the per-cycle publish-subscribe services with
+/// the QoS of the module table.
+pub fn open_pubsub<S: Service, T: Debug + ZeroCopySend + 'static>(
+    setup: &Setup<S>,
+    kind: ServiceKind,
+    history: usize,
+) -> Result<Factory<S, T>, IoError> {
+    let name = setup.service_name(kind)?;
+    setup
+        .node
+        .service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(SAMPLE_BUFFER)
+        .history_size(history)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| setup.open_error(kind, e))
+}
+
+/// Creates the one publisher of `factory`, refusing if another live one
+/// holds the role.
+pub fn single_publisher<S: Service, T: Debug + ZeroCopySend + 'static>(
+    prefix: &str,
+    factory: &Factory<S, T>,
+    kind: ServiceKind,
+) -> Result<Publisher<S, T, ()>, IoError> {
+    let count = || factory.dynamic_config().number_of_publishers();
+    ensure_single(prefix, kind, PortKind::Publisher, count(), 0)?;
+    let publisher = factory
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => IoError::AlreadyRunning {
+                prefix: prefix.to_owned(),
+                service: kind,
+                port: PortKind::Publisher,
+            },
+            e => port_error(kind, PortKind::Publisher, e),
+        })?;
+    // A foreign opener may have created the service allowing more than one
+    // publisher; two racing starters then both see the other and both stop,
+    // which is safe (never two controllers).
+    ensure_single(prefix, kind, PortKind::Publisher, count(), 1)?;
+    Ok(publisher)
+}
+
+/// Creates a subscriber of `factory` with the contract's buffer size.
+pub fn subscriber<S: Service, T: Debug + ZeroCopySend + 'static>(
+    factory: &Factory<S, T>,
+    kind: ServiceKind,
+) -> Result<Subscriber<S, T, ()>, IoError> {
+    factory
+        .subscriber_builder()
+        .buffer_size(SAMPLE_BUFFER)
+        .create()
+        .map_err(|e| port_error(kind, PortKind::Subscriber, e))
+}
+
+/// Which of the four flexlink services an error concerns (see
+/// [`crate::ServiceNames`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ServiceKind {
+    /// `<prefix>/measurement`, plant → controller.
+    Measurement,
+    /// `<prefix>/command`, controller → plant.
+    Command,
+    /// `<prefix>/status`, controller → anyone.
+    Status,
+    /// `<prefix>/control`, operator ↔ controller (request-response).
+    Control,
+}
+
+impl ServiceKind {
+    /// The service-name suffix after `<prefix>/`.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Self::Measurement => "measurement",
+            Self::Command => "command",
+            Self::Status => "status",
+            Self::Control => "control",
+        }
+    }
+}
+
+impl fmt::Display for ServiceKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.suffix())
+    }
+}
+
+/// The kind of port an error concerns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PortKind {
+    /// A publish-subscribe publisher.
+    Publisher,
+    /// A publish-subscribe subscriber.
+    Subscriber,
+    /// A request-response server.
+    Server,
+    /// A request-response client.
+    Client,
+}
+
+impl fmt::Display for PortKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Publisher => "publisher",
+            Self::Subscriber => "subscriber",
+            Self::Server => "server",
+            Self::Client => "client",
+        })
+    }
+}
+
+/// What went wrong in the I/O layer, and on which service.
+///
+/// The variants raised on the hot paths ([`IoError::Loan`],
+/// [`IoError::Send`], [`IoError::Receive`]) hold only `Copy` data, so
+/// building one never allocates. The others come from construction or from
+/// the non-RT operator services and may carry text.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IoError {
+    /// The service-name prefix was refused.
+    InvalidPrefix {
+        /// The prefix as given.
+        prefix: String,
+        /// Which rule it broke.
+        reason: PrefixError,
+    },
+    /// The iceoryx2 configuration file could not be loaded.
+    IceoryxConfig {
+        /// The file named in [`IpcOptions::iceoryx_config`].
+        path: PathBuf,
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// The iceoryx2 node could not be created.
+    Node {
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// A service could not be opened or created.
+    OpenService {
+        /// Which service.
+        service: ServiceKind,
+        /// Its full name, `<prefix>/<service>`.
+        name: String,
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// A port could not be created on a service.
+    CreatePort {
+        /// Which service.
+        service: ServiceKind,
+        /// Which kind of port.
+        port: PortKind,
+        /// What iceoryx2 reported.
+        reason: String,
+    },
+    /// Another live process already holds the single-instance role (the
+    /// one controller, the one plant, the one control server) on this
+    /// prefix.
+    AlreadyRunning {
+        /// The service-name prefix in use.
+        prefix: String,
+        /// The service whose single port is taken.
+        service: ServiceKind,
+        /// The port kind of which only one may exist.
+        port: PortKind,
+    },
+    /// The operator services of a controller were not found: no controller
+    /// runs on this prefix.
+    NotRunning {
+        /// The service-name prefix looked at.
+        prefix: String,
+        /// The service that was missing or had no server.
+        service: ServiceKind,
+    },
+    /// No answer came within the timeout.
+    Timeout {
+        /// The service waited on.
+        service: ServiceKind,
+        /// How long was waited.
+        waited: Duration,
+    },
+    /// Loaning a shared-memory sample failed (hot path).
+    Loan {
+        /// The service published on.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::LoanError,
+    },
+    /// Sending a sample failed (hot path).
+    Send {
+        /// The service published on.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::SendError,
+    },
+    /// Receiving a sample failed (hot path).
+    Receive {
+        /// The service read from.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::ReceiveError,
+    },
+    /// Sending a control request failed.
+    Request {
+        /// The service the request went to.
+        service: ServiceKind,
+        /// What iceoryx2 reported.
+        source: iceoryx2::port::client::RequestSendError,
+    },
+}
+
+impl fmt::Display for IoError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::InvalidPrefix { prefix, reason } => {
+                write!(f, "ipc.prefix {prefix:?} refused: {reason}")
+            }
+            Self::IceoryxConfig { path, reason } => write!(
+                f,
+                "iceoryx2 config {}: expected a readable iceoryx2 TOML config, got {reason}",
+                path.display()
+            ),
+            Self::Node { reason } => write!(f, "cannot create the iceoryx2 node: {reason}"),
+            Self::OpenService {
+                service,
+                name,
+                reason,
+            } => write!(
+                f,
+                "cannot open or create the {service} service {name:?}: {reason}"
+            ),
+            Self::CreatePort {
+                service,
+                port,
+                reason,
+            } => write!(f, "cannot create the {service} {port}: {reason}"),
+            Self::AlreadyRunning {
+                prefix,
+                service,
+                port,
+            } => write!(
+                f,
+                "another process already holds the {port} of {prefix}/{service} \
+                 (expected none, found one): only one may run per prefix; stop it or choose \
+                 another ipc.prefix"
+            ),
+            Self::NotRunning { prefix, service } => write!(
+                f,
+                "no flexlink controller answers on {prefix}/{service}: expected a running \
+                 flexlinkd with ipc.prefix = {prefix:?}"
+            ),
+            Self::Timeout { service, waited } => write!(
+                f,
+                "no answer on the {service} service within {} ms",
+                waited.as_millis()
+            ),
+            Self::Loan { service, source } => {
+                write!(f, "cannot loan a {service} sample: {source}")
+            }
+            Self::Send { service, source } => {
+                write!(f, "cannot send a {service} sample: {source}")
+            }
+            Self::Receive { service, source } => {
+                write!(f, "cannot receive a {service} sample: {source}")
+            }
+            Self::Request { service, source } => {
+                write!(f, "cannot send a {service} request: {source}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for IoError {}

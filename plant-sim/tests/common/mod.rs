@@ -3,7 +3,7 @@
 
 use flexlink::config::Config;
 use flexlink::model::StructuralModel;
-use flexlink::protocol::{Command, MAX_CHANNELS, Measurement};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
 use nalgebra::DMatrix;
 use plant_sim::LinkParams;
 use plant_sim::devices::{SensorModel, sensor_matrix};

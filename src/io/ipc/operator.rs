@@ -25,10 +25,12 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use iceoryx2::service::port_factory::request_response::PortFactory as ReqResFactory;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 
-use super::plant::{open_pubsub, single_publisher};
 use super::rt_service::RtService;
-use super::{IpcOptions, MAX_CONTROL_CLIENTS, SAMPLE_BUFFER, STATUS_HISTORY, Setup, port_error};
 use crate::io::{IoError, PortKind, ServiceKind};
+use crate::protocol::service::{
+    IpcOptions, MAX_CONTROL_CLIENTS, SAMPLE_BUFFER, STATUS_HISTORY, Setup, open_pubsub, port_error,
+    single_publisher,
+};
 use crate::protocol::{ControlRequest, ControlResponse, ControllerStatus};
 
 /// How often the CLI side polls while it waits [ms]. iceoryx2's event

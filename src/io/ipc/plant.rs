@@ -7,83 +7,19 @@
 
 use core::fmt::Debug;
 
-use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use super::rt_service::RtService;
-use super::{MAX_SUBSCRIBERS, SAMPLE_BUFFER, Setup, ensure_single, port_error};
-use crate::io::{IoError, PlantEndpoint, PlantIo, PortKind, ServiceKind};
+use crate::io::{IoError, PlantEndpoint, PlantIo, ServiceKind};
+use crate::protocol::service::{Factory, Setup, open_pubsub, single_publisher, subscriber};
 use crate::protocol::{Command, Measurement};
 
 /// Upper bound on `receive` calls in one drain, so that a peer publishing
 /// faster than we read cannot keep a cycle busy. It is well above
-/// [`SAMPLE_BUFFER`]: in any normal run the drain ends on an empty buffer.
+/// [`crate::protocol::service::SAMPLE_BUFFER`]: in any normal run the drain ends on an empty buffer.
 const MAX_DRAIN: usize = 16;
-
-type Factory<S, T> = PubSubFactory<S, T, ()>;
-
-/// Opens (or creates) one of the per-cycle publish-subscribe services with
-/// the QoS of the module table.
-pub(super) fn open_pubsub<S: Service, T: Debug + ZeroCopySend + 'static>(
-    setup: &Setup<S>,
-    kind: ServiceKind,
-    history: usize,
-) -> Result<Factory<S, T>, IoError> {
-    let name = setup.service_name(kind)?;
-    setup
-        .node
-        .service_builder(&name)
-        .publish_subscribe::<T>()
-        .max_publishers(1)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(SAMPLE_BUFFER)
-        .history_size(history)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| setup.open_error(kind, e))
-}
-
-/// Creates the one publisher of `factory`, refusing if another live one
-/// holds the role.
-pub(super) fn single_publisher<S: Service, T: Debug + ZeroCopySend + 'static>(
-    prefix: &str,
-    factory: &Factory<S, T>,
-    kind: ServiceKind,
-) -> Result<Publisher<S, T, ()>, IoError> {
-    let count = || factory.dynamic_config().number_of_publishers();
-    ensure_single(prefix, kind, PortKind::Publisher, count(), 0)?;
-    let publisher = factory
-        .publisher_builder()
-        .max_loaned_samples(1)
-        .backpressure_strategy(BackpressureStrategy::DiscardData)
-        .create()
-        .map_err(|e| match e {
-            PublisherCreateError::ExceedsMaxSupportedPublishers => IoError::AlreadyRunning {
-                prefix: prefix.to_owned(),
-                service: kind,
-                port: PortKind::Publisher,
-            },
-            e => port_error(kind, PortKind::Publisher, e),
-        })?;
-    // A foreign opener may have created the service allowing more than one
-    // publisher; two racing starters then both see the other and both stop,
-    // which is safe (never two controllers).
-    ensure_single(prefix, kind, PortKind::Publisher, count(), 1)?;
-    Ok(publisher)
-}
-
-pub(super) fn subscriber<S: Service, T: Debug + ZeroCopySend + 'static>(
-    factory: &Factory<S, T>,
-    kind: ServiceKind,
-) -> Result<Subscriber<S, T, ()>, IoError> {
-    factory
-        .subscriber_builder()
-        .buffer_size(SAMPLE_BUFFER)
-        .create()
-        .map_err(|e| port_error(kind, PortKind::Subscriber, e))
-}
 
 /// Receives everything queued and keeps the newest payload.
 fn drain<T: Debug + ZeroCopySend + Copy + 'static>(
@@ -165,7 +101,7 @@ impl IpcPlantIo {
 
     /// Whether a plant publisher is registered on `<p>/measurement`. One
     /// atomic load, no allocation. A plant that exits normally deregisters at
-    /// once; one that was killed is counted until [`super::cleanup_dead_nodes`]
+    /// once; one that was killed is counted until [`crate::protocol::service::cleanup_dead_nodes`]
     /// runs (from any process or thread). The in-band check is the
     /// supervisor's stale-measurement fault; this is for diagnostics.
     pub fn plant_connected(&self) -> bool {
@@ -224,7 +160,7 @@ impl IpcPlantEndpoint {
     /// it is, the controller's measurement subscriber exists too, so a
     /// lockstep plant can publish its first sample without losing it. One
     /// atomic load, no allocation; a killed controller is counted until
-    /// [`super::cleanup_dead_nodes`] runs.
+    /// [`crate::protocol::service::cleanup_dead_nodes`] runs.
     pub fn controller_connected(&self) -> bool {
         self.command_service.dynamic_config().number_of_publishers() > 0
     }
