@@ -24,7 +24,7 @@
 //! and parks it; the next [`Controller::step`] applies every parked change
 //! at its start, so a cycle never runs with half an update. K_pf and f_d
 //! are checked against a table of the largest stable K_pf per f_d
-//! ([`KpfLimits`], computed off-line by [`crate::law::force_margin`]):
+//! ([`KpfLimits`], computed off-line by [`crate::stability::force_margin`]):
 //! raising f_d stiffens the linearised contact and can make a K_pf unstable
 //! that was fine before.
 //!
@@ -39,11 +39,11 @@ use crate::config::{Config, ConfigErrors, Gains, validate_gains};
 use crate::law::approach::{ApproachLaw, TipSpeedRamp};
 use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::law::force_law::ForceLaw;
-use crate::law::force_margin::KpfLimits;
 use crate::law::piezo_damping::PiezoDamping;
 use crate::law::saturation::Limits;
 use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, gain_matrix};
 use crate::protocol::{Command, Measurement, param};
+use crate::stability::force_margin::KpfLimits;
 use crate::supervisor::{
     Event, Events, Mode, Operator, OperatorRefusal, Supervisor, SupervisorParams,
 };

@@ -12,8 +12,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use flexlink::config::{Config, Gains};
 use flexlink::controller::{Controller, ControllerParams, ParamUpdate};
-use flexlink::law::force_margin::KpfLimits;
 use flexlink::protocol::{MAX_CHANNELS, Measurement, request_kind};
+use flexlink::stability::force_margin::KpfLimits;
 use flexlink::supervisor::{Event, Mode};
 
 struct Counting;

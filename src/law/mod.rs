@@ -15,7 +15,6 @@
 //! | [`differentiator`] | filtered derivative of the sensor voltages | Eq. 10 (erratum) |
 //! | [`piezo_damping`] | collocated piezo damping | Eq. 10 (erratum) |
 //! | [`saturation`] | symmetric clamp of every output, NaN → 0 | — |
-//! | [`force_margin`] | stability of the force loop in contact (off-line) | Eqs. 4–9, 12 |
 //!
 //! # Channel vectors and gain matrices
 //! Piezo quantities are carried in fixed-size nalgebra types sized for the
@@ -28,14 +27,14 @@
 //! enters from outside. Const generics were the alternative, but m comes
 //! from the config at run time and the wire arrays are fixed at 8 anyway.
 //!
-//! [`force_margin`] is the exception to "per cycle": it runs once, off the
-//! real-time path, on dynamically sized matrices (any number of modes N) and
-//! may allocate.
+//! Only per-cycle laws live here, and nothing here knows the structural
+//! model: the off-line stability analyses that close these laws around the
+//! model (the K_pf margin, the sampled piezo loop) are in
+//! [`crate::stability`].
 
 pub mod approach;
 pub mod differentiator;
 pub mod force_law;
-pub mod force_margin;
 pub mod piezo_damping;
 pub mod saturation;
 

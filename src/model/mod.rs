@@ -19,11 +19,14 @@
 //!
 //! [`modal`] analyses any second-order system, including the closed loop of
 //! Eq. 12.
+//!
+//! The model knows nothing of the control laws: the analyses that close a
+//! loop through them (the force-loop margin, the sampled piezo loop) live
+//! in [`crate::stability`].
 
 pub mod assumed_modes;
 pub mod fe;
 pub mod modal;
-pub mod sampled;
 pub mod section;
 
 pub use assumed_modes::{ModelError, ModelOptions, StructuralModel};

@@ -19,8 +19,8 @@
 
 use nalgebra::DMatrix;
 
-use super::{StructuralModel, modal};
 use crate::law::differentiator::{Coefficients, Discretisation};
+use crate::model::{StructuralModel, modal};
 
 /// The sampled-data loop's parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]

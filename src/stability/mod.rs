@@ -1,0 +1,16 @@
+//! Stability checks: the control laws closed around the structural model,
+//! off the real-time path.
+//!
+//! [`crate::law`] holds the per-cycle laws and [`crate::model`] the
+//! link's matrices, and neither imports the other; this module is where
+//! they meet. Both analyses run once (at start-up, in `flexlink design`,
+//! in the tools' reports), on dynamically sized matrices for any number of
+//! modes N, and may allocate.
+//!
+//! | module | question | paper |
+//! |---|---|---|
+//! | [`force_margin`] | how large may K_pf be before the force loop in contact goes unstable? `flexlinkd` refuses larger gains | Eqs. 4–9, 12 |
+//! | [`sampled`] | is the piezo loop stable as it really runs: sampled, held, differentiated, amplified? `flexlink design` refuses gains that are not | Eqs. 10, 12 |
+
+pub mod force_margin;
+pub mod sampled;
