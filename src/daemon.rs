@@ -1,129 +1,161 @@
-//! `flexlinkd`: the controller daemon.
+//! The daemon's start-up wiring: everything `flexlinkd` does between
+//! parsing its arguments and exiting, as a library function that a test can
+//! drive without spawning a process.
 //!
-//! Start-up (may allocate, may fail with a clear message): load and validate
-//! the config and gains, build the design model, refuse an unstable K_pf,
-//! open the recorder, the event logger and the iceoryx2 services, then
-//! start the RT thread. The RT thread locks memory, takes SCHED_FIFO and its
-//! CPU, opens the plant I/O (iceoryx2 ports are bound to the thread that
-//! made them) and runs [`flexlink::runtime::run`] until SIGINT/SIGTERM, the
-//! configured duration or an operator stop. The main thread then serves the
-//! operator: control requests, status at 10 Hz, and systemd's READY=1 and
-//! WATCHDOG=1 (the latter only while the RT loop makes progress).
+//! [`load_config`] loads and validates the configuration (with the
+//! command-line overrides); [`run`] then builds the design model, refuses
+//! an unstable K_pf, builds the controller, sizes the rings to the non-RT
+//! threads, opens the recorder and the event logger, and starts the RT
+//! thread. The RT thread locks memory, takes SCHED_FIFO and its CPU, opens
+//! the plant I/O (iceoryx2 ports are bound to the thread that made them)
+//! and runs [`crate::runtime::run`] until [`LoopShared::stop`], the
+//! configured duration or an operator stop. The calling thread meanwhile
+//! serves the operator: control requests (the operator bridge to the RT
+//! thread), status at 10 Hz and on every mode change, and systemd's
+//! READY=1 and WATCHDOG=1 (the latter only while the RT loop makes
+//! progress). At the end it finishes the recording, logs the exit summary
+//! and returns the loop's report and timing statistics.
 //!
-//! Exit codes: 0 clean stop, 1 runtime failure (e.g. another controller on
-//! the same prefix), 2 bad input (arguments, config, unstable gains).
+//! Every failure is a [`DaemonError`] that carries the exit code
+//! `flexlinkd` uses: 2 for bad input (arguments, config, unstable gains),
+//! 1 for a runtime failure (e.g. another controller on the same prefix).
+//! The binary itself only parses arguments, installs the signal handler
+//! and the counting allocator, and prints the result.
 
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use clap::Parser;
-use flexlink::config::{Config, Loaded};
-use flexlink::controller::{Controller, ControllerParams};
-use flexlink::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
-use flexlink::law::force_margin::{ForceLoopParams, check_kpf, kpf_limits};
-use flexlink::model::StructuralModel;
-use flexlink::protocol::{ControlResponse, ControllerStatus, request_kind};
-use flexlink::rt::alloc::{self, CountingAlloc};
-use flexlink::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
-use flexlink::rt::{RtSetup, RtStats};
-use flexlink::runtime::{
+use crate::config::{Config, Loaded};
+use crate::controller::{Controller, ControllerParams};
+use crate::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
+use crate::model::StructuralModel;
+use crate::protocol::{ControlResponse, ControllerStatus, request_kind};
+use crate::rt::alloc;
+use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
+use crate::rt::{RtSetup, RtStats};
+use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
-use flexlink::telemetry::{Recorder, RecordingInfo};
+use crate::stability::force_margin::{ForceLoopParams, check_kpf, kpf_limits};
+use crate::telemetry::{Recorder, RecordingInfo};
 
-#[global_allocator]
-static ALLOC: CountingAlloc = CountingAlloc::new();
-
-/// flexlinkd: the flexible-link impact controller.
-#[derive(Parser, Debug)]
-#[command(name = "flexlinkd", version, about)]
-struct Args {
-    /// Configuration file (default: the embedded default config).
-    #[arg(long)]
-    config: Option<PathBuf>,
+/// What `flexlinkd` was asked to do (its command line).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DaemonOptions {
+    /// Configuration file (`None`: the embedded default config).
+    pub config: Option<PathBuf>,
     /// Service-name prefix (overrides `ipc.prefix`).
-    #[arg(long)]
-    prefix: Option<String>,
+    pub prefix: Option<String>,
     /// An explicit iceoryx2 config file (iceoryx2 reads no env variable).
-    #[arg(long)]
-    iceoryx_config: Option<PathBuf>,
+    pub iceoryx_config: Option<PathBuf>,
     /// Disable the piezo damping loop (Eq. 10), for the comparison.
-    #[arg(long)]
-    no_structural: bool,
+    pub no_structural: bool,
     /// Follow a lockstep plant: one cycle per measurement, deterministic.
-    #[arg(long)]
-    lockstep: bool,
-    /// Stop after this much controller time [s] (default: run until stopped).
-    #[arg(long)]
-    duration: Option<f64>,
+    pub lockstep: bool,
+    /// Stop after this much controller time [s] (`None`: run until stopped).
+    pub duration: Option<f64>,
     /// Record every cycle to this MCAP file.
-    #[arg(long)]
-    record: Option<PathBuf>,
-    /// Fail instead of warning when mlockall, SCHED_FIFO or affinity are refused.
-    #[arg(long)]
-    require_rt: bool,
-    /// Abort with a message on any allocation inside the RT loop.
-    #[arg(long)]
-    strict_rt: bool,
+    pub record: Option<PathBuf>,
+    /// Fail instead of warning when mlockall, SCHED_FIFO or affinity are
+    /// refused.
+    pub require_rt: bool,
+    /// Abort with a message on any allocation inside the RT loop (needs the
+    /// counting allocator installed as the global allocator).
+    pub strict_rt: bool,
     /// Override `control.rate_hz` [Hz].
-    #[arg(long)]
-    rate: Option<f64>,
+    pub rate: Option<f64>,
 }
 
-fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
-    eprintln!("flexlinkd: error: {msg}");
-    ExitCode::from(code)
+/// Why the daemon stopped with an error, with the exit code it means.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DaemonError {
+    /// Bad input: arguments, configuration, gains, an unstable K_pf. Exit
+    /// code 2 (under systemd: do not restart, fix the input).
+    Input(String),
+    /// A runtime failure, e.g. another controller on the same prefix, or a
+    /// refused RT set-up with `--require-rt`. Exit code 1.
+    Runtime(String),
 }
 
-fn main() -> ExitCode {
-    flexlink::logging::init("info");
-    let args = Args::parse();
-    // Signals first: a SIGTERM during start-up must still stop cleanly.
-    let shared = Arc::new(LoopShared::default());
-    {
-        let s = shared.clone();
-        if let Err(e) = ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst)) {
-            return fail(1, format!("cannot install the signal handler: {e}"));
+impl DaemonError {
+    /// The process exit code: 2 for [`Self::Input`], 1 for
+    /// [`Self::Runtime`].
+    pub const fn exit_code(&self) -> u8 {
+        match self {
+            Self::Input(_) => 2,
+            Self::Runtime(_) => 1,
         }
     }
-    let mut loaded = match Config::load(args.config.as_deref()) {
-        Ok(l) => l,
-        Err(e) => return fail(2, format!("invalid configuration:\n{e}")),
-    };
-    if let Some(p) = &args.prefix {
-        loaded.config.ipc.prefix = p.clone();
-    }
-    if let Some(r) = args.rate {
-        loaded.config.control.rate_hz = r;
-    }
-    if let Err(e) = loaded.config.validate() {
-        return fail(2, format!("invalid configuration:\n{e}"));
-    }
-    if let Some(d) = args.duration
-        && !(d.is_finite() && d > 0.0)
-    {
-        return fail(2, format!("--duration = {d}: must be > 0"));
-    }
-    match run(&args, loaded, shared) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err((code, msg)) => fail(code, msg),
+
+    /// What went wrong (names the key, the value and the rule where it can).
+    pub fn message(&self) -> &str {
+        match self {
+            Self::Input(m) | Self::Runtime(m) => m,
+        }
     }
 }
 
-type Failure = (u8, String);
+impl core::fmt::Display for DaemonError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.message())
+    }
+}
 
-fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failure> {
+impl std::error::Error for DaemonError {}
+
+/// What a run did, for the exit summary.
+#[derive(Debug, Clone)]
+pub struct DaemonReport {
+    /// The loop's report (cycles, final mode and faults, I/O errors…).
+    pub report: LoopReport,
+    /// The RT thread's timing statistics ([`RtStats::summary`] is what
+    /// `flexlinkd` prints at exit).
+    pub stats: RtStats,
+}
+
+/// Loads the configuration named in `opts` (or the embedded default),
+/// applies the `--prefix` and `--rate` overrides and validates the result.
+pub fn load_config(opts: &DaemonOptions) -> Result<Loaded, DaemonError> {
+    let mut loaded = Config::load(opts.config.as_deref())
+        .map_err(|e| DaemonError::Input(format!("invalid configuration:\n{e}")))?;
+    if let Some(p) = &opts.prefix {
+        loaded.config.ipc.prefix = p.clone();
+    }
+    if let Some(r) = opts.rate {
+        loaded.config.control.rate_hz = r;
+    }
+    loaded
+        .config
+        .validate()
+        .map_err(|e| DaemonError::Input(format!("invalid configuration:\n{e}")))?;
+    Ok(loaded)
+}
+
+/// Runs the daemon on `loaded` (see the module docs) until `shared.stop`,
+/// the configured duration or an operator stop, and returns what the loop
+/// did. Logs as it goes (start-up, mode changes, faults, the exit summary).
+pub fn run(
+    opts: &DaemonOptions,
+    loaded: Loaded,
+    shared: Arc<LoopShared>,
+) -> Result<DaemonReport, DaemonError> {
+    if let Some(d) = opts.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(DaemonError::Input(format!("--duration = {d}: must be > 0")));
+    }
     let cfg = &loaded.config;
-    let structural = cfg.control.piezo.enabled && !args.no_structural;
+    let structural = cfg.control.piezo.enabled && !opts.no_structural;
     // The force-loop margin on the linearised contact model: refuse an
     // unstable K_pf before anything moves.
-    let model = StructuralModel::design(cfg).map_err(|e| (2, format!("structural model: {e}")))?;
+    let model = StructuralModel::design(cfg)
+        .map_err(|e| DaemonError::Input(format!("structural model: {e}")))?;
     let rotating = model.rotating();
     let margin = ForceLoopParams::from_config(cfg, &loaded.gains, model.alpha, structural);
-    let m = check_kpf(&rotating, &margin, cfg.control.force.kpf).map_err(|e| (2, e.to_string()))?;
+    let m = check_kpf(&rotating, &margin, cfg.control.force.kpf)
+        .map_err(|e| DaemonError::Input(e.to_string()))?;
     let ld = m.least_damped;
     tracing::info!(
         "force loop stable at K_pf = {} (least damped pole {:.2} ± {:.2}i rad/s)",
@@ -138,15 +170,15 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
         cfg.supervisor.force_limit,
         16,
     )
-    .map_err(|e| (2, format!("K_pf limit table: {e}")))?;
+    .map_err(|e| DaemonError::Input(format!("K_pf limit table: {e}")))?;
     let params = ControllerParams::from_config(cfg, &loaded.gains, structural)
         .and_then(|p| p.with_kpf_limits(limits))
-        .map_err(|e| (2, e.to_string()))?;
+        .map_err(|e| DaemonError::Input(e.to_string()))?;
     let mut controller = Controller::new(params);
 
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
-    let opts = LoopOptions {
-        pacing: if args.lockstep {
+    let loop_opts = LoopOptions {
+        pacing: if opts.lockstep {
             // A lockstep plant sets the pace; only a plant silent for
             // seconds (dead, or starved on a loaded machine) is stale.
             Pacing::Lockstep {
@@ -156,7 +188,7 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
         } else {
             Pacing::Periodic { period_ns }
         },
-        duration_s: args.duration,
+        duration_s: opts.duration,
         status_every: (cfg.control.rate_hz / 10.0).max(1.0) as u64,
         warmup_cycles: 100,
         max_cycles: None,
@@ -168,19 +200,19 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
         event_rx,
         EventThrottle::new(
             runtime::EVENT_CATALOG,
-            flexlink::rt::events::DEFAULT_INTERVAL_NS,
+            crate::rt::events::DEFAULT_INTERVAL_NS,
         ),
         log_entry,
     )
-    .map_err(|e| (1, format!("cannot start the event logger: {e}")))?;
-    let (mut recorder, sink) = match &args.record {
+    .map_err(|e| DaemonError::Runtime(format!("cannot start the event logger: {e}")))?;
+    let (mut recorder, sink) = match &opts.record {
         Some(path) => {
             // Lockstep runs are fast and short: hold the whole run so no
             // record is dropped; real time keeps a few seconds.
-            let cycles = args
+            let cycles = opts
                 .duration
                 .map_or(1 << 16, |d| (d * cfg.control.rate_hz) as usize + 1024);
-            let capacity = if args.lockstep {
+            let capacity = if opts.lockstep {
                 cycles.min(1 << 20)
             } else {
                 1 << 16
@@ -192,7 +224,7 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
                     ("structural".to_string(), structural.to_string()),
                     (
                         "pacing".to_string(),
-                        if args.lockstep {
+                        if opts.lockstep {
                             "lockstep"
                         } else {
                             "realtime"
@@ -203,8 +235,9 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
                 ]
                 .into(),
             };
-            let (r, s) = Recorder::start(path, &info, capacity)
-                .map_err(|e| (1, format!("cannot record to {}: {e}", path.display())))?;
+            let (r, s) = Recorder::start(path, &info, capacity).map_err(|e| {
+                DaemonError::Runtime(format!("cannot record to {}: {e}", path.display()))
+            })?;
             (Some(r), Some(s))
         }
         None => (None, None),
@@ -214,15 +247,15 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
     let (reply_tx, mut reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
 
     let mut ipc = IpcOptions::from(&cfg.ipc);
-    ipc.iceoryx_config = args.iceoryx_config.clone();
-    let setup = RtSetup::from_config(&cfg.rt, args.require_rt);
-    if args.strict_rt {
+    ipc.iceoryx_config = opts.iceoryx_config.clone();
+    let setup = RtSetup::from_config(&cfg.rt, opts.require_rt);
+    if opts.strict_rt {
         alloc::set_strict(true);
     }
 
     // The RT thread. It reports start-up (I/O open, RT set-up) over a
     // channel, then runs the loop.
-    let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<Vec<String>, Failure>>();
+    let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<Vec<String>, DaemonError>>();
     let rt_shared = shared.clone();
     let rt_ipc = ipc.clone();
     let mut stats = RtStats::new(period_ns);
@@ -233,14 +266,14 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
             let mut io = match IpcPlantIo::open(&rt_ipc) {
                 Ok(io) => io,
                 Err(e) => {
-                    let _ = start_tx.send(Err((1, e.to_string())));
+                    let _ = start_tx.send(Err(DaemonError::Runtime(e.to_string())));
                     return None;
                 }
             };
             let warnings = match setup.apply() {
                 Ok(report) => report.failures().map(|f| f.to_string()).collect(),
                 Err(e) => {
-                    let _ = start_tx.send(Err((1, format!("--require-rt: {e}"))));
+                    let _ = start_tx.send(Err(DaemonError::Runtime(format!("--require-rt: {e}"))));
                     return None;
                 }
             };
@@ -256,14 +289,14 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
                 &mut io,
                 &mut controller,
                 &mut stats,
-                &opts,
+                &loop_opts,
                 &mut ports,
                 &rt_shared,
             )
             .ok()?;
             Some((report, stats))
         })
-        .map_err(|e| (1, format!("cannot start the RT thread: {e}")))?;
+        .map_err(|e| DaemonError::Runtime(format!("cannot start the RT thread: {e}")))?;
 
     match start_rx.recv() {
         Ok(Ok(warnings)) => {
@@ -275,13 +308,17 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
             let _ = rt_thread.join();
             return Err(e);
         }
-        Err(_) => return Err((1, "the RT thread died during start-up".into())),
+        Err(_) => {
+            return Err(DaemonError::Runtime(
+                "the RT thread died during start-up".into(),
+            ));
+        }
     }
     tracing::info!(
         "flexlinkd running: prefix {:?}, {} Hz, {}, structural control {}",
         cfg.ipc.prefix,
         cfg.control.rate_hz,
-        if args.lockstep {
+        if opts.lockstep {
             "lockstep"
         } else {
             "real time"
@@ -290,8 +327,9 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
     );
 
     // The operator thread (this one): control requests, status, systemd.
-    let mut status_pub = StatusPublisher::open(&ipc).map_err(|e| (1, e.to_string()))?;
-    let mut server = ControlServer::open(&ipc).map_err(|e| (1, e.to_string()))?;
+    let mut status_pub =
+        StatusPublisher::open(&ipc).map_err(|e| DaemonError::Runtime(e.to_string()))?;
+    let mut server = ControlServer::open(&ipc).map_err(|e| DaemonError::Runtime(e.to_string()))?;
     let mut next_id = 1u64;
     let mut ready = false;
     let mut last_pet = (Instant::now(), 0u64);
@@ -367,7 +405,7 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     let outcome = rt_thread
         .join()
-        .map_err(|_| (1, "the RT thread panicked".to_string()))?;
+        .map_err(|_| DaemonError::Runtime("the RT thread panicked".to_string()))?;
     while let Ok(s) = status_rx.pop() {
         newest = Some(s);
     }
@@ -387,7 +425,9 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
         }
     }
     let Some((report, stats)) = outcome else {
-        return Err((1, "the RT loop could not start (zero period)".into()));
+        return Err(DaemonError::Runtime(
+            "the RT loop could not start (zero period)".into(),
+        ));
     };
     tracing::info!(
         "stopped after {} cycles ({:.3} s), mode {}, faults {:#x}, I/O errors {}, lockstep timeouts {}, RT allocations {}/{}",
@@ -400,8 +440,7 @@ fn run(args: &Args, loaded: Loaded, shared: Arc<LoopShared>) -> Result<(), Failu
         report.rt_allocations.0,
         report.rt_allocations.1
     );
-    eprintln!("{}", stats.summary());
-    Ok(())
+    Ok(DaemonReport { report, stats })
 }
 
 /// The logger thread's sink: loop events decoded into words.
@@ -421,12 +460,12 @@ fn log_entry(entry: LogEntry) {
                 String::new()
             };
             match spec.level {
-                flexlink::rt::EventLevel::Error => tracing::error!("{text}{suffix}"),
-                flexlink::rt::EventLevel::Warn => tracing::warn!("{text}{suffix}"),
-                flexlink::rt::EventLevel::Info => tracing::info!("{text}{suffix}"),
-                flexlink::rt::EventLevel::Debug => tracing::debug!("{text}{suffix}"),
+                crate::rt::EventLevel::Error => tracing::error!("{text}{suffix}"),
+                crate::rt::EventLevel::Warn => tracing::warn!("{text}{suffix}"),
+                crate::rt::EventLevel::Info => tracing::info!("{text}{suffix}"),
+                crate::rt::EventLevel::Debug => tracing::debug!("{text}{suffix}"),
             }
         }
-        other => flexlink::rt::events::log_with_tracing(other),
+        other => crate::rt::events::log_with_tracing(other),
     }
 }

@@ -1,0 +1,102 @@
+//! `flexlinkd`: the controller daemon.
+//!
+//! This binary parses its arguments, installs the signal handler (first, so
+//! that a SIGTERM during start-up still stops cleanly) and the counting
+//! allocator (for `--strict-rt` and the RT allocation count), then hands
+//! over to [`flexlink::daemon`]: [`flexlink::daemon::load_config`] and
+//! [`flexlink::daemon::run`] do the start-up, the run and the exit summary.
+//!
+//! Exit codes: 0 clean stop, 1 runtime failure (e.g. another controller on
+//! the same prefix), 2 bad input (arguments, config, unstable gains).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use clap::Parser;
+use flexlink::daemon::{self, DaemonOptions};
+use flexlink::rt::alloc::CountingAlloc;
+use flexlink::runtime::LoopShared;
+
+#[global_allocator]
+static ALLOC: CountingAlloc = CountingAlloc::new();
+
+/// flexlinkd: the flexible-link impact controller.
+#[derive(Parser, Debug)]
+#[command(name = "flexlinkd", version, about)]
+struct Args {
+    /// Configuration file (default: the embedded default config).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Service-name prefix (overrides `ipc.prefix`).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// An explicit iceoryx2 config file (iceoryx2 reads no env variable).
+    #[arg(long)]
+    iceoryx_config: Option<PathBuf>,
+    /// Disable the piezo damping loop (Eq. 10), for the comparison.
+    #[arg(long)]
+    no_structural: bool,
+    /// Follow a lockstep plant: one cycle per measurement, deterministic.
+    #[arg(long)]
+    lockstep: bool,
+    /// Stop after this much controller time [s] (default: run until stopped).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Record every cycle to this MCAP file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Fail instead of warning when mlockall, SCHED_FIFO or affinity are refused.
+    #[arg(long)]
+    require_rt: bool,
+    /// Abort with a message on any allocation inside the RT loop.
+    #[arg(long)]
+    strict_rt: bool,
+    /// Override `control.rate_hz` [Hz].
+    #[arg(long)]
+    rate: Option<f64>,
+}
+
+impl From<Args> for DaemonOptions {
+    fn from(a: Args) -> Self {
+        Self {
+            config: a.config,
+            prefix: a.prefix,
+            iceoryx_config: a.iceoryx_config,
+            no_structural: a.no_structural,
+            lockstep: a.lockstep,
+            duration: a.duration,
+            record: a.record,
+            require_rt: a.require_rt,
+            strict_rt: a.strict_rt,
+            rate: a.rate,
+        }
+    }
+}
+
+fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("flexlinkd: error: {msg}");
+    ExitCode::from(code)
+}
+
+fn main() -> ExitCode {
+    flexlink::logging::init("info");
+    let opts = DaemonOptions::from(Args::parse());
+    // Signals first: a SIGTERM during start-up must still stop cleanly.
+    let shared = Arc::new(LoopShared::default());
+    {
+        let s = shared.clone();
+        if let Err(e) = ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst)) {
+            return fail(1, format!("cannot install the signal handler: {e}"));
+        }
+    }
+    let result = daemon::load_config(&opts).and_then(|loaded| daemon::run(&opts, loaded, shared));
+    match result {
+        Ok(done) => {
+            eprintln!("{}", done.stats.summary());
+            ExitCode::SUCCESS
+        }
+        Err(e) => fail(e.exit_code(), e),
+    }
+}

@@ -1,0 +1,208 @@
+//! [`flexlink::daemon`] in process: the daemon's whole start-up wiring —
+//! config → controller, the rings, the recorder, the event logger, the
+//! operator bridge, the status publisher and the RT thread — driven
+//! without spawning `flexlinkd`, against a synthetic lockstep plant over
+//! the real iceoryx2 services; and its refusals of bad input, with the exit
+//! codes `flexlinkd` uses.
+
+mod common;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use common::{config_with, prefix};
+use flexlink::daemon::{self, DaemonOptions};
+use flexlink::io::PlantEndpoint;
+use flexlink::io::ipc::{ControlClient, IpcOptions, IpcPlantEndpoint, StatusSubscriber};
+use flexlink::protocol::{ControlRequest, Measurement, mode, param, plant_status, request_kind};
+use flexlink::runtime::LoopShared;
+
+const PERIOD_NS: u64 = 100_000;
+
+/// A plant at rest, out of contact: what a lockstep plant publishes before
+/// the tip moves.
+fn at_rest(seq: u64, command_seq: u64) -> Measurement {
+    Measurement {
+        seq,
+        stamp_ns: seq * PERIOD_NS,
+        command_seq,
+        channels: 4,
+        status: plant_status::ACTUATORS_ENABLED | plant_status::SIMULATED | plant_status::LOCKSTEP,
+        ..Default::default()
+    }
+}
+
+/// A lockstep plant on its own thread: the first sample once the
+/// controller is there, then one sample per command, until `stop`.
+/// Returns the number of commands answered.
+fn lockstep_plant(prefix: String, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
+    std::thread::spawn(move || {
+        let mut ep = IpcPlantEndpoint::open(&IpcOptions::new(prefix)).expect("plant endpoint");
+        while !ep.controller_connected() {
+            if stop.load(Ordering::Relaxed) {
+                return 0;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let mut seq = 1;
+        ep.publish(&at_rest(seq, 0)).unwrap();
+        let mut answered = 0;
+        while !stop.load(Ordering::Relaxed) {
+            match ep.read_command().unwrap() {
+                Some(cmd) => {
+                    seq += 1;
+                    answered += 1;
+                    ep.publish(&at_rest(seq, cmd.seq)).unwrap();
+                }
+                None => std::thread::yield_now(),
+            }
+        }
+        answered
+    })
+}
+
+/// Stops the daemon when dropped.
+struct StopOnDrop(Arc<LoopShared>);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.stop.store(true, Ordering::SeqCst);
+    }
+}
+
+fn request(client: &mut ControlClient, kind: u32, param: u32, value: f64) -> (bool, String, f64) {
+    let r = client
+        .request(
+            &ControlRequest { kind, param, value },
+            Duration::from_secs(10),
+        )
+        .expect("control reply");
+    (r.accepted == 1, r.message().to_string(), r.f_d)
+}
+
+#[test]
+fn daemon_runs_in_process_against_a_lockstep_plant_and_serves_the_operator() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("run.mcap");
+    let p = prefix("daemon");
+    let opts = DaemonOptions {
+        prefix: Some(p.clone()),
+        lockstep: true,
+        record: Some(rec.clone()),
+        ..Default::default()
+    };
+    let loaded = daemon::load_config(&opts).expect("default config");
+    assert_eq!(loaded.config.ipc.prefix, p, "--prefix applied");
+
+    let shared = Arc::new(LoopShared::default());
+    let plant_stop = Arc::new(AtomicBool::new(false));
+    let plant = lockstep_plant(p.clone(), plant_stop.clone());
+    // The operator: what `flexlink set/get/status` do, then a stop as from
+    // SIGTERM once it has seen the answers.
+    let operator = {
+        let shared = shared.clone();
+        let p = p.clone();
+        std::thread::spawn(move || {
+            // Whatever happens here, the daemon stops (a panic included).
+            let _stop = StopOnDrop(shared.clone());
+            let ipc = IpcOptions::new(p);
+            let start = Instant::now();
+            let mut client = loop {
+                match ControlClient::open(&ipc) {
+                    Ok(c) => break c,
+                    Err(e) => {
+                        if start.elapsed() > Duration::from_secs(60) {
+                            panic!("the daemon's control service never appeared: {e}");
+                        }
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                }
+            };
+            while shared.progress.load(Ordering::Relaxed) < 1_000 {
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "the loop never ran"
+                );
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let set = request(&mut client, request_kind::SET, param::FORCE_DESIRED, 3.0);
+            let get = request(&mut client, request_kind::GET, 0, 0.0);
+            let status = StatusSubscriber::open(&ipc)
+                .expect("status service")
+                .wait(Duration::from_secs(10))
+                .expect("a status sample");
+            (set, get, status)
+        })
+    };
+
+    let done = daemon::run(&opts, loaded, shared.clone());
+    shared.stop.store(true, Ordering::SeqCst);
+    plant_stop.store(true, Ordering::SeqCst);
+    let answered = plant.join().unwrap();
+    let (set, get, status) = operator.join().unwrap();
+    let done = done.expect("daemon::run");
+
+    assert!(set.0, "set f_d=3 refused: {}", set.1);
+    assert!(get.0 && get.2 == 3.0, "get after set: {get:?}");
+    assert!(status.cycles > 0, "{status:?}");
+    assert_eq!(status.faults, 0, "{status:?}");
+    let r = done.report;
+    assert!(r.cycles >= 1_000, "{r:?}");
+    assert!(answered >= 1_000, "the plant answered {answered} commands");
+    assert_eq!(r.faults, 0, "{r:?}");
+    assert_eq!(r.mode, mode::STOPPED, "safe outputs on the way out: {r:?}");
+    assert_eq!(
+        done.stats.summary().period_ns,
+        PERIOD_NS,
+        "stats of the run"
+    );
+    let size = std::fs::metadata(&rec).map(|m| m.len()).unwrap_or(0);
+    assert!(size > 0, "the recorder wrote {}", rec.display());
+}
+
+#[test]
+fn daemon_refuses_bad_input_with_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    // A value out of range: refused while loading, naming the key.
+    let cfg = config_with(dir.path(), &[("control.rate_hz", "1e6")]);
+    let e = daemon::load_config(&DaemonOptions {
+        config: Some(cfg),
+        ..Default::default()
+    })
+    .unwrap_err();
+    assert_eq!(e.exit_code(), 2, "{e}");
+    assert!(e.message().contains("control.rate_hz"), "{e}");
+
+    // A --rate override is validated like the file.
+    let e = daemon::load_config(&DaemonOptions {
+        rate: Some(-1.0),
+        ..Default::default()
+    })
+    .unwrap_err();
+    assert_eq!(e.exit_code(), 2, "{e}");
+    assert!(e.message().contains("control.rate_hz"), "{e}");
+
+    // An unstable force gain: refused before anything opens or moves.
+    let cfg = config_with(dir.path(), &[("control.force.kpf", "0.6")]);
+    let opts = DaemonOptions {
+        config: Some(cfg),
+        prefix: Some(prefix("daemon-kpf")),
+        lockstep: true,
+        ..Default::default()
+    };
+    let loaded = daemon::load_config(&opts).expect("a valid file");
+    let e = daemon::run(&opts, loaded, Arc::default()).unwrap_err();
+    assert_eq!(e.exit_code(), 2, "{e}");
+    assert!(e.message().contains("K_pf"), "{e}");
+
+    // --duration must be positive.
+    let opts = DaemonOptions {
+        duration: Some(0.0),
+        ..Default::default()
+    };
+    let loaded = daemon::load_config(&opts).unwrap();
+    let e = daemon::run(&opts, loaded, Arc::default()).unwrap_err();
+    assert_eq!(e.exit_code(), 2, "{e}");
+    assert!(e.message().contains("--duration"), "{e}");
+}
