@@ -28,9 +28,12 @@
 //! dropped). The writer also flushes a chunk every second, so a crash loses
 //! at most a second and `mcap recover` restores the rest.
 //!
-//! [`read_recording`] turns a file back into `Vec<CycleRecord>` — bit for
-//! bit what was pushed — plus the metadata; reports and metrics work from
-//! that. [`export_csv`] writes a flat table.
+//! This is the writing side, which the daemon links. The reading side —
+//! `read_recording`, which turns a file back into `Vec<CycleRecord>`, bit
+//! for bit what was pushed, plus the metadata, and `export_csv`, a flat
+//! table — is offline work and lives in `flexlink-tools`
+//! (`flexlink_tools::telemetry`); it decodes with this module's [`schema`],
+//! so the two sides share one definition of every message.
 //!
 //! # Size and throughput
 //!
@@ -44,16 +47,12 @@
 //! 10 kHz, which the drop count then shows. Reading back costs ≈ 6 µs per
 //! cycle (release).
 
-pub mod csv;
-pub mod reader;
 pub mod record;
 pub mod recorder;
 pub mod schema;
 
 use std::path::{Path, PathBuf};
 
-pub use csv::{csv_channels, csv_header, export_csv};
-pub use reader::{Recording, read_recording};
 pub use record::{CycleRecord, CycleTiming};
 pub use recorder::{
     RecordSink, Recorder, RecorderOptions, RecordingInfo, RecordingSummary, RecordingWriter,
@@ -145,7 +144,8 @@ pub enum TelemetryError {
 }
 
 impl TelemetryError {
-    pub(crate) fn io(path: &Path, op: &'static str, e: &std::io::Error) -> Self {
+    /// A [`TelemetryError::Io`] for `op` on `path`.
+    pub fn io(path: &Path, op: &'static str, e: &std::io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
             op,
@@ -153,7 +153,8 @@ impl TelemetryError {
         }
     }
 
-    pub(crate) fn mcap(path: &Path, op: &'static str, e: &mcap::McapError) -> Self {
+    /// A [`TelemetryError::Mcap`] for `op` on `path`.
+    pub fn mcap(path: &Path, op: &'static str, e: &mcap::McapError) -> Self {
         Self::Mcap {
             path: path.to_path_buf(),
             op,
@@ -234,4 +235,11 @@ impl core::fmt::Display for TelemetryError {
 impl std::error::Error for TelemetryError {}
 
 #[cfg(test)]
-mod tests;
+mod tests {
+    use super::*;
+
+    #[test]
+    fn record_size_is_as_documented() {
+        assert_eq!(CycleRecord::SIZE, 424);
+    }
+}

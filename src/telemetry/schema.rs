@@ -20,12 +20,17 @@
 //! Arrays always hold all [`MAX_CHANNELS`] entries (the unused ones
 //! included), so a record round-trips exactly; `channels` says how many are
 //! valid.
+//!
+//! The message types and [`assemble`] are public but hidden from the docs:
+//! the recording reader in `flexlink-tools` decodes with them, so that the
+//! writer and the reader share one definition of every message. They are
+//! not an API for anyone else.
 
 use serde::de::{self, Visitor};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use serde_json::{Value, json};
 
-use crate::protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, mode, plant_status};
+use crate::protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_status};
 
 use super::record::{CycleRecord, CycleTiming};
 
@@ -48,22 +53,15 @@ pub const TOPICS: [&str; 5] = [
     TOPIC_MODE,
 ];
 
-/// The name of a `protocol::mode` value (`"UNKNOWN"` for others).
-pub fn mode_name(m: u32) -> &'static str {
-    match m {
-        mode::IDLE => "IDLE",
-        mode::APPROACH => "APPROACH",
-        mode::CONTACT => "CONTACT",
-        mode::REGULATE => "REGULATE",
-        mode::FAULT => "FAULT",
-        mode::STOPPED => "STOPPED",
-        _ => "UNKNOWN",
-    }
-}
+/// The name of a `protocol::mode` value in recordings (`"IDLE"`…,
+/// `"UNKNOWN"` for others), from the protocol's one table
+/// ([`crate::protocol::mode::NAMES`]).
+pub use crate::protocol::mode::tag as mode_name;
 
 /// An f64 that survives JSON exactly, non-finite values included.
 #[derive(Debug, Clone, Copy, Default)]
-pub(crate) struct Num(pub f64);
+#[doc(hidden)]
+pub struct Num(pub f64);
 
 const NAN_PREFIX: &str = "NaN:0x";
 
@@ -130,7 +128,8 @@ fn floats(a: &[Num; MAX_CHANNELS]) -> [f64; MAX_CHANNELS] {
 
 /// `/measurement`: the sensor part of [`Measurement`].
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-pub(crate) struct MeasurementMsg {
+#[doc(hidden)]
+pub struct MeasurementMsg {
     pub cycle: u64,
     pub seq: u64,
     pub stamp_ns: u64,
@@ -145,7 +144,8 @@ pub(crate) struct MeasurementMsg {
 
 /// `/command`: the whole [`Command`].
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-pub(crate) struct CommandMsg {
+#[doc(hidden)]
+pub struct CommandMsg {
     pub cycle: u64,
     pub seq: u64,
     pub stamp_ns: u64,
@@ -160,7 +160,8 @@ pub(crate) struct CommandMsg {
 
 /// `/truth`: [`PlantTruth`] of the measurement.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-pub(crate) struct TruthMsg {
+#[doc(hidden)]
+pub struct TruthMsg {
     pub cycle: u64,
     /// `plant_status::TRUTH_VALID` of the measurement (informative; the
     /// reader takes the flag from `/measurement`).
@@ -181,7 +182,8 @@ pub(crate) struct TruthMsg {
 
 /// `/timing`: [`CycleTiming`] and the controller time.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-pub(crate) struct TimingMsg {
+#[doc(hidden)]
+pub struct TimingMsg {
     pub cycle: u64,
     pub time_ns: u64,
     pub wake_latency_ns: u64,
@@ -203,7 +205,8 @@ pub(crate) struct ModeOut {
 
 /// `/mode` as read (the name is ignored).
 #[derive(Debug, Clone, Copy, Deserialize)]
-pub(crate) struct ModeIn {
+#[doc(hidden)]
+pub struct ModeIn {
     pub cycle: u64,
     pub mode: u32,
 }
@@ -276,7 +279,8 @@ pub(crate) fn timing_msg(r: &CycleRecord) -> TimingMsg {
 }
 
 /// Rebuilds a record from the messages of one cycle.
-pub(crate) fn assemble(
+#[doc(hidden)]
+pub fn assemble(
     m: &MeasurementMsg,
     c: &CommandMsg,
     t: &TruthMsg,

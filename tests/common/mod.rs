@@ -1,40 +1,73 @@
 //! Helpers shared by the end-to-end tests: the real binaries, unique
 //! service prefixes, and child processes that never outlive a test.
+//!
+//! The root package's tests and flexlink-tools' tests both include this
+//! file (the latter with `#[path]`), so each binary is found the same way
+//! from either.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Output};
+use std::sync::Once;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-/// `flexlinkd`, built by cargo for this test.
+/// `flexlinkd` (package `flexlink`).
 pub fn daemon() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_flexlinkd"))
+    static BUILD: Once = Once::new();
+    binary(
+        "flexlink",
+        "flexlinkd",
+        option_env!("CARGO_BIN_EXE_flexlinkd"),
+        &BUILD,
+    )
 }
 
-/// The `flexlink` CLI.
+/// The `flexlink` CLI (package `flexlink-tools`).
 pub fn cli() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_flexlink"))
+    static BUILD: Once = Once::new();
+    binary(
+        "flexlink-tools",
+        "flexlink",
+        option_env!("CARGO_BIN_EXE_flexlink"),
+        &BUILD,
+    )
 }
 
-/// `flexlink-plant`, from the same target directory; built on demand
-/// because it belongs to another package of the workspace.
+/// `flexlink-plant` (package `plant-sim`).
 pub fn plant() -> PathBuf {
-    let dir = daemon().parent().expect("bin dir").to_path_buf();
-    let p = dir.join("flexlink-plant");
-    static BUILD: std::sync::Once = std::sync::Once::new();
-    BUILD.call_once(|| {
+    static BUILD: Once = Once::new();
+    binary(
+        "plant-sim",
+        "flexlink-plant",
+        option_env!("CARGO_BIN_EXE_flexlink-plant"),
+        &BUILD,
+    )
+}
+
+/// One of the workspace's binaries. Cargo builds the binaries of the
+/// package under test for it (`from_cargo`); one of another package of the
+/// workspace is built on demand, once per test binary, into the same target
+/// directory and profile (this file serves the root's tests and
+/// flexlink-tools' tests alike, and neither package may depend on the
+/// other's binaries).
+fn binary(package: &str, bin: &str, from_cargo: Option<&str>, once: &Once) -> PathBuf {
+    if let Some(p) = from_cargo {
+        return PathBuf::from(p);
+    }
+    // This test runs as <target>/<profile>/deps/<test>.
+    let exe = std::env::current_exe().expect("test executable");
+    let dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("bin dir")
+        .to_path_buf();
+    let p = dir.join(bin);
+    once.call_once(|| {
         let release = dir.ends_with("release");
         let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
         let mut c = Command::new(cargo);
-        c.args([
-            "build",
-            "--quiet",
-            "-p",
-            "plant-sim",
-            "--bin",
-            "flexlink-plant",
-        ]);
+        c.args(["build", "--quiet", "-p", package, "--bin", bin]);
         c.arg("--manifest-path")
             .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
         if release {
@@ -44,7 +77,7 @@ pub fn plant() -> PathBuf {
             c.arg("--target-dir").arg(target);
         }
         let ok = c.status().map(|s| s.success()).unwrap_or(false);
-        assert!(ok, "building flexlink-plant failed");
+        assert!(ok, "building {bin} failed");
     });
     assert!(p.exists(), "{} missing", p.display());
     p

@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use flexlink::config::Config;
-use flexlink::design;
+use flexlink_tools::design;
 
 const REPETITIONS: usize = 7;
 

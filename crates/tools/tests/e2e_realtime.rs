@@ -1,5 +1,6 @@
 //! Real-time pacing end to end, and clean shutdown of the demo on Ctrl-C.
 
+#[path = "../../../tests/common/mod.rs"]
 mod common;
 
 use std::process::{Command, Stdio};
@@ -62,7 +63,7 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
         "no timing statistics: {stderr}"
     );
     assert!(!stderr.contains("fault:"), "a fault was logged: {stderr}");
-    let r = flexlink::telemetry::read_recording(&rec).unwrap();
+    let r = flexlink_tools::telemetry::read_recording(&rec).unwrap();
     assert!(
         r.records.len() >= 900,
         "{} records for 1 s at 1 kHz",

@@ -2,6 +2,7 @@
 //! limits (lockstep, deterministic), a second controller on one prefix,
 //! and crashed peers in real time (kill -9 of the plant, of the controller).
 
+#[path = "../../../tests/common/mod.rs"]
 mod common;
 
 use std::fs::File;
@@ -11,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use common::*;
 use flexlink::protocol::{Measurement, mode, plant_status};
-use flexlink::telemetry::{Recording, read_recording};
+use flexlink_tools::telemetry::{Recording, read_recording};
 
 /// The outcome of one lockstep run.
 struct Run {

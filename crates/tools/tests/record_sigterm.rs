@@ -4,6 +4,7 @@
 //! flexlink's reader, exportable as CSV, and — in the Python `mcap`
 //! reference reader — holds one `/command` message per cycle run.
 
+#[path = "../../../tests/common/mod.rs"]
 mod common;
 
 use std::process::{Command, Stdio};
@@ -46,7 +47,7 @@ fn sigterm_leaves_a_complete_recording() {
         .expect("flexlinkd did not stop within 60 s of SIGTERM");
     assert!(status.success(), "flexlinkd exit: {status}");
 
-    let r = flexlink::telemetry::read_recording(&rec).unwrap();
+    let r = flexlink_tools::telemetry::read_recording(&rec).unwrap();
     assert!(!r.records.is_empty(), "no records");
     assert_eq!(r.dropped, Some(0), "summary: dropped {:?}", r.dropped);
     assert!(r.complete());

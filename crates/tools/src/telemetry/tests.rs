@@ -1,4 +1,5 @@
-//! Recorder round-trip, drop counting and CSV tests.
+//! Recorder round-trip, drop counting and CSV tests: the writer of
+//! `flexlink::telemetry` against the reader of this crate.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -290,9 +291,4 @@ fn reading_errors_are_typed() {
         Recorder::start("/nonexistent-dir/x.mcap", &info(), 4),
         Err(TelemetryError::Io { op: "create", .. })
     ));
-}
-
-#[test]
-fn record_size_is_as_documented() {
-    assert_eq!(CycleRecord::SIZE, 424);
 }

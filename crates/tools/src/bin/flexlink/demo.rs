@@ -7,10 +7,10 @@ use std::process::Command;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use flexlink::analysis;
-use flexlink::metrics::{ImpactMetrics, MetricParams};
-use flexlink::report;
-use flexlink::telemetry::{Recording, read_recording};
+use flexlink_tools::analysis;
+use flexlink_tools::metrics::{ImpactMetrics, MetricParams};
+use flexlink_tools::report;
+use flexlink_tools::telemetry::{Recording, read_recording};
 
 use crate::procs::{Guarded, ensure_siblings, interrupt_flag};
 use crate::{Failure, load_config};

@@ -48,7 +48,7 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
         .map_or("embedded default config".to_string(), |p| {
             p.display().to_string()
         });
-    let result = flexlink::design::synthesize(&config)
+    let result = flexlink_tools::design::synthesize(&config)
         .map_err(Failure::input)?
         .with_config_label(label);
     if a.json {

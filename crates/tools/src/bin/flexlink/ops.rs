@@ -4,12 +4,12 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use flexlink::analysis;
 use flexlink::io::ipc::{ControlClient, IpcOptions, StatusSubscriber};
-use flexlink::metrics::MetricParams;
 use flexlink::protocol::{ControlRequest, ControlResponse, ControllerStatus, param, request_kind};
 use flexlink::runtime::{fault_name, mode_name};
-use flexlink::telemetry::{Recording, export_csv, read_recording};
+use flexlink_tools::analysis;
+use flexlink_tools::metrics::MetricParams;
+use flexlink_tools::telemetry::{Recording, export_csv, read_recording};
 
 use crate::{Failure, load_config};
 
@@ -295,7 +295,7 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
         };
         let label = if runs
             .iter()
-            .any(|r: &flexlink::report::ReportRun| r.label == label)
+            .any(|r: &flexlink_tools::report::ReportRun| r.label == label)
         {
             path.display().to_string()
         } else {
@@ -311,7 +311,7 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
         .collect();
     let timing = analysis::timing_summary(&labelled);
     let params = MetricParams::from_config(&cfg).map_err(Failure::input)?;
-    let files = flexlink::report::write_report(
+    let files = flexlink_tools::report::write_report(
         &a.out,
         &runs,
         Some(&modes),
@@ -325,7 +325,7 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
         .iter()
         .map(|r| (r.label.as_str(), &r.metrics))
         .collect();
-    println!("{}", flexlink::report::format_metrics_table(&metrics));
+    println!("{}", flexlink_tools::report::format_metrics_table(&metrics));
     eprintln!("report written to {}", files.report_md.display());
     Ok(())
 }

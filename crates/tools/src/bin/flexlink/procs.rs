@@ -27,7 +27,9 @@ pub fn ensure_siblings(build: bool) -> Result<(PathBuf, PathBuf), Failure> {
     let dir = bin_dir()?;
     let daemon = dir.join("flexlinkd");
     let plant = dir.join("flexlink-plant");
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
+    // The workspace's manifest: this crate sits at crates/tools, and the
+    // two binaries belong to the packages `flexlink` and `plant-sim`.
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../Cargo.toml");
     if build && manifest.exists() {
         let profile = dir
             .file_name()
