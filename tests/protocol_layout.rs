@@ -1,5 +1,6 @@
-//! `docs/protocol.md` against `src/protocol.rs`: every payload table in the
-//! document must list exactly the struct's fields, in order, with the
+//! `docs/protocol.md` against the protocol crate
+//! (`crates/protocol/src/lib.rs`): every payload table in the document must
+//! list exactly the struct's fields, in order, with the
 //! offsets, types and total size the compiler gives them, and the fields
 //! must tile the struct without padding. A foreign driver is written from
 //! that document, so a drift between the two is a protocol bug.
@@ -102,7 +103,7 @@ fn check<T>(name: &str, expected: Vec<Field>) {
     let (rows, size, align) = doc_table(name);
     assert_eq!(
         rows, expected,
-        "{name}: docs/protocol.md table vs src/protocol.rs"
+        "{name}: docs/protocol.md table vs crates/protocol/src/lib.rs"
     );
     assert_eq!(size, size_of::<T>(), "{name}: documented size");
     assert_eq!(align, align_of::<T>(), "{name}: documented alignment");
