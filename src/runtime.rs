@@ -79,7 +79,7 @@ pub struct LoopShared {
     /// Cycles completed; the systemd watchdog thread pets only while this
     /// advances.
     pub progress: AtomicU64,
-    /// The current mode ([`mode`] wire value).
+    /// The current mode ([`crate::protocol::mode`] wire value).
     pub mode: AtomicU64,
 }
 
