@@ -15,30 +15,19 @@ use std::time::{Duration, Instant};
 /// `flexlinkd` (package `flexlink`).
 pub fn daemon() -> PathBuf {
     static BUILD: Once = Once::new();
-    binary(
-        "flexlink",
-        "flexlinkd",
-        option_env!("CARGO_BIN_EXE_flexlinkd"),
-        &BUILD,
-    )
+    binary("flexlinkd", option_env!("CARGO_BIN_EXE_flexlinkd"), &BUILD)
 }
 
 /// The `flexlink` CLI (package `flexlink-tools`).
 pub fn cli() -> PathBuf {
     static BUILD: Once = Once::new();
-    binary(
-        "flexlink-tools",
-        "flexlink",
-        option_env!("CARGO_BIN_EXE_flexlink"),
-        &BUILD,
-    )
+    binary("flexlink", option_env!("CARGO_BIN_EXE_flexlink"), &BUILD)
 }
 
 /// `flexlink-plant` (package `plant-sim`).
 pub fn plant() -> PathBuf {
     static BUILD: Once = Once::new();
     binary(
-        "plant-sim",
         "flexlink-plant",
         option_env!("CARGO_BIN_EXE_flexlink-plant"),
         &BUILD,
@@ -51,7 +40,12 @@ pub fn plant() -> PathBuf {
 /// directory and profile (this file serves the root's tests and
 /// flexlink-tools' tests alike, and neither package may depend on the
 /// other's binaries).
-fn binary(package: &str, bin: &str, from_cargo: Option<&str>, once: &Once) -> PathBuf {
+///
+/// The build selects all three binary packages, as the demo's own build of
+/// its siblings does: cargo unifies dependency features over the selected
+/// packages, so the same selection reuses the same compiled dependencies
+/// instead of rebuilding them for each package's feature set.
+fn binary(bin: &str, from_cargo: Option<&str>, once: &Once) -> PathBuf {
     if let Some(p) = from_cargo {
         return PathBuf::from(p);
     }
@@ -67,7 +61,8 @@ fn binary(package: &str, bin: &str, from_cargo: Option<&str>, once: &Once) -> Pa
         let release = dir.ends_with("release");
         let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
         let mut c = Command::new(cargo);
-        c.args(["build", "--quiet", "-p", package, "--bin", bin]);
+        c.args(["build", "--quiet", "--bin", bin]);
+        c.args(["-p", "flexlink", "-p", "flexlink-tools", "-p", "plant-sim"]);
         c.arg("--manifest-path")
             .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
         if release {

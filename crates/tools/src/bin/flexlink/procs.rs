@@ -42,8 +42,12 @@ pub fn ensure_siblings(build: bool) -> Result<(PathBuf, PathBuf), Failure> {
             .arg("--quiet")
             .arg("--manifest-path")
             .arg(&manifest);
+        // flexlink-tools is selected too (no binary of it is built): cargo
+        // unifies dependency features over the selected packages, so this
+        // build then reuses the dependencies compiled for this CLI instead
+        // of compiling them again with plant-sim's and flexlink's features.
         cmd.args(["--bin", "flexlinkd", "--bin", "flexlink-plant"])
-            .args(["-p", "flexlink", "-p", "plant-sim"]);
+            .args(["-p", "flexlink", "-p", "plant-sim", "-p", "flexlink-tools"]);
         match profile.as_str() {
             "debug" => {}
             "release" => {
