@@ -18,8 +18,11 @@ use crate::protocol::{MAX_CHANNELS, ServiceNames};
 
 /// The embedded default configuration (`config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
-/// The embedded default gains (`config/gains.toml`).
+/// The embedded default gains of the paper profile (`config/gains.toml`).
 pub const DEFAULT_GAINS_TOML: &str = include_str!("../config/gains.toml");
+/// The embedded default gains of the flexlink profile
+/// (`config/gains-flexlink.toml`).
+pub const DEFAULT_FLEXLINK_GAINS_TOML: &str = include_str!("../config/gains-flexlink.toml");
 
 /// The whole configuration. Field docs give units; see `config/default.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -51,6 +54,9 @@ pub struct Config {
     pub rt: RtConfig,
     /// Inter-process communication.
     pub ipc: IpcConfig,
+    /// The plants every gain set must keep stable (the robustness set).
+    #[serde(default)]
+    pub robustness: RobustnessConfig,
 }
 
 /// The bare aluminium beam.
@@ -97,6 +103,15 @@ pub struct TipConfig {
 pub struct ContactConfig {
     /// K_e of the Hertz law f = K_e·δ^1.5 [N/m^1.5].
     pub stiffness: f64,
+    /// Coefficient of restitution e of the Hunt–Crossley contact damping
+    /// [-], in (0, 1]; 1 is the paper's purely elastic Hertz contact (the
+    /// worst case). Used by the plant simulator only.
+    #[serde(default = "one")]
+    pub restitution: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// A piezoceramic material (datasheet constants).
@@ -169,16 +184,65 @@ pub struct ScenarioConfig {
 pub struct ControlConfig {
     /// Loop rate [Hz].
     pub rate_hz: f64,
+    /// Which controller runs: the paper's laws as published, or flexlink's
+    /// robust contact-transition controller (the default).
+    #[serde(default)]
+    pub profile: Profile,
     /// Approach law (joint PD).
     pub approach: ApproachConfig,
     /// Force law (Eq. 9).
     pub force: ForceConfig,
     /// Piezo damping law (Eq. 10).
     pub piezo: PiezoLawConfig,
+    /// The flexlink profile's rate-feedback law.
+    #[serde(default)]
+    pub flexlink: FlexlinkLawConfig,
     /// Output saturation.
     pub limits: LimitsConfig,
 }
 
+/// The controller profile (`control.profile`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// Eq. 9 and Eq. 10 exactly as published, with the gains of
+    /// `control.piezo.gains` (the paper's synthesis, Eqs. 13–19): the
+    /// baseline.
+    Paper,
+    /// Eq. 9 plus the robust multivariable rate feedback of
+    /// [`crate::law::rate_feedback`] from θ̇, f and v_ps to the joint and the
+    /// piezos, synthesised on the exact sampled loop over the robustness
+    /// set, with direction-preserving piezo saturation.
+    #[default]
+    Flexlink,
+}
+
+impl Profile {
+    /// "paper" or "flexlink".
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Flexlink => "flexlink",
+        }
+    }
+}
+
+/// The flexlink profile's law.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlexlinkLawConfig {
+    /// Its gains file (written by `flexlink design`), relative to this
+    /// config file.
+    pub gains: String,
+}
+
+impl Default for FlexlinkLawConfig {
+    fn default() -> Self {
+        Self {
+            gains: "gains-flexlink.toml".into(),
+        }
+    }
+}
 /// Approach law.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -269,6 +333,81 @@ pub struct DesignConfig {
     pub amplifier_constraint: bool,
     /// Use the energy-scaled condition number.
     pub energy_scaled: bool,
+    /// The flexlink profile's robust synthesis.
+    #[serde(default)]
+    pub robust: RobustDesignConfig,
+}
+
+/// The flexlink profile's synthesis (`flexlink design`, see
+/// `flexlink_tools::design::robust`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobustDesignConfig {
+    /// The worst-case damping ratio to reach for every closed-loop pole in
+    /// `band`, on every design plant, free and in contact [-].
+    pub target_damping: f64,
+    /// The band of targeted poles [rad/s]: the modes that shape the contact
+    /// transition. Poles above it need only `robustness.min_damping`.
+    pub band: [f64; 2],
+    /// The loop must keep a share of its damping with the torque, the piezo
+    /// or both gains cut to this factor: saturation is a gain below 1 [-].
+    pub gain_reduction: f64,
+    /// ω_w of the θ̇ washout on the piezo rows [rad/s].
+    pub washout_rad_s: f64,
+    /// SLSQP objective evaluations per active-set round [-].
+    pub max_evaluations: usize,
+}
+
+impl Default for RobustDesignConfig {
+    fn default() -> Self {
+        Self {
+            target_damping: 0.3,
+            band: [5.0, 600.0],
+            gain_reduction: 0.3,
+            washout_rad_s: 2.0,
+            max_evaluations: 400,
+        }
+    }
+}
+
+/// The robustness set (`[robustness]`): the full product of these axes is
+/// the set of plants that `flexlinkd` and `flexlink design` check every
+/// gain set on, free, in flight and in contact.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobustnessConfig {
+    /// Plant mode counts [-].
+    pub modes: Vec<usize>,
+    /// Sensor models: false = Eq. 7, true = the exact sensor matrix.
+    pub exact_sensor: Vec<bool>,
+    /// K_e relative to `contact.stiffness` [-].
+    pub contact_stiffness_scale: Vec<f64>,
+    /// Tip mass relative to `tip.mass` [-].
+    pub tip_mass_scale: Vec<f64>,
+    /// Extra output delay in control periods, each in [0, 1] [-].
+    pub output_delay_periods: Vec<f64>,
+    /// Every oscillatory closed-loop pole must keep at least this damping
+    /// ratio, free and in contact [-].
+    pub min_damping: f64,
+    /// Refuse to start with gains whose loop is unstable on any plant of
+    /// the set. `false` only to reproduce the paper's baseline in
+    /// simulation: the paper's gains are not robust (the demo's `paper`
+    /// case runs with it off, and says so).
+    pub enforce: bool,
+}
+
+impl Default for RobustnessConfig {
+    fn default() -> Self {
+        Self {
+            modes: vec![8, 12, 16],
+            exact_sensor: vec![false, true],
+            contact_stiffness_scale: vec![0.8, 1.0, 1.2],
+            tip_mass_scale: vec![0.8, 1.0, 1.2],
+            output_delay_periods: vec![0.0, 0.5, 1.0],
+            min_damping: 0.005,
+            enforce: true,
+        }
+    }
 }
 
 /// The plant simulator.
@@ -289,6 +428,12 @@ pub struct PlantConfig {
     pub watchdog_timeout: f64,
     /// Use the exact sensor matrix instead of Eq. 7.
     pub exact_sensor: bool,
+    /// Extra delay before a command reaches the actuators [s], in
+    /// [0, 1/control.rate_hz]: converter and amplifier latency. The command
+    /// published for a period acts only after this long; before, the
+    /// previous one still acts.
+    #[serde(default)]
+    pub output_delay: f64,
     /// Sensor imperfections (off by default).
     pub sensors: SensorNoiseConfig,
 }
@@ -339,6 +484,29 @@ pub struct Gains {
     pub g1: Vec<Vec<f64>>,
     /// G2 [V·s/V], row-major.
     pub g2: Vec<Vec<f64>>,
+}
+
+/// The flexlink profile's gains (`control.flexlink.gains`), as written by
+/// `flexlink design`: the rate-feedback law of
+/// [`crate::law::rate_feedback`] in continuous form.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlexlinkGains {
+    /// Where the gains came from (free text).
+    pub source: String,
+    /// K, (1 + m) rows [τ_fb in N·m; v_pa,1…m in V] × (2 + m) columns
+    /// [per rad/s of θ̇; per N/s of ḟ; per V/s of v̇_ps,1…m].
+    pub rate_gain: Vec<Vec<f64>>,
+    /// ω_r of the sensor roll-off L(s) [rad/s].
+    pub sensor_rolloff_rad_s: f64,
+    /// ζ_r of the sensor roll-off [-].
+    pub sensor_rolloff_damping: f64,
+    /// ω_t of the torque roll-off T(s) [rad/s].
+    pub torque_rolloff_rad_s: f64,
+    /// ζ_t of the torque roll-off [-].
+    pub torque_rolloff_damping: f64,
+    /// ω_w of the θ̇ washout on the piezo rows [rad/s].
+    pub washout_rad_s: f64,
 }
 
 /// A configuration error: where, what value, which rule.
@@ -461,6 +629,10 @@ pub struct Loaded {
     pub config: Config,
     /// The piezo gains it points to.
     pub gains: Gains,
+    /// The flexlink profile's gains (`control.flexlink.gains`): always
+    /// loaded for `control.profile = "flexlink"`, otherwise if the file
+    /// exists.
+    pub flexlink: Option<FlexlinkGains>,
     /// Where the configuration came from (`None`: embedded default).
     pub source: Option<PathBuf>,
 }
@@ -481,29 +653,43 @@ impl Config {
     /// Loads a config file (or the embedded default with `None`) and the
     /// gains it names, and validates both together.
     pub fn load(path: Option<&Path>) -> Result<Loaded, ConfigErrors> {
-        let (config, gains) = match path {
+        let (config, gains, flexlink) = match path {
             None => {
                 let c = Self::from_toml(DEFAULT_TOML)?;
+                let f = parse_toml::<FlexlinkGains>(DEFAULT_FLEXLINK_GAINS_TOML)
+                    .map_err(|e| prefix_with(e, "flexlink_gains"))?;
                 (
                     c,
                     parse_toml::<Gains>(DEFAULT_GAINS_TOML).map_err(prefix_gains)?,
+                    Some(f),
                 )
             }
             Some(p) => {
                 let text = read(p)?;
                 let c = Self::from_toml(&text)?;
-                let gp = p
-                    .parent()
-                    .unwrap_or(Path::new("."))
-                    .join(&c.control.piezo.gains);
+                let dir = p.parent().unwrap_or(Path::new("."));
+                let gp = dir.join(&c.control.piezo.gains);
                 let g = parse_toml::<Gains>(&read(&gp)?).map_err(prefix_gains)?;
-                (c, g)
+                let fp = dir.join(&c.control.flexlink.gains);
+                let f = if c.control.profile == Profile::Flexlink || fp.exists() {
+                    Some(
+                        parse_toml::<FlexlinkGains>(&read(&fp)?)
+                            .map_err(|e| prefix_with(e, "flexlink_gains"))?,
+                    )
+                } else {
+                    None
+                };
+                (c, g, f)
             }
         };
         validate_gains(&gains, config.piezo.stations.len())?;
+        if let Some(f) = &flexlink {
+            validate_flexlink_gains(f, config.piezo.stations.len())?;
+        }
         Ok(Loaded {
             config,
             gains,
+            flexlink,
             source: path.map(Path::to_path_buf),
         })
     }
@@ -523,6 +709,10 @@ impl Config {
         v.non_negative("tip.mass", self.tip.mass);
         v.non_negative("tip.inertia", self.tip.inertia);
         v.positive("contact.stiffness", self.contact.stiffness);
+        let e = self.contact.restitution;
+        if !(e.is_finite() && e > 0.0 && e <= 1.0) {
+            v.fail("contact.restitution", e, "must be in (0, 1]");
+        }
         let p = &self.piezo;
         v.positive("piezo.material.s11_e", p.material.s11_e);
         v.positive("piezo.material.density", p.material.density);
@@ -694,6 +884,96 @@ impl Config {
         v.positive("plant.amplifier_bandwidth_hz", pl.amplifier_bandwidth_hz);
         v.positive("plant.torque_limit", pl.torque_limit);
         v.positive("plant.watchdog_timeout", pl.watchdog_timeout);
+        let t = 1.0 / c.rate_hz;
+        if !(pl.output_delay.is_finite()
+            && pl.output_delay >= 0.0
+            && pl.output_delay <= t * (1.0 + 1e-9))
+        {
+            v.fail(
+                "plant.output_delay",
+                pl.output_delay,
+                format!("must be in [0, one control period = {t:e} s]"),
+            );
+        }
+        if c.flexlink.gains.trim().is_empty() {
+            v.fail(
+                "control.flexlink.gains",
+                &c.flexlink.gains,
+                "must name a gains file",
+            );
+        }
+        let rd = &d.robust;
+        v.range("design.robust.target_damping", rd.target_damping, 1e-3, 1.0);
+        if !(rd.band[0].is_finite()
+            && rd.band[0] >= 0.0
+            && rd.band[1] > rd.band[0]
+            && rd.band[1].is_finite())
+        {
+            v.fail(
+                "design.robust.band",
+                rd.band,
+                "must be [low, high] with 0 <= low < high, rad/s",
+            );
+        }
+        v.range("design.robust.gain_reduction", rd.gain_reduction, 0.01, 1.0);
+        v.positive("design.robust.washout_rad_s", rd.washout_rad_s);
+        if rd.max_evaluations == 0 || rd.max_evaluations > 100_000 {
+            v.fail(
+                "design.robust.max_evaluations",
+                rd.max_evaluations,
+                "must be in 1..=100000",
+            );
+        }
+        let r = &self.robustness;
+        if r.modes.is_empty() || r.modes.iter().any(|&n| n == 0 || n > MAX_MODES) {
+            v.fail(
+                "robustness.modes",
+                &r.modes,
+                format!("must be a non-empty list of mode counts in 1..={MAX_MODES}"),
+            );
+        }
+        if r.exact_sensor.is_empty() {
+            v.fail(
+                "robustness.exact_sensor",
+                &r.exact_sensor,
+                "must not be empty",
+            );
+        }
+        for (key, list) in [
+            (
+                "robustness.contact_stiffness_scale",
+                &r.contact_stiffness_scale,
+            ),
+            ("robustness.tip_mass_scale", &r.tip_mass_scale),
+        ] {
+            if list.is_empty()
+                || list
+                    .iter()
+                    .any(|x| !(x.is_finite() && *x > 0.0 && *x <= 10.0))
+            {
+                v.fail(key, list, "must be a non-empty list of factors in (0, 10]");
+            }
+        }
+        if r.output_delay_periods.is_empty()
+            || r.output_delay_periods
+                .iter()
+                .any(|x| !(x.is_finite() && *x >= 0.0 && *x <= 1.0))
+        {
+            v.fail(
+                "robustness.output_delay_periods",
+                &r.output_delay_periods,
+                "must be a non-empty list of delays in [0, 1] control periods",
+            );
+        }
+        let plants = r.modes.len()
+            * r.exact_sensor.len()
+            * r.contact_stiffness_scale.len()
+            * r.tip_mass_scale.len()
+            * r.output_delay_periods.len();
+        if plants > MAX_ROBUST_PLANTS {
+            v.fail("robustness", plants, format!("the set has {plants} plants: at most {MAX_ROBUST_PLANTS} (each is analysed at start-up)"));
+        }
+        v.range("robustness.min_damping", r.min_damping, 0.0, 0.5);
         let n = &pl.sensors;
         v.non_negative("plant.sensors.force_noise", n.force_noise);
         v.finite("plant.sensors.force_bias", n.force_bias);
@@ -726,12 +1006,63 @@ pub const MIN_RATE_HZ: f64 = 100.0;
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// The most modes a model may carry.
 pub const MAX_MODES: usize = 16;
+/// The most plants the robustness set may hold (each costs three
+/// eigen-solves at start-up).
+pub const MAX_ROBUST_PLANTS: usize = 1000;
 
 fn read(p: &Path) -> Result<String, ConfigError> {
     std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
         path: p.to_path_buf(),
         reason: e.to_string(),
     })
+}
+
+fn prefix_with(e: ConfigError, prefix: &str) -> ConfigError {
+    match e {
+        ConfigError::Parse { key, reason } => ConfigError::Parse {
+            key: format!("{prefix}.{key}"),
+            reason,
+        },
+        other => other,
+    }
+}
+
+/// Checks the shape and ranges of the flexlink profile's gains for m
+/// channels: K is (1 + m) × (2 + m) and finite, every roll-off and the
+/// washout positive and finite.
+pub fn validate_flexlink_gains(g: &FlexlinkGains, m: usize) -> Result<(), ConfigErrors> {
+    let mut v = Validator::default();
+    if g.rate_gain.len() != 1 + m || g.rate_gain.iter().any(|r| r.len() != 2 + m) {
+        v.fail(
+            "flexlink_gains.rate_gain",
+            &g.rate_gain,
+            format!(
+                "must be {}x{} (1 + channels rows: torque, each channel; 2 + channels columns: θ̇, ḟ, each v̇_ps)",
+                1 + m,
+                2 + m
+            ),
+        );
+    } else if g.rate_gain.iter().flatten().any(|x| !x.is_finite()) {
+        v.fail("flexlink_gains.rate_gain", &g.rate_gain, "must be finite");
+    }
+    v.positive(
+        "flexlink_gains.sensor_rolloff_rad_s",
+        g.sensor_rolloff_rad_s,
+    );
+    v.positive(
+        "flexlink_gains.sensor_rolloff_damping",
+        g.sensor_rolloff_damping,
+    );
+    v.positive(
+        "flexlink_gains.torque_rolloff_rad_s",
+        g.torque_rolloff_rad_s,
+    );
+    v.positive(
+        "flexlink_gains.torque_rolloff_damping",
+        g.torque_rolloff_damping,
+    );
+    v.positive("flexlink_gains.washout_rad_s", g.washout_rad_s);
+    v.finish()
 }
 
 fn prefix_gains(e: ConfigError) -> ConfigError {

@@ -35,11 +35,15 @@
 
 use core::fmt;
 
-use crate::config::{Config, ConfigErrors, Gains, validate_gains};
+use crate::config::{Config, ConfigErrors, FlexlinkGains, Gains, Profile, validate_gains};
 use crate::law::approach::{ApproachLaw, TipSpeedRamp};
 use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::law::force_law::ForceLaw;
 use crate::law::piezo_damping::PiezoDamping;
+use crate::law::rate_feedback::{
+    DiscreteSs, LawInput, RateFeedback, RateFeedbackDesign, RateFeedbackError, Y_FORCE, Y_THETA,
+    Y_THETA_DOT, Y_VPS,
+};
 use crate::law::saturation::Limits;
 use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, gain_matrix};
 use crate::protocol::{Command, Measurement, param};
@@ -55,6 +59,10 @@ pub enum ParamsError {
     Config(ConfigErrors),
     /// The differentiator could not be designed.
     Differentiator(DifferentiatorError),
+    /// The flexlink profile's law could not be built.
+    RateFeedback(RateFeedbackError),
+    /// `control.profile = "flexlink"` but no flexlink gains were given.
+    MissingFlexlinkGains,
     /// The configured K_pf is not below the stability limit.
     Kpf {
         /// `control.force.kpf` [-].
@@ -71,6 +79,12 @@ impl fmt::Display for ParamsError {
         match self {
             Self::Config(e) => write!(f, "{e}"),
             Self::Differentiator(e) => write!(f, "{e}"),
+            Self::RateFeedback(e) => write!(f, "flexlink gains: {e}"),
+            Self::MissingFlexlinkGains => write!(
+                f,
+                "control.profile = \"flexlink\": expected the gains file of control.flexlink.gains \
+                 (write it with `flexlink design`)"
+            ),
             Self::Kpf {
                 value,
                 limit: Some(limit),
@@ -124,6 +138,11 @@ pub struct ControllerParams {
     pub differentiator: Coefficients,
     /// Structural control at start-up.
     pub structural: bool,
+    /// Which controller runs (`control.profile`).
+    pub profile: Profile,
+    /// The flexlink profile's rate-feedback law, discretised at the loop
+    /// period (`None` for the paper profile).
+    pub rate_feedback: Option<DiscreteSs>,
     /// The supervisor's thresholds.
     pub supervisor: SupervisorParams,
     /// The largest stable K_pf per f_d; [`KpfLimits::none`] until
@@ -132,13 +151,16 @@ pub struct ControllerParams {
 }
 
 impl ControllerParams {
-    /// Builds the parameters from a configuration and its gains, with
-    /// structural control on at start-up if `structural`. Checks the whole
-    /// configuration and the gains (m×m, symmetric, PSD) again, so it is
-    /// safe on a hand-edited `Config`.
+    /// Builds the parameters from a configuration and its gains (the
+    /// paper's G1, G2, and for `control.profile = "flexlink"` the flexlink
+    /// gains, which that profile requires), with structural control on at
+    /// start-up if `structural`. Checks the whole configuration and the
+    /// gains (m×m, symmetric, PSD) again, so it is safe on a hand-edited
+    /// `Config`.
     pub fn from_config(
         config: &Config,
         gains: &Gains,
+        flexlink: Option<&FlexlinkGains>,
         structural: bool,
     ) -> Result<Self, ParamsError> {
         config.validate()?;
@@ -156,6 +178,15 @@ impl ControllerParams {
         let c = &config.control;
         let lever = config.hub.radius + config.beam.length;
         let period = config.period();
+        let rate_feedback = match (c.profile, flexlink) {
+            (Profile::Paper, _) => None,
+            (Profile::Flexlink, None) => return Err(ParamsError::MissingFlexlinkGains),
+            (Profile::Flexlink, Some(g)) => {
+                crate::config::validate_flexlink_gains(g, m)?;
+                let law = RateFeedbackDesign::from_gains(g).map_err(ParamsError::RateFeedback)?;
+                Some(law.discretise(period).map_err(ParamsError::RateFeedback)?)
+            }
+        };
         Ok(Self {
             channels: m,
             period,
@@ -187,6 +218,8 @@ impl ControllerParams {
             )
             .map_err(ParamsError::Differentiator)?,
             structural,
+            profile: c.profile,
+            rate_feedback,
             supervisor: SupervisorParams::from_config(config),
             kpf_limits: KpfLimits::none(),
         })
@@ -382,6 +415,8 @@ pub struct Controller {
     supervisor: Supervisor,
     force: ForceLaw,
     piezo: PiezoDamping,
+    /// The flexlink profile's law (`None`: the paper profile).
+    rate_feedback: Option<RateFeedback>,
     seq: u64,
     prev_mode: Mode,
     /// (t₀ [s], θ₀ [rad]) of the current approach.
@@ -405,6 +440,7 @@ impl Controller {
             supervisor: Supervisor::new(params.supervisor),
             force: params.force,
             piezo: PiezoDamping::new(params.g1, params.g2, params.differentiator),
+            rate_feedback: params.rate_feedback.map(RateFeedback::new),
             seq: 0,
             prev_mode: Mode::Idle,
             approach_origin: None,
@@ -527,6 +563,9 @@ impl Controller {
             .map_err(Refusal::Operator)?;
         if op == Operator::Reset {
             self.piezo.reset();
+            if let Some(rf) = &mut self.rate_feedback {
+                rf.reset();
+            }
             self.approach_origin = None;
         }
         Ok(())
@@ -593,11 +632,33 @@ impl Controller {
                     _ => self.force.torque(s.force),
                 };
                 if self.live.structural {
-                    if entering || self.prime_piezo {
-                        self.piezo.prime(&s.v_ps);
-                        self.prime_piezo = false;
+                    let prime = entering || self.prime_piezo;
+                    self.prime_piezo = false;
+                    match &mut self.rate_feedback {
+                        // Paper profile: Eq. 10.
+                        None => {
+                            if prime {
+                                self.piezo.prime(&s.v_ps);
+                            }
+                            v_pa = self.piezo.step(&s.v_ps);
+                        }
+                        // Flexlink profile: the rate feedback runs in every
+                        // active mode; its torque correction joins Eq. 9 in
+                        // contact only (the approach keeps its PD).
+                        Some(rf) => {
+                            let y = law_input(&s, self.params.channels);
+                            if prime {
+                                rf.prime(&y);
+                            }
+                            let u = rf.step(&y);
+                            if mode != Mode::Approach {
+                                torque += u[0];
+                            }
+                            for i in 0..self.params.channels {
+                                v_pa[i] = u[1 + i];
+                            }
+                        }
                     }
-                    v_pa = self.piezo.step(&s.v_ps);
                 }
             }
             mode = self
@@ -621,10 +682,17 @@ impl Controller {
             faults: self.supervisor.faults(),
         };
         if mode.is_active() {
-            let out = self
-                .params
-                .limits
-                .apply(torque, &v_pa, self.params.channels);
+            let out = match self.params.profile {
+                Profile::Paper => self
+                    .params
+                    .limits
+                    .apply(torque, &v_pa, self.params.channels),
+                Profile::Flexlink => {
+                    self.params
+                        .limits
+                        .apply_direction(torque, &v_pa, self.params.channels)
+                }
+            };
             if out.report.any() {
                 self.counters.saturation_cycles += 1;
             }
@@ -641,6 +709,19 @@ impl Controller {
         self.prev_mode = mode;
         cmd
     }
+}
+
+/// The rate-feedback input y = [θ, θ̇, f, v_ps,1…m] of a sample.
+#[inline]
+fn law_input(s: &crate::supervisor::Sample, channels: usize) -> LawInput {
+    let mut y = LawInput::zeros();
+    y[Y_THETA] = s.theta;
+    y[Y_THETA_DOT] = s.theta_dot;
+    y[Y_FORCE] = s.force;
+    for i in 0..channels.min(crate::protocol::MAX_CHANNELS) {
+        y[Y_VPS + i] = s.v_ps[i];
+    }
+    y
 }
 
 #[cfg(test)]
@@ -669,9 +750,10 @@ mod tests {
     /// 0.05 N to 60 N, autostart as given.
     fn controller_with(autostart: bool, edit: impl Fn(&mut Config)) -> Controller {
         let mut cfg = Config::embedded_default().unwrap();
+        cfg.control.profile = Profile::Paper;
         cfg.supervisor.autostart = autostart;
         edit(&mut cfg);
-        let p = ControllerParams::from_config(&cfg, &gains(1.0, 1e-3), true)
+        let p = ControllerParams::from_config(&cfg, &gains(1.0, 1e-3), None, true)
             .unwrap()
             .with_kpf_limits(KpfLimits::from_points(&[(0.05, 0.4), (60.0, 0.4)]).unwrap())
             .unwrap();
@@ -706,9 +788,10 @@ mod tests {
 
     #[test]
     fn params_from_default_config() {
-        let cfg = Config::embedded_default().unwrap();
+        let mut cfg = Config::embedded_default().unwrap();
+        cfg.control.profile = Profile::Paper;
         let g: Gains = parse_toml(crate::config::DEFAULT_GAINS_TOML).unwrap();
-        let p = ControllerParams::from_config(&cfg, &g, false).unwrap();
+        let p = ControllerParams::from_config(&cfg, &g, None, false).unwrap();
         assert_eq!(p.lever, 0.5);
         assert_eq!(p.period, 1e-4);
         assert_eq!(p.channels, 4);
@@ -728,13 +811,13 @@ mod tests {
         );
         assert!(p.clone().with_kpf_limits(KpfLimits::none()).is_err());
         // Gains of the wrong size are refused by key.
-        let e = ControllerParams::from_config(&cfg, &gains(1.0, 1.0), true);
+        let e = ControllerParams::from_config(&cfg, &gains(1.0, 1.0), None, true);
         assert!(e.is_ok());
         let bad = Gains {
             g1: vec![vec![1.0]],
             ..gains(1.0, 1.0)
         };
-        let e = ControllerParams::from_config(&cfg, &bad, true).unwrap_err();
+        let e = ControllerParams::from_config(&cfg, &bad, None, true).unwrap_err();
         assert!(e.to_string().starts_with("gains.g1"), "{e}");
     }
 
@@ -1032,8 +1115,9 @@ mod tests {
         // A falling limit: 0.4 at 2 N, 0.25 at 10 N. K_pf 0.3 is fine at
         // f_d = 2 but not at 10 (between 2 and 10 the smaller, 0.25, holds).
         let mut cfg = Config::embedded_default().unwrap();
+        cfg.control.profile = Profile::Paper;
         cfg.supervisor.autostart = false;
-        let p = ControllerParams::from_config(&cfg, &gains(0.0, 0.0), false)
+        let p = ControllerParams::from_config(&cfg, &gains(0.0, 0.0), None, false)
             .unwrap()
             .with_kpf_limits(KpfLimits::from_points(&[(2.0, 0.4), (10.0, 0.25)]).unwrap())
             .unwrap();

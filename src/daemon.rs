@@ -27,9 +27,10 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use crate::config::{Config, Loaded};
+use crate::config::{Config, Loaded, Profile};
 use crate::controller::{Controller, ControllerParams};
 use crate::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
+use crate::law::differentiator::Coefficients;
 use crate::model::StructuralModel;
 use crate::protocol::{ControlResponse, ControllerStatus, request_kind};
 use crate::rt::alloc;
@@ -38,7 +39,9 @@ use crate::rt::{RtSetup, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
+use crate::stability::closed_loop::{ControllerMatrices, paper_controller};
 use crate::stability::force_margin::{ForceLoopParams, check_kpf, kpf_limits};
+use crate::stability::robust::{robustness_report, sampled_kpf_limits};
 use crate::telemetry::{Recorder, RecordingInfo};
 
 /// What `flexlinkd` was asked to do (its command line).
@@ -115,6 +118,84 @@ pub struct DaemonReport {
     pub stats: RtStats,
 }
 
+/// The controller of `params` as the discrete system the stability
+/// analysis closes around the plant: the flexlink law's own matrices, or
+/// Eq. 10 with its differentiator (zero gains with structural control off).
+pub fn loop_controller(params: &ControllerParams, structural: bool) -> ControllerMatrices {
+    let m = params.channels;
+    match (&params.rate_feedback, structural) {
+        (Some(ss), true) => ControllerMatrices::of(ss),
+        _ => {
+            let g = |g: &crate::law::GainMatrix| {
+                nalgebra::DMatrix::from_fn(m, m, |i, j| if structural { g[(i, j)] } else { 0.0 })
+            };
+            let d: &Coefficients = &params.differentiator;
+            paper_controller(&g(&params.g1), &g(&params.g2), d.b0, d.pole)
+        }
+    }
+}
+
+/// Refuses `ctl` if its loop is unstable on the configured plant (always)
+/// or on any plant of the robustness set (unless `robustness.enforce =
+/// false`); warns about plants below `robustness.min_damping`.
+pub fn check_robustness(cfg: &Config, ctl: &ControllerMatrices) -> Result<(), DaemonError> {
+    let report = robustness_report(cfg, ctl).map_err(|e| DaemonError::Input(e.to_string()))?;
+    let configured = &report.plants[0];
+    if let Some(r) = configured.regimes.iter().find(|r| r.radius >= 1.0) {
+        return Err(DaemonError::Input(format!(
+            "control.profile = {:?}: the gains are unstable on the configured plant ({}), \
+             {} loop: spectral radius {:.6} >= 1 (least damped pole ζ = {:.4} at {:.0} rad/s); \
+             refused (run `flexlink design`)",
+            cfg.control.profile.name(),
+            configured.plant,
+            r.regime,
+            r.radius,
+            r.min_damping,
+            r.min_damping_omega
+        )));
+    }
+    let unstable: Vec<String> = report
+        .unstable()
+        .skip_while(|_| false)
+        .map(|(p, r)| format!("{p} ({}, radius {:.6})", r.regime, r.radius))
+        .collect();
+    let (worst_r, worst_z) = report.worst();
+    if !unstable.is_empty() {
+        let msg = format!(
+            "control.profile = {:?}: the gains are unstable on {} of the {} plant loops of the \
+             robustness set, e.g. {}",
+            cfg.control.profile.name(),
+            unstable.len(),
+            3 * (report.plants.len() - 1),
+            unstable[0]
+        );
+        if cfg.robustness.enforce {
+            return Err(DaemonError::Input(format!(
+                "{msg}; refused (run `flexlink design`, or robustness.enforce = false to run \
+                 a known-fragile baseline in simulation)"
+            )));
+        }
+        tracing::warn!("{msg}; running anyway because robustness.enforce = false");
+    } else {
+        let below = report.below_margin().count();
+        if below > 0 {
+            tracing::warn!(
+                "gains stable on every plant of the robustness set, but {below} loops are below \
+                 robustness.min_damping = {} (worst ζ = {worst_z:.4})",
+                cfg.robustness.min_damping
+            );
+        } else {
+            tracing::info!(
+                "gains stable on the configured plant and all {} plants of the robustness set \
+                 (worst radius {worst_r:.6}, worst ζ = {worst_z:.4} >= {})",
+                report.plants.len() - 1,
+                cfg.robustness.min_damping
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Loads the configuration named in `opts` (or the embedded default),
 /// applies the `--prefix` and `--rate` overrides and validates the result.
 pub fn load_config(opts: &DaemonOptions) -> Result<Loaded, DaemonError> {
@@ -148,31 +229,52 @@ pub fn run(
     }
     let cfg = &loaded.config;
     let structural = cfg.control.piezo.enabled && !opts.no_structural;
-    // The force-loop margin on the linearised contact model: refuse an
-    // unstable K_pf before anything moves.
-    let model = StructuralModel::design(cfg)
-        .map_err(|e| DaemonError::Input(format!("structural model: {e}")))?;
-    let rotating = model.rotating();
-    let margin = ForceLoopParams::from_config(cfg, &loaded.gains, model.alpha, structural);
-    let m = check_kpf(&rotating, &margin, cfg.control.force.kpf)
-        .map_err(|e| DaemonError::Input(e.to_string()))?;
-    let ld = m.least_damped;
-    tracing::info!(
-        "force loop stable at K_pf = {} (least damped pole {:.2} ± {:.2}i rad/s)",
-        cfg.control.force.kpf,
-        ld.re,
-        ld.im
-    );
-    let limits = kpf_limits(
-        &rotating,
-        &margin,
-        cfg.control.force.contact_threshold,
-        cfg.supervisor.force_limit,
-        16,
-    )
-    .map_err(|e| DaemonError::Input(format!("K_pf limit table: {e}")))?;
-    let params = ControllerParams::from_config(cfg, &loaded.gains, structural)
-        .and_then(|p| p.with_kpf_limits(limits))
+    let params =
+        ControllerParams::from_config(cfg, &loaded.gains, loaded.flexlink.as_ref(), structural)
+            .map_err(|e| DaemonError::Input(e.to_string()))?;
+    // The whole loop, exactly as it will run, on the configured plant and
+    // on every plant of the robustness set: refuse gains it shows unstable
+    // before anything moves.
+    let ctl = loop_controller(&params, structural);
+    check_robustness(cfg, &ctl)?;
+    let limits = match cfg.control.profile {
+        Profile::Paper => {
+            // The force-loop margin on the linearised contact model (Eq. 12
+            // closed around Eq. 9): refuse an unstable K_pf.
+            let model = StructuralModel::design(cfg)
+                .map_err(|e| DaemonError::Input(format!("structural model: {e}")))?;
+            let rotating = model.rotating();
+            let margin = ForceLoopParams::from_config(cfg, &loaded.gains, model.alpha, structural);
+            let m = check_kpf(&rotating, &margin, cfg.control.force.kpf)
+                .map_err(|e| DaemonError::Input(e.to_string()))?;
+            let ld = m.least_damped;
+            tracing::info!(
+                "force loop stable at K_pf = {} (least damped pole {:.2} ± {:.2}i rad/s)",
+                cfg.control.force.kpf,
+                ld.re,
+                ld.im
+            );
+            kpf_limits(
+                &rotating,
+                &margin,
+                cfg.control.force.contact_threshold,
+                cfg.supervisor.force_limit,
+                16,
+            )
+            .map_err(|e| DaemonError::Input(format!("K_pf limit table: {e}")))?
+        }
+        // The same table from the exact sampled loop with the law in it.
+        Profile::Flexlink => sampled_kpf_limits(
+            cfg,
+            &ctl,
+            cfg.control.force.contact_threshold,
+            cfg.supervisor.force_limit,
+            16,
+        )
+        .map_err(|e| DaemonError::Input(e.to_string()))?,
+    };
+    let params = params
+        .with_kpf_limits(limits)
         .map_err(|e| DaemonError::Input(e.to_string()))?;
     let mut controller = Controller::new(params);
 
@@ -217,6 +319,9 @@ pub fn run(
             } else {
                 1 << 16
             };
+            let alpha = StructuralModel::design(cfg)
+                .map_err(|e| DaemonError::Input(format!("structural model: {e}")))?
+                .alpha;
             let info = RecordingInfo {
                 config_toml: toml::to_string(cfg).unwrap_or_default(),
                 gains_toml: toml::to_string(&loaded.gains).unwrap_or_default(),
@@ -231,7 +336,19 @@ pub fn run(
                         }
                         .to_string(),
                     ),
-                    ("alpha".to_string(), format!("{:e}", model.alpha)),
+                    ("alpha".to_string(), format!("{:e}", alpha)),
+                    (
+                        "profile".to_string(),
+                        cfg.control.profile.name().to_string(),
+                    ),
+                    (
+                        "flexlink_gains_toml".to_string(),
+                        loaded
+                            .flexlink
+                            .as_ref()
+                            .and_then(|g| toml::to_string(g).ok())
+                            .unwrap_or_default(),
+                    ),
                 ]
                 .into(),
             };

@@ -10,7 +10,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use flexlink::config::{Config, Gains};
+use flexlink::config::{Config, Gains, Profile};
 use flexlink::controller::{Controller, ControllerParams, ParamUpdate};
 use flexlink::protocol::{MAX_CHANNELS, Measurement, request_kind};
 use flexlink::stability::force_margin::KpfLimits;
@@ -90,8 +90,21 @@ impl Plant {
 }
 
 #[test]
-fn step_never_allocates() {
-    let cfg = Config::embedded_default().unwrap();
+fn step_never_allocates_paper_profile() {
+    drive(Profile::Paper);
+}
+
+#[test]
+fn step_never_allocates_flexlink_profile() {
+    drive(Profile::Flexlink);
+}
+
+/// Drives every mode of a controller of `profile` (see the module docs).
+fn drive(profile: Profile) {
+    ALLOCATIONS.store(0, Ordering::Relaxed);
+    let loaded = Config::load(None).unwrap();
+    let mut cfg = loaded.config.clone();
+    cfg.control.profile = profile;
     let m = cfg.channels();
     let diag = |x: f64| -> Vec<Vec<f64>> {
         (0..m)
@@ -103,7 +116,7 @@ fn step_never_allocates() {
         g1: diag(2.0),
         g2: diag(1e-3),
     };
-    let params = ControllerParams::from_config(&cfg, &gains, true)
+    let params = ControllerParams::from_config(&cfg, &gains, loaded.flexlink.as_ref(), true)
         .unwrap()
         .with_kpf_limits(KpfLimits::from_points(&[(0.1, 0.38), (10.0, 0.3), (59.0, 0.2)]).unwrap())
         .unwrap();

@@ -104,8 +104,13 @@ fn respond<P: PlantEndpoint>(
 fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport, [bool; 6]) {
     let loaded = Config::load(None).unwrap();
     let cfg = &loaded.config;
-    let params = ControllerParams::from_config(cfg, &loaded.gains, cfg.control.piezo.enabled)
-        .expect("default params");
+    let params = ControllerParams::from_config(
+        cfg,
+        &loaded.gains,
+        loaded.flexlink.as_ref(),
+        cfg.control.piezo.enabled,
+    )
+    .expect("default params");
     let mut ctrl = Controller::new(params);
     let mut stats = RtStats::new(PERIOD_NS);
     let (events, mut event_rx) = event_queue(4096);

@@ -14,7 +14,8 @@
 //! | [`force_law`] | explicit force control with feed-forward | Eq. 9 |
 //! | [`differentiator`] | filtered derivative of the sensor voltages | Eq. 10 (erratum) |
 //! | [`piezo_damping`] | collocated piezo damping | Eq. 10 (erratum) |
-//! | [`saturation`] | symmetric clamp of every output, NaN → 0 | — |
+//! | [`rate_feedback`] | multivariable rate feedback θ̇, ḟ, v̇_ps → τ, v_pa with roll-off (the flexlink profile) | Eq. 9 + extension of Eq. 10 |
+//! | [`saturation`] | symmetric clamp of every output, NaN → 0; direction-preserving piezo clamp (flexlink profile) | — |
 //!
 //! # Channel vectors and gain matrices
 //! Piezo quantities are carried in fixed-size nalgebra types sized for the
@@ -36,6 +37,7 @@ pub mod approach;
 pub mod differentiator;
 pub mod force_law;
 pub mod piezo_damping;
+pub mod rate_feedback;
 pub mod saturation;
 
 use nalgebra::{SMatrix, SVector};

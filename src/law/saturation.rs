@@ -8,6 +8,18 @@
 //! A non-finite request is never passed on and never clamped to a rail: NaN
 //! and ±∞ map to 0, the safe value, and are flagged so the caller can latch
 //! a fault. Channels at index ≥ m are forced to exactly 0.
+//!
+//! Two clamps of the piezo voltages are offered:
+//! - [`Limits::apply`] clamps every channel on its own (the paper profile,
+//!   as published);
+//! - [`Limits::apply_direction`] scales the whole voltage vector by one
+//!   factor so that its largest channel sits at the limit (the flexlink
+//!   profile). A multivariable law spreads one modal command over all
+//!   channels; clipping one channel alone turns that command into another
+//!   that drives modes it was meant to leave alone, and the resulting
+//!   saturated limit cycles were measured (amplifiers at ±200 V for 77 %
+//!   of a run). Scaling keeps the direction, so a saturated loop is exactly
+//!   the same loop at a lower gain, which the synthesis checks.
 
 use super::{ChannelVector, MAX_CHANNELS};
 
@@ -97,6 +109,48 @@ impl Limits {
     }
 }
 
+impl Limits {
+    /// As [`Limits::apply`], but the first `channels` voltages are scaled
+    /// together by s = min(1, limit / max|v_i|), which keeps the direction
+    /// of the voltage vector; every channel at or beyond the limit before
+    /// scaling is flagged. A non-finite channel is replaced by 0 (and
+    /// flagged) before the scale is taken.
+    #[inline]
+    pub fn apply_direction(&self, torque: f64, v_pa: &ChannelVector, channels: usize) -> Saturated {
+        let mut report = SaturationReport::default();
+        let (t, clamped, bad) = clamp_safe(torque, self.torque);
+        report.torque = clamped;
+        report.non_finite |= bad;
+        let m = channels.min(MAX_CHANNELS);
+        let mut out = ChannelVector::zeros();
+        let mut peak = 0.0f64;
+        for i in 0..m {
+            let x = v_pa[i];
+            if x.is_finite() {
+                out[i] = x;
+                peak = peak.max(x.abs());
+            } else {
+                report.non_finite = true;
+            }
+        }
+        if peak > self.voltage {
+            let s = self.voltage / peak;
+            for i in 0..m {
+                if out[i].abs() > self.voltage {
+                    report.voltage_mask |= 1 << i;
+                }
+                // Exactly at the rail for the largest channel, never beyond.
+                out[i] = (out[i] * s).clamp(-self.voltage, self.voltage);
+            }
+        }
+        Saturated {
+            torque: t,
+            v_pa: out,
+            report,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,5 +208,28 @@ mod tests {
         let s = LIM.apply(0.0, &cv(&[1.0, 2.0, 3.0, f64::NAN, 500.0]), 2);
         assert_eq!(s.v_pa, cv(&[1.0, 2.0]));
         assert!(!s.report.any());
+    }
+
+    #[test]
+    fn direction_clamp_keeps_the_direction() {
+        // v = [400, −100, 50, 0]: scale 1/2 → [200, −50, 25, 0], channel 0
+        // flagged; the torque is clamped on its own.
+        let s = LIM.apply_direction(-9.0, &cv(&[400.0, -100.0, 50.0, 0.0]), 4);
+        assert_eq!(s.torque, -5.0);
+        assert_eq!(s.v_pa, cv(&[200.0, -50.0, 25.0, 0.0]));
+        assert_eq!(s.report.voltage_mask, 0b1);
+        assert!(s.report.torque);
+        // Inside the limits nothing changes.
+        let s = LIM.apply_direction(1.0, &cv(&[199.0, -200.0]), 2);
+        assert_eq!(s.v_pa, cv(&[199.0, -200.0]));
+        assert!(!s.report.any());
+    }
+
+    #[test]
+    fn direction_clamp_drops_non_finite_and_unused_channels() {
+        let s = LIM.apply_direction(0.0, &cv(&[f64::NAN, 300.0, 150.0, 7.0, 1e9]), 3);
+        assert_eq!(s.v_pa, cv(&[0.0, 200.0, 100.0]));
+        assert!(s.report.non_finite);
+        assert_eq!(s.report.voltage_mask, 0b10);
     }
 }

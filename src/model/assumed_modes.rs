@@ -253,6 +253,32 @@ impl StructuralModel {
         })
     }
 
+    /// The same link in its first `n` modes (n ≤ N). Exact: the modes are
+    /// the FE eigenvectors, so the n-mode model is the first n of them.
+    pub fn truncated(&self, n: usize) -> Self {
+        let n = n.min(self.modes());
+        let m = self.channels();
+        Self {
+            omega: self.omega.rows(0, n).into_owned(),
+            zeta: self.zeta.rows(0, n).into_owned(),
+            m_b: self.m_b.view((0, 0), (n, n)).into_owned(),
+            k_b: self.k_b.view((0, 0), (n, n)).into_owned(),
+            c_b: self.c_b.view((0, 0), (n, n)).into_owned(),
+            psi_tilde: self.psi_tilde.rows(0, n).into_owned(),
+            j_tot: self.j_tot,
+            psi_tip: self.psi_tip.rows(0, n).into_owned(),
+            dpsi_tip: self.dpsi_tip.rows(0, n).into_owned(),
+            bp: self.bp.view((0, 0), (n, m)).into_owned(),
+            alpha: self.alpha,
+            sensor_exact: self.sensor_exact.view((0, 0), (m, n)).into_owned(),
+            lever: self.lever,
+            hub_inertia: self.hub_inertia,
+            hub_damping: self.hub_damping,
+            nodes: self.nodes.clone(),
+            shapes: self.shapes.columns(0, n).into_owned(),
+        }
+    }
+
     /// The number of modes N.
     pub fn modes(&self) -> usize {
         self.omega.len()

@@ -27,6 +27,7 @@ pub mod matching;
 pub mod objective;
 pub mod param;
 pub mod report;
+pub mod robust;
 pub mod solve;
 #[cfg(test)]
 mod tests;

@@ -1,4 +1,6 @@
-//! `flexlink design`: the gain synthesis of the paper's §3.2.
+//! `flexlink design`: the gain synthesis of a controller profile — the
+//! flexlink profile's robust rate feedback (the default) or the paper's
+//! §3.2 (`--profile paper`).
 
 use std::path::PathBuf;
 
@@ -10,9 +12,16 @@ pub struct DesignArgs {
     /// Configuration file (default: the embedded default).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Write G1 and G2 to this gains TOML (only if the design is feasible).
+    /// Which profile's gains to synthesise (default: `control.profile`).
+    #[arg(long, value_parser = ["paper", "flexlink"])]
+    profile: Option<String>,
+    /// Write the gains TOML (only if the design is feasible): G1 and G2 for
+    /// the paper profile, the rate-feedback law for the flexlink profile.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Worker threads (default: every core). The result does not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
@@ -40,14 +49,22 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
         }
     };
     let mut config = config;
-    config.design.energy_scaled |= a.energy_scaled;
-    config.design.amplifier_constraint |= a.amplifier_constraint;
+    let profile = match a.profile.as_deref() {
+        Some("paper") => flexlink::config::Profile::Paper,
+        Some(_) => flexlink::config::Profile::Flexlink,
+        None => config.control.profile,
+    };
     let label = a
         .config
         .as_ref()
         .map_or("embedded default config".to_string(), |p| {
             p.display().to_string()
         });
+    if profile == flexlink::config::Profile::Flexlink {
+        return robust(a, &config, &label);
+    }
+    config.design.energy_scaled |= a.energy_scaled;
+    config.design.amplifier_constraint |= a.amplifier_constraint;
     let result = flexlink_tools::design::synthesize(&config)
         .map_err(Failure::input)?
         .with_config_label(label);
@@ -64,6 +81,41 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
     }
     if let Some(out) = &a.out {
         std::fs::write(out, result.gains_toml())
+            .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", out.display())))?;
+        eprintln!("gains written to {}", out.display());
+    }
+    Ok(())
+}
+
+/// The flexlink profile's synthesis.
+fn robust(a: &DesignArgs, config: &flexlink::config::Config, label: &str) -> Result<(), Failure> {
+    use flexlink_tools::design::robust;
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let spec = robust::RobustSpec::from_config(config, threads);
+    let t0 = std::time::Instant::now();
+    let result = robust::synthesise(config, &spec).map_err(Failure::input)?;
+    let elapsed = t0.elapsed().as_secs_f64();
+    if a.json {
+        println!("{}", result.to_json(elapsed));
+    } else {
+        println!("{}", result.table());
+        eprintln!("synthesis took {elapsed:.2} s on {threads} threads");
+    }
+    if !result.feasible {
+        return Err(Failure {
+            code: 1,
+            message: format!(
+                "design infeasible (worst-case band damping {:.4}, {} loops below the margin), no gains written",
+                result.reached,
+                result.report.below_margin().count()
+            ),
+        });
+    }
+    if let Some(out) = &a.out {
+        let text = result.gains_toml(label).map_err(Failure::runtime)?;
+        std::fs::write(out, text)
             .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", out.display())))?;
         eprintln!("gains written to {}", out.display());
     }

@@ -1,8 +1,10 @@
 //! `flexlink bench laws`: the cost of one `Controller::step` with a fresh
-//! measurement, for 4 and 8 piezo channels.
+//! measurement, for 4 and 8 piezo channels and both controller profiles
+//! (paper: Eq. 9 + Eq. 10; flexlink: Eq. 9 + the rate-feedback law and the
+//! direction-preserving clamp).
 
 use clap::Args;
-use flexlink::config::{Config, DEFAULT_TOML, Gains};
+use flexlink::config::{Config, DEFAULT_TOML, FlexlinkGains, Gains, Profile};
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::protocol::{MAX_CHANNELS, Measurement};
 use flexlink::rt::now_ns;
@@ -24,10 +26,10 @@ pub(super) struct LawsArgs {
 /// and as many design modes, and synthetic diagonal gains (the cost of a
 /// step does not depend on the gain values). `channels == 4` is the
 /// default config and its designed gains.
-fn laws_config(channels: usize) -> Result<(Config, Gains), Failure> {
+fn laws_config(channels: usize) -> Result<(Config, Gains, Option<FlexlinkGains>), Failure> {
     if channels == 4 {
         let l = crate::load_config(None)?;
-        return Ok((l.config, l.gains));
+        return Ok((l.config, l.gains, l.flexlink));
     }
     let mut t: toml::Table = DEFAULT_TOML
         .parse()
@@ -77,6 +79,13 @@ fn laws_config(channels: usize) -> Result<(Config, Gains), Failure> {
             })
             .collect()
     };
+    let rate_gain = (0..=channels)
+        .map(|i| {
+            (0..channels + 2)
+                .map(|j| if j == i + 1 { 1e-3 } else { 1e-5 })
+                .collect()
+        })
+        .collect();
     Ok((
         cfg,
         Gains {
@@ -84,6 +93,15 @@ fn laws_config(channels: usize) -> Result<(Config, Gains), Failure> {
             g1: diag(2.0),
             g2: diag(1e-3),
         },
+        Some(FlexlinkGains {
+            source: "bench: synthetic".into(),
+            rate_gain,
+            sensor_rolloff_rad_s: 1000.0,
+            sensor_rolloff_damping: 0.5,
+            torque_rolloff_rad_s: 2000.0,
+            torque_rolloff_damping: 0.7,
+            washout_rad_s: 2.0,
+        }),
     ))
 }
 
@@ -119,11 +137,20 @@ pub(super) fn laws(a: &LawsArgs) -> Result<(), Failure> {
         "Controller::step with a fresh measurement ({} × {} steps, in Regulate)",
         a.repetitions, a.steps
     );
-    println!("{:>10} {:>12} {:>14}", "N = m", "min [ns]", "median [ns]");
-    for channels in [4usize, 8] {
+    println!(
+        "{:>10} {:>10} {:>12} {:>14}",
+        "profile", "N = m", "min [ns]", "median [ns]"
+    );
+    for (profile, channels) in [
+        (Profile::Paper, 4usize),
+        (Profile::Paper, 8),
+        (Profile::Flexlink, 4),
+        (Profile::Flexlink, 8),
+    ] {
         debug_assert!(channels <= MAX_CHANNELS);
-        let (cfg, gains) = laws_config(channels)?;
-        let params = ControllerParams::from_config(&cfg, &gains, true)
+        let (mut cfg, gains, flexlink) = laws_config(channels)?;
+        cfg.control.profile = profile;
+        let params = ControllerParams::from_config(&cfg, &gains, flexlink.as_ref(), true)
             .map_err(|e| Failure::runtime(format!("{channels} channels: {e}")))?;
         let period = params.period;
         let mut ctrl = Controller::new(params);
@@ -155,7 +182,10 @@ pub(super) fn laws(a: &LawsArgs) -> Result<(), Failure> {
         per_step.sort_by(f64::total_cmp);
         let min = per_step[0];
         let median = per_step[per_step.len() / 2];
-        println!("{channels:>10} {min:>12.1} {median:>14.1}   (mode at end: {mode})");
+        println!(
+            "{:>10} {channels:>10} {min:>12.1} {median:>14.1}   (mode at end: {mode})",
+            profile.name()
+        );
     }
     Ok(())
 }

@@ -1,0 +1,409 @@
+//! The robustness set: every plant the gains must keep stable, and the
+//! report of how they fare on each, free and in contact.
+//!
+//! A real link has every mode, its sensors are not exactly Eq. 7, its
+//! contact and tip are known to ±20 % at best, and every converter and
+//! amplifier adds delay. A gain set that is stable on the one nominal model
+//! may not be on the arm. So the gains are judged on a set of plants, the
+//! full product of the `[robustness]` axes of the config (by default
+//! 3 mode counts × 2 sensors × 3 tip masses × 3 delays = 54 plants, each
+//! in contact at 3 contact stiffnesses, in free approach and in flight:
+//! 270 closed loops), each analysed exactly by
+//! [`super::closed_loop`].
+//!
+//! Building the set costs one finite-element solve per tip mass (the
+//! assumed modes of the largest mode count are computed once and
+//! truncated, which is exact: the N-mode model is the first N FE modes).
+
+use core::fmt;
+
+use serde::Serialize;
+
+use super::closed_loop::{
+    ControllerMatrices, LoopError, LoopPoles, PlantCase, Regime, SampledPlant,
+    linearised_contact_stiffness, poles,
+};
+use crate::config::Config;
+use crate::model::{ModelError, ModelOptions, StructuralModel};
+
+/// One plant of the set, described by its deviations from the config.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlantVariant {
+    /// Plant modes N.
+    pub modes: usize,
+    /// The exact sensor matrix instead of Eq. 7.
+    pub exact_sensor: bool,
+    /// K_e relative to `contact.stiffness` [-].
+    pub contact_stiffness_scale: f64,
+    /// Tip mass relative to `tip.mass` [-].
+    pub tip_mass_scale: f64,
+    /// Extra output delay in control periods [-].
+    pub output_delay_periods: f64,
+}
+
+impl fmt::Display for PlantVariant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} modes, {} sensor, K_e x{}, tip x{}, delay {} T",
+            self.modes,
+            if self.exact_sensor { "exact" } else { "Eq. 7" },
+            self.contact_stiffness_scale,
+            self.tip_mass_scale,
+            self.output_delay_periods
+        )
+    }
+}
+
+/// Why the set could not be built or analysed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RobustError {
+    /// A structural model failed.
+    Model(ModelError),
+    /// A loop could not be analysed.
+    Loop(LoopError),
+    /// The K_pf table could not be built.
+    Margin(super::force_margin::MarginError),
+}
+
+impl fmt::Display for RobustError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Model(e) => write!(f, "robustness set model: {e}"),
+            Self::Loop(e) => write!(f, "robustness set loop: {e}"),
+            Self::Margin(e) => write!(f, "K_pf limit table: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for RobustError {}
+
+impl From<LoopError> for RobustError {
+    fn from(e: LoopError) -> Self {
+        Self::Loop(e)
+    }
+}
+
+/// A plant of the set, ready to be sampled.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustPlant {
+    /// What it is.
+    pub variant: PlantVariant,
+    /// The plant.
+    pub case: PlantCase,
+    /// k_c at the configured f_d for this variant's K_e [N/m].
+    pub contact_stiffness: f64,
+}
+
+/// The joint-side parameters every regime needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointParams {
+    /// Approach PD K_p [N·m/rad].
+    pub kp: f64,
+    /// Approach PD K_d [N·m·s/rad].
+    pub kd: f64,
+    /// ℓ = r_h + L [m].
+    pub lever: f64,
+    /// K_pf [-].
+    pub kpf: f64,
+}
+
+impl JointParams {
+    /// From `control.approach`, the lever and `control.force.kpf`.
+    pub fn from_config(cfg: &Config) -> Self {
+        Self {
+            kp: cfg.control.approach.kp,
+            kd: cfg.control.approach.kd,
+            lever: cfg.hub.radius + cfg.beam.length,
+            kpf: cfg.control.force.kpf,
+        }
+    }
+
+    /// The three regimes for a plant with contact stiffness `k_c`.
+    pub fn regimes(&self, k_c: f64) -> [Regime; 3] {
+        [
+            Regime::Approach {
+                kp: self.kp,
+                kd: self.kd,
+            },
+            Regime::Contact {
+                stiffness: k_c,
+                lever: self.lever,
+                kpf: self.kpf,
+            },
+            Regime::Flight,
+        ]
+    }
+}
+
+fn sensor_of(model: &StructuralModel, exact: bool) -> nalgebra::DMatrix<f64> {
+    if exact {
+        model.sensor_exact.clone()
+    } else {
+        model.bp.transpose() * model.alpha
+    }
+}
+
+/// The plant the config itself describes (`plant.modes`,
+/// `plant.exact_sensor`, `plant.output_delay`, `contact.stiffness`,
+/// `tip.mass`).
+pub fn configured_plant(cfg: &Config) -> Result<RobustPlant, RobustError> {
+    let model = StructuralModel::plant(cfg).map_err(RobustError::Model)?;
+    let period = cfg.period();
+    let variant = PlantVariant {
+        modes: cfg.plant.modes,
+        exact_sensor: cfg.plant.exact_sensor,
+        contact_stiffness_scale: 1.0,
+        tip_mass_scale: 1.0,
+        output_delay_periods: cfg.plant.output_delay / period,
+    };
+    Ok(RobustPlant {
+        variant,
+        contact_stiffness: linearised_contact_stiffness(
+            cfg.contact.stiffness,
+            cfg.control.force.desired,
+        ),
+        case: PlantCase {
+            sensor: sensor_of(&model, cfg.plant.exact_sensor),
+            model,
+            amplifier_bandwidth_hz: cfg.plant.amplifier_bandwidth_hz,
+            output_delay: cfg.plant.output_delay,
+        },
+    })
+}
+
+/// Every plant of the `[robustness]` product.
+pub fn robustness_set(cfg: &Config) -> Result<Vec<RobustPlant>, RobustError> {
+    let r = &cfg.robustness;
+    let period = cfg.period();
+    let max_modes = r.modes.iter().copied().max().unwrap_or(cfg.plant.modes);
+    let mut out = Vec::new();
+    for &tip in &r.tip_mass_scale {
+        let mut c = cfg.clone();
+        c.tip.mass *= tip;
+        let full = StructuralModel::build(
+            &c,
+            &ModelOptions {
+                modes: max_modes,
+                with_plates: true,
+                element_length: None,
+            },
+        )
+        .map_err(RobustError::Model)?;
+        for &modes in &r.modes {
+            let model = full.truncated(modes);
+            for &exact in &r.exact_sensor {
+                for &delay in &r.output_delay_periods {
+                    for &ke in &r.contact_stiffness_scale {
+                        out.push(RobustPlant {
+                            variant: PlantVariant {
+                                modes,
+                                exact_sensor: exact,
+                                contact_stiffness_scale: ke,
+                                tip_mass_scale: tip,
+                                output_delay_periods: delay,
+                            },
+                            contact_stiffness: linearised_contact_stiffness(
+                                cfg.contact.stiffness * ke,
+                                cfg.control.force.desired,
+                            ),
+                            case: PlantCase {
+                                sensor: sensor_of(&model, exact),
+                                model: model.clone(),
+                                amplifier_bandwidth_hz: cfg.plant.amplifier_bandwidth_hz,
+                                output_delay: delay * period,
+                            },
+                        });
+                    }
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The verdict on one plant in one regime.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RegimeVerdict {
+    /// "approach", "contact" or "flight".
+    pub regime: &'static str,
+    /// Spectral radius of the closed loop [-] (< 1: stable). In flight the
+    /// joint angle is a pure integrator (nothing feeds it back), a pole at
+    /// exactly z = 1 that is left out.
+    pub radius: f64,
+    /// Smallest damping ratio of any oscillatory closed-loop pole [-].
+    pub min_damping: f64,
+    /// Its frequency [rad/s].
+    pub min_damping_omega: f64,
+}
+
+/// The verdict on one plant of the set.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlantVerdict {
+    /// The plant.
+    pub plant: PlantVariant,
+    /// Approach, contact, flight.
+    pub regimes: Vec<RegimeVerdict>,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobustnessReport {
+    /// `robustness.min_damping`: the margin every pole must keep [-].
+    pub min_damping_required: f64,
+    /// The configured plant first, then the set.
+    pub plants: Vec<PlantVerdict>,
+}
+
+impl RobustnessReport {
+    /// Plants (with regime) whose loop is unstable.
+    pub fn unstable(&self) -> impl Iterator<Item = (&PlantVariant, &RegimeVerdict)> {
+        self.plants
+            .iter()
+            .flat_map(|p| p.regimes.iter().map(move |r| (&p.plant, r)))
+            .filter(|(_, r)| r.radius >= 1.0)
+    }
+
+    /// Plants (with regime) below the damping margin.
+    pub fn below_margin(&self) -> impl Iterator<Item = (&PlantVariant, &RegimeVerdict)> {
+        let z = self.min_damping_required;
+        self.plants
+            .iter()
+            .flat_map(|p| p.regimes.iter().map(move |r| (&p.plant, r)))
+            .filter(move |(_, r)| r.radius >= 1.0 || r.min_damping < z)
+    }
+
+    /// The worst (largest) radius and the worst (smallest) damping.
+    pub fn worst(&self) -> (f64, f64) {
+        self.plants
+            .iter()
+            .flat_map(|p| p.regimes.iter())
+            .fold((0.0, f64::INFINITY), |(r, z), v| {
+                (r.max(v.radius), z.min(v.min_damping))
+            })
+    }
+}
+
+/// The poles of `plant` under `ctl` in `regime`, with the flight
+/// integrator removed (see [`RegimeVerdict::radius`]).
+pub fn regime_poles(
+    sampled: &SampledPlant,
+    ctl: &ControllerMatrices,
+) -> Result<LoopPoles, LoopError> {
+    let mut p = poles(sampled, ctl)?;
+    if sampled.regime == Regime::Flight {
+        if let Some(i) = p
+            .poles
+            .iter()
+            .enumerate()
+            .filter(|(_, q)| (q.z - nalgebra::Complex::new(1.0, 0.0)).norm() < 1e-7)
+            .map(|(i, _)| i)
+            .next()
+        {
+            p.poles.swap_remove(i);
+        }
+    }
+    Ok(p)
+}
+
+fn verdict(poles: &LoopPoles, regime: Regime) -> RegimeVerdict {
+    let least = poles.least_damped((0.0, f64::INFINITY));
+    RegimeVerdict {
+        regime: regime.name(),
+        radius: poles.radius(),
+        min_damping: least.map_or(1.0, |p| p.zeta),
+        min_damping_omega: least.map_or(0.0, |p| p.omega),
+    }
+}
+
+/// Analyses `ctl` on the configured plant and every plant of the set.
+///
+/// Contact variants that differ only in K_e share their free-motion
+/// verdicts; each is still listed with all three regimes.
+pub fn robustness_report(
+    cfg: &Config,
+    ctl: &ControllerMatrices,
+) -> Result<RobustnessReport, RobustError> {
+    let joint = JointParams::from_config(cfg);
+    let period = cfg.period();
+    let mut plants = vec![configured_plant(cfg)?];
+    plants.extend(robustness_set(cfg)?);
+    let mut out = Vec::with_capacity(plants.len());
+    let mut free_cache: Option<(PlantVariant, [RegimeVerdict; 2])> = None;
+    for p in &plants {
+        let [approach, contact, flight] = joint.regimes(p.contact_stiffness);
+        let key = PlantVariant {
+            contact_stiffness_scale: 1.0,
+            ..p.variant
+        };
+        let free = match &free_cache {
+            Some((k, v)) if *k == key => v.clone(),
+            _ => {
+                let a = regime_poles(&p.case.sample(approach, period)?, ctl)?;
+                let f = regime_poles(&p.case.sample(flight, period)?, ctl)?;
+                let v = [verdict(&a, approach), verdict(&f, flight)];
+                free_cache = Some((key, v.clone()));
+                v
+            }
+        };
+        let c = regime_poles(&p.case.sample(contact, period)?, ctl)?;
+        let [a, f] = free;
+        out.push(PlantVerdict {
+            plant: p.variant,
+            regimes: vec![a, verdict(&c, contact), f],
+        });
+    }
+    Ok(RobustnessReport {
+        min_damping_required: cfg.robustness.min_damping,
+        plants: out,
+    })
+}
+
+/// The largest K_pf for which the contact loop of the configured plant,
+/// with `ctl` in it, stays stable, at `points` forces f_d spread
+/// geometrically over [`lo`, `hi`] N (bisection on the spectral radius,
+/// K_pf ∈ [0, 10]). The flexlink profile's counterpart of
+/// [`super::force_margin::kpf_limits`]: it is what the live `set kpf` and
+/// `set f_d` are checked against.
+pub fn sampled_kpf_limits(
+    cfg: &Config,
+    ctl: &ControllerMatrices,
+    lo: f64,
+    hi: f64,
+    points: usize,
+) -> Result<super::force_margin::KpfLimits, RobustError> {
+    let plant = configured_plant(cfg)?;
+    let joint = JointParams::from_config(cfg);
+    let period = cfg.period();
+    let n = points.max(2);
+    let mut table = Vec::with_capacity(n);
+    for i in 0..n {
+        let f_d = lo * (hi / lo).powf(i as f64 / (n - 1) as f64);
+        let k_c = linearised_contact_stiffness(cfg.contact.stiffness, f_d);
+        let stable = |kpf: f64| -> Result<bool, RobustError> {
+            let reg = Regime::Contact {
+                stiffness: k_c,
+                lever: joint.lever,
+                kpf,
+            };
+            Ok(regime_poles(&plant.case.sample(reg, period)?, ctl)?.radius() < 1.0)
+        };
+        let limit = if !stable(0.0)? {
+            0.0
+        } else if stable(KPF_SEARCH_MAX)? {
+            KPF_SEARCH_MAX
+        } else {
+            let (mut a, mut b) = (0.0, KPF_SEARCH_MAX);
+            for _ in 0..30 {
+                let mid = 0.5 * (a + b);
+                if stable(mid)? { a = mid } else { b = mid }
+            }
+            a
+        };
+        table.push((f_d, limit));
+    }
+    super::force_margin::KpfLimits::from_points(&table).map_err(RobustError::Margin)
+}
+
+/// The largest K_pf [`sampled_kpf_limits`] searches [-].
+pub const KPF_SEARCH_MAX: f64 = 10.0;
