@@ -7,7 +7,7 @@
 //!
 //! ```text
 //! M q̈ + B q̇ + K q + J_eᵀ f_e = B_τ τ + B_p v_pa(t)          (Eq. 4, with Eq. 6)
-//! f_e = K_e·δ^1.5 for δ = y − y_s > 0, else 0                (Hertz, "Eq. 8")
+//! f_e = K_e·δ^1.5·max(0, 1 + λ·δ̇) for δ = y − y_s > 0, else 0 (Hertz, "Eq. 8", with Hunt–Crossley damping)
 //! y = J_e·q                                                  (tip displacement)
 //! ```
 //!
@@ -16,6 +16,24 @@
 //! model: no centrifugal stiffening, no Coriolis coupling, no gravity (the
 //! arm moves in a horizontal plane), no foreshortening of the tip. The only
 //! nonlinearity is the contact law.
+//!
+//! # Contact damping (Hunt–Crossley)
+//! The paper's contact is purely elastic Hertz (`contact.restitution = 1`,
+//! the default and the worst case: every joule the tip brings in comes
+//! back out). Real surfaces dissipate. With a coefficient of restitution
+//! e < 1 the force gets the Hunt–Crossley factor (Hunt & Crossley 1975):
+//!
+//! ```text
+//! f_e = K_e·δ^1.5·(1 + λ·δ̇),   λ = 3(1 − e) / (2·v_i),   clamped at f_e ≥ 0
+//! ```
+//!
+//! where v_i is the tip's speed into the surface at the located onset of
+//! the current contact; to first order in (1 − e) an impact of a mass on
+//! this spring then rebounds with v_out = e·v_i, whatever v_i is, which is
+//! what a coefficient of restitution means. The clamp keeps the surface
+//! from pulling the tip (no stickiness) while it separates. Until a first
+//! onset is located (a run that starts in contact) λ = 0. With e = 1, λ is
+//! exactly 0 and the arithmetic is that of the pure Hertz law.
 //!
 //! # M⁻¹ in O(D): the arrowhead mass matrix
 //! M is constant, so M⁻¹ is applied without ever factorising in the loop.
@@ -87,6 +105,9 @@ pub struct LinkParams {
     pub sensor: DMatrix<f64>,
     /// K_e of the Hertz law [N/m^1.5].
     pub contact_stiffness: f64,
+    /// Coefficient of restitution e of the Hunt–Crossley damping, (0, 1];
+    /// 1 is pure Hertz.
+    pub restitution: f64,
     /// The surface y_s [m] (same coordinate as y; contact when y > y_s).
     pub surface_y: f64,
     /// The control period [s].
@@ -250,7 +271,14 @@ pub trait Dynamics: Send {
     /// The dimension D = 1 + N.
     fn dof(&self) -> usize;
     /// Advances exactly one control period under `drive`.
-    fn advance(&mut self, drive: &Drive);
+    fn advance(&mut self, drive: &Drive) {
+        self.advance_split(drive, 0, drive);
+    }
+    /// Advances one control period with the actuators switching mid-period
+    /// (an output delay): the first `split` RK4 sub-steps under `first`,
+    /// the rest under `second`, each drive's amplifier transient measured
+    /// from the start of its piece.
+    fn advance_split(&mut self, first: &Drive, split: u32, second: &Drive);
     /// The state and ground truth at the current time.
     fn output(&self) -> LinkOutput;
     /// Plant time [s] since the start (periods × period).
@@ -290,6 +318,16 @@ pub fn hertz_force(ke: f64, delta: f64) -> f64 {
     } else {
         0.0
     }
+}
+
+/// Hunt–Crossley contact force K_e·δ^1.5·max(0, 1 + λ·δ̇) for δ > 0, else
+/// 0 [N]; λ = 0 is [`hertz_force`].
+#[inline(always)]
+pub fn hunt_crossley_force(ke: f64, lambda: f64, delta: f64, delta_dot: f64) -> f64 {
+    if lambda == 0.0 {
+        return hertz_force(ke, delta);
+    }
+    hertz_force(ke, delta) * (1.0 + lambda * delta_dot).max(0.0)
 }
 
 /// Hertz contact potential (2/5)·K_e·δ^2.5 for δ > 0, else 0 [J].
@@ -373,6 +411,10 @@ pub struct Link<const D: usize> {
     /// Sensor matrix on q (8 × D: column 0 and rows beyond m zero).
     sens: SMatrix<f64, MAX_CHANNELS, D>,
     ke: f64,
+    /// 3(1 − e)/2 of the Hunt–Crossley law (0 for pure Hertz).
+    hc: f64,
+    /// λ = hc / v_i of the current contact [s/m].
+    lambda: f64,
     ys: f64,
     period: f64,
     substeps: u32,
@@ -470,6 +512,12 @@ impl<const D: usize> Link<D> {
             "must be finite and >= 0",
         )?;
         param(
+            "contact.restitution",
+            p.restitution,
+            p.restitution > 0.0 && p.restitution <= 1.0,
+            "must be in (0, 1]",
+        )?;
+        param(
             "scenario.surface_y",
             p.surface_y,
             p.surface_y.is_finite(),
@@ -565,6 +613,8 @@ impl<const D: usize> Link<D> {
             bp,
             sens,
             ke: p.contact_stiffness,
+            hc: 1.5 * (1.0 - p.restitution),
+            lambda: 0.0,
             ys: p.surface_y,
             period: p.period,
             substeps: p.substeps,
@@ -606,7 +656,7 @@ impl<const D: usize> Link<D> {
         f: &Forcing<D>,
         e: f64,
     ) -> (SVector<f64, D>, f64) {
-        let fc = hertz_force(self.ke, self.delta(x));
+        let fc = hunt_crossley_force(self.ke, self.lambda, self.delta(x), self.je.dot(v));
         // The transient part of the piezo power into the structure,
         // e·p_transᵀq̇; the held part p_holdᵀq̇ integrates exactly to
         // p_holdᵀΔq, which RK4's own q update supplies (`rk4`).
@@ -741,6 +791,13 @@ impl<const D: usize> Link<D> {
                 self.onsets = self.onsets.saturating_add(1);
                 self.last_onset_time = Some(t_event);
                 self.last_onset_speed = self.je.dot(&cur.v);
+                // Hunt–Crossley: λ from this contact's impact speed (a
+                // graze below 1 µm/s gets that floor, not a pole).
+                self.lambda = if self.hc == 0.0 {
+                    0.0
+                } else {
+                    self.hc / self.last_onset_speed.max(1e-6)
+                };
             } else {
                 self.losses = self.losses.saturating_add(1);
                 self.last_loss_time = Some(t_event);
@@ -757,7 +814,7 @@ impl<const D: usize> Link<D> {
         self.state = next;
     }
 
-    fn advance_period(&mut self, d: &Drive) {
+    fn forcing(&self, d: &Drive) -> Forcing<D> {
         let p_hold = self.bp * SVector::<f64, MAX_CHANNELS>::from(d.v_hold);
         let p_trans = self.bp * SVector::<f64, MAX_CHANNELS>::from(d.v_transient);
         let base = self.btau * d.torque + p_hold;
@@ -765,24 +822,41 @@ impl<const D: usize> Link<D> {
             Solver::Dense { minv, .. } => (minv * base, minv * p_trans),
             Solver::Arrowhead { .. } => (SVector::zeros(), SVector::zeros()),
         };
-        let f = Forcing {
+        Forcing {
             base,
             p_hold,
             p_trans,
             base_a,
             p_trans_a,
             rate: d.rate,
-        };
-        let h = self.h;
-        if d.rate.to_bits() != self.decay.0.to_bits() {
-            self.decay = (d.rate, (-d.rate * 0.5 * h).exp(), (-d.rate * h).exp());
         }
-        let (_, q_half, q_full) = self.decay;
-        let mut e0 = 1.0;
-        for k in 0..self.substeps {
-            let (em, e1) = (e0 * q_half, e0 * q_full);
-            self.substep(&f, f64::from(k) * h, h, (e0, em, e1));
-            e0 = e1;
+    }
+
+    /// One period: sub-steps [0, split) under `first`, the rest under
+    /// `second`; each drive's amplifier transient is measured from the
+    /// start of its own piece.
+    fn advance_period(&mut self, first: &Drive, split: u32, second: &Drive) {
+        let split = split.min(self.substeps);
+        let h = self.h;
+        for (drive, from, to) in [(first, 0, split), (second, split, self.substeps)] {
+            if from == to {
+                continue;
+            }
+            let f = self.forcing(drive);
+            if drive.rate.to_bits() != self.decay.0.to_bits() {
+                self.decay = (
+                    drive.rate,
+                    (-drive.rate * 0.5 * h).exp(),
+                    (-drive.rate * h).exp(),
+                );
+            }
+            let (_, q_half, q_full) = self.decay;
+            let mut e0 = 1.0;
+            for k in from..to {
+                let (em, e1) = (e0 * q_half, e0 * q_full);
+                self.substep(&f, f64::from(k) * h, h, (e0, em, e1));
+                e0 = e1;
+            }
         }
         self.periods += 1;
     }
@@ -814,7 +888,7 @@ impl<const D: usize> Link<D> {
             tip_y: delta + self.ys,
             tip_y_dot: self.je.dot(v),
             delta,
-            contact_force: hertz_force(self.ke, delta),
+            contact_force: hunt_crossley_force(self.ke, self.lambda, delta, self.je.dot(v)),
             energy: self.kinetic_and_elastic() + hertz_potential(self.ke, delta),
             piezo_energy_removed: self.state.w,
             v_ps: vps.into(),
@@ -832,8 +906,8 @@ impl<const D: usize> Dynamics for Link<D> {
         D
     }
 
-    fn advance(&mut self, drive: &Drive) {
-        self.advance_period(drive);
+    fn advance_split(&mut self, first: &Drive, split: u32, second: &Drive) {
+        self.advance_period(first, split, second);
     }
 
     fn output(&self) -> LinkOutput {

@@ -12,7 +12,10 @@
 //! 2. the actuators take their targets from it — zero when the command has
 //!    `enable = 0`, when the watchdog has tripped, or after shutdown;
 //! 3. the link is integrated over the period with the held torque and the
-//!    amplifiers' exact first-order voltage curves;
+//!    amplifiers' exact first-order voltage curves; with an output delay
+//!    (`plant.output_delay`, converter and amplifier latency, rounded to
+//!    whole RK4 sub-steps) the actuators keep the previous command for that
+//!    long and switch to the new one inside the period;
 //! 4. the sensors are read at the end of the period and the measurement is
 //!    numbered, flagged and, if asked, corrupted ([`crate::inject`]).
 //!
@@ -122,6 +125,12 @@ pub struct Plant {
     injector: Injector,
     held: Held,
     drive: Drive,
+    /// The drive of the delayed first part of a period.
+    drive_before: Drive,
+    /// `plant.output_delay` in RK4 sub-steps (0 ..= substeps).
+    delay_substeps: u32,
+    /// The RK4 sub-step [s].
+    substep: f64,
     shutdown: bool,
     lockstep: bool,
     channels: usize,
@@ -175,6 +184,7 @@ impl Plant {
             model: model.rotating(),
             sensor: sensor_matrix(&model, which),
             contact_stiffness: cfg.contact.stiffness,
+            restitution: cfg.contact.restitution,
             surface_y: cfg.scenario.surface_y,
             period,
             substeps: cfg.plant.substeps,
@@ -214,6 +224,12 @@ impl Plant {
             injector: Injector::new(&opts.injections),
             held: Held::default(),
             drive: Drive::default(),
+            drive_before: Drive::default(),
+            delay_substeps: {
+                let n = f64::from(pl.substeps.max(1));
+                ((pl.output_delay / period * n).round().clamp(0.0, n)) as u32
+            },
+            substep: period / f64::from(pl.substeps.max(1)),
             shutdown: false,
             lockstep: opts.lockstep,
             channels,
@@ -257,6 +273,14 @@ impl Plant {
     /// catch-up after a late wake-up integrates the missed periods and
     /// samples once).
     pub fn advance(&mut self, command: Option<&Command>, wall_ns: Option<u64>) {
+        // Output delay: the actuators act on what they had for the first
+        // `delay_substeps` sub-steps, whatever this period brings.
+        let split = self.delay_substeps;
+        if split > 0 {
+            self.amps.drive_into(&mut self.drive_before);
+            self.drive_before.torque = self.motor.applied();
+            self.amps.advance(f64::from(split) * self.substep);
+        }
         if let Some(c) = command {
             self.latch(c);
             if let Some(now) = wall_ns {
@@ -277,8 +301,17 @@ impl Plant {
         }
         self.amps.drive_into(&mut self.drive);
         self.drive.torque = self.motor.applied();
-        self.link.advance(&self.drive);
-        self.amps.advance(self.period);
+        if split > 0 {
+            self.link
+                .advance_split(&self.drive_before, split, &self.drive);
+            let rest = self.period - f64::from(split) * self.substep;
+            if rest > 0.0 {
+                self.amps.advance(rest);
+            }
+        } else {
+            self.link.advance(&self.drive);
+            self.amps.advance(self.period);
+        }
         self.periods += 1;
         self.last_status = if enabled {
             plant_status::ACTUATORS_ENABLED

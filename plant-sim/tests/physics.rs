@@ -321,3 +321,158 @@ fn every_size_builds_and_rejects_the_rest() {
     let e = Link::<9>::new(&p).unwrap_err();
     assert!(e.to_string().contains("expected 9x9"), "{e}");
 }
+
+/// The mechanical energy of an undamped, unforced link after its first
+/// contact, relative to before, with restitution `e`.
+fn energy_ratio_after_first_impact(e: f64) -> (f64, f64) {
+    let c = cfg();
+    let (_, mut p) = undamped(&c, 8, c.plant.substeps);
+    p.surface_y = 0.002;
+    p.restitution = e;
+    let mut link = dynamics::build(&p).unwrap();
+    let mut qd = vec![0.0; 9];
+    qd[0] = 0.2;
+    link.set_state(&[0.0; 9], &qd).unwrap();
+    let e0 = link.output().energy;
+    let mut speed_in = 0.0;
+    loop {
+        link.advance(&Drive::default());
+        let o = link.output();
+        if o.onsets == 1 {
+            speed_in = o.last_onset_speed;
+        }
+        if o.losses >= 1 {
+            // The tip's own rebound speed right after separation.
+            return (o.energy / e0, -o.tip_y_dot / speed_in);
+        }
+        assert!(link.time() < 1.0, "no rebound");
+    }
+}
+
+#[test]
+fn hunt_crossley_restitution_dissipates_as_configured() {
+    // e = 1 is the pure Hertz law: nothing is lost in the contact. With
+    // e < 1 the Hunt–Crossley damping takes a share of the energy that
+    // grows as e falls; for a lumped mass it would be 1 − e². Here part of
+    // the energy sits in the beam, which the contact does not touch, so
+    // the loss is smaller than that, but of the same order and monotone.
+    let (r1, v1) = energy_ratio_after_first_impact(1.0);
+    let (r8, v8) = energy_ratio_after_first_impact(0.8);
+    let (r5, v5) = energy_ratio_after_first_impact(0.5);
+    println!(
+        "energy kept: e=1 {r1:.4}, e=0.8 {r8:.4}, e=0.5 {r5:.4}; tip rebound/onset speed {v1:.3} {v8:.3} {v5:.3}"
+    );
+    assert!((r1 - 1.0).abs() < 1e-6, "{r1}");
+    assert!(r8 < 0.99 && r8 > 1.0 - (1.0 - 0.64) * 1.2, "{r8}");
+    assert!(r5 < r8 && r5 > 1.0 - (1.0 - 0.25) * 1.2, "{r5}");
+    assert!(v5 < v8 && v8 < v1, "{v1} {v8} {v5}");
+}
+
+#[test]
+fn hunt_crossley_force_of_a_lumped_mass_rebounds_at_e_times_v() {
+    // One mass on the contact alone, integrated finely: the definition of
+    // the coefficient of restitution, v_out = e·v_in, to first order in
+    // (1 − e) (Hunt & Crossley's λ = 3(1 − e)/(2 v_in)).
+    let (m, ke, v_in) = (0.5, 1e6, 0.1);
+    for e in [0.95, 0.9, 0.8] {
+        let lambda = 1.5 * (1.0 - e) / v_in;
+        let (mut x, mut v) = (0.0f64, v_in);
+        let h = 1e-7;
+        let acc = |x: f64, v: f64| -dynamics::hunt_crossley_force(ke, lambda, x, v) / m;
+        loop {
+            let (k1x, k1v) = (v, acc(x, v));
+            let (k2x, k2v) = (v + 0.5 * h * k1v, acc(x + 0.5 * h * k1x, v + 0.5 * h * k1v));
+            let (k3x, k3v) = (v + 0.5 * h * k2v, acc(x + 0.5 * h * k2x, v + 0.5 * h * k2v));
+            let (k4x, k4v) = (v + h * k3v, acc(x + h * k3x, v + h * k3v));
+            x += h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
+            v += h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
+            if x <= 0.0 {
+                break;
+            }
+        }
+        let ratio = -v / v_in;
+        println!("e = {e}: v_out/v_in = {ratio:.4}");
+        // First order in (1 − e): the error is O((1 − e)²).
+        assert!(
+            (ratio - e).abs() < 1.5 * (1.0 - e).powi(2),
+            "{ratio} vs {e}"
+        );
+    }
+}
+
+#[test]
+fn output_delay_of_one_period_shifts_the_response_by_one_period() {
+    // From rest, a delay of exactly T is a one-period shift: the delayed
+    // plant after n + 1 periods is where the undelayed one was after n.
+    let mut c = cfg();
+    c.scenario.surface_y = 0.002;
+    let opts = PlantOptions {
+        lockstep: true,
+        ..Default::default()
+    };
+    let mut a = Plant::new(&c, &opts).unwrap();
+    let mut d = c.clone();
+    d.plant.output_delay = 1.0 / c.control.rate_hz;
+    let mut b = Plant::new(&d, &opts).unwrap();
+    let cmd = |k: u64| {
+        command(
+            k,
+            0.5 * ((k as f64) * 0.01).sin() + 0.3,
+            &[50.0, -20.0, 0.0, 10.0],
+        )
+    };
+    let mut ya = Vec::new();
+    for k in 1..=3000u64 {
+        ya.push(a.step(Some(&cmd(k)), None).truth);
+    }
+    let _ = b.step(Some(&cmd(1)), None);
+    for k in 2..=3001u64 {
+        let tb = b.step(Some(&cmd(k)), None).truth;
+        let ta = ya[(k - 2) as usize];
+        let scale = ta.tip_y.abs().max(1e-6);
+        assert!(
+            (tb.tip_y - ta.tip_y).abs() < 1e-9 * scale + 1e-15,
+            "period {k}: {} vs {}",
+            tb.tip_y,
+            ta.tip_y
+        );
+        assert!((tb.contact_force - ta.contact_force).abs() < 1e-6 * ta.contact_force.max(1.0));
+    }
+    assert!(
+        ya.last().unwrap().contact_onsets >= 1,
+        "the run should reach the surface"
+    );
+}
+
+#[test]
+fn half_period_output_delay_lies_between_none_and_one_period() {
+    // The tip's position after a torque step, delayed by 0, T/2 and T: the
+    // half-period response sits between the other two at every period
+    // (whichever way the tip moves; it first swings back: the flexible
+    // link is non-minimum phase from the joint to the tip).
+    let c = cfg();
+    let opts = PlantOptions {
+        lockstep: true,
+        ..Default::default()
+    };
+    let tip = |delay: f64| {
+        let mut d = c.clone();
+        d.plant.output_delay = delay;
+        let mut p = Plant::new(&d, &opts).unwrap();
+        (1..=200u64)
+            .map(|k| p.step(Some(&command(k, 1.0, &[])), None).truth.tip_y)
+            .collect::<Vec<_>>()
+    };
+    let t = 1.0 / c.control.rate_hz;
+    let (y0, yh, y1) = (tip(0.0), tip(0.5 * t), tip(t));
+    for k in 1..200 {
+        let (lo, hi) = (y0[k].min(y1[k]), y0[k].max(y1[k]));
+        assert!(
+            lo < yh[k] && yh[k] < hi,
+            "period {k}: {} {} {}",
+            y0[k],
+            yh[k],
+            y1[k]
+        );
+    }
+}

@@ -29,6 +29,13 @@
 //!   contact does not count a loss at its end, so
 //!   `impacts − contact_losses` is 1 when it ends in contact, else 0.
 //! * **peak_force_n**: the largest measured force sample.
+//! * **first_impact_peak_n**: the largest force sample of the first contact
+//!   (from its onset to its end, or to the end of the trace); `None`
+//!   without contact.
+//! * **later_impact_peak_n**: the largest force sample of any later
+//!   contact; `None` if there is at most one. A good transition has
+//!   `later_impact_peak_n ≤ first_impact_peak_n`: no bounce hits harder
+//!   than the arrival.
 //! * **first_contact_s**: the time of the first onset, linearly interpolated
 //!   to where f crosses `contact_on` between the two samples around it.
 //! * **settle_s**: the time from which |f − f_d| ≤ band·f_d holds up to the
@@ -45,7 +52,7 @@
 //!   `None` without that ground-truth column.
 //! * **truth_impacts**: the plant's own count of located contact onsets, if
 //!   given; serialised only when present, so that without ground truth the
-//!   JSON holds exactly the eight keys above.
+//!   JSON holds exactly the ten keys above.
 
 use std::fmt;
 
@@ -391,6 +398,12 @@ pub struct ImpactMetrics {
     pub contact_losses: u32,
     /// Largest measured contact force [N].
     pub peak_force_n: f64,
+    /// Largest force of the first contact [N]; `None` without contact.
+    #[serde(default)]
+    pub first_impact_peak_n: Option<f64>,
+    /// Largest force of any later contact [N]; `None` with at most one.
+    #[serde(default)]
+    pub later_impact_peak_n: Option<f64>,
     /// Time of the first contact onset [s]; `None` if there is none.
     pub first_contact_s: Option<f64>,
     /// Time from which the force stays within ±band·f_d to the end [s];
@@ -432,6 +445,8 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
     let mut impacts = 0u32;
     let mut losses = 0u32;
     let mut first_contact = None;
+    let mut first_peak: Option<f64> = None;
+    let mut later_peak: Option<f64> = None;
     for i in 0..n {
         if !in_contact && f[i] > p.contact_on {
             in_contact = true;
@@ -446,6 +461,14 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
         } else if in_contact && f[i] <= p.contact_off {
             in_contact = false;
             losses += 1;
+        }
+        if in_contact {
+            let slot = if impacts == 1 {
+                &mut first_peak
+            } else {
+                &mut later_peak
+            };
+            *slot = Some(slot.map_or(f[i], |x: f64| x.max(f[i])));
         }
     }
 
@@ -485,12 +508,119 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
         impacts,
         contact_losses: losses,
         peak_force_n: peak_force,
+        first_impact_peak_n: first_peak,
+        later_impact_peak_n: later_peak,
         first_contact_s: first_contact,
         settle_s: settle,
         peak_voltage_v: peak_voltage,
         saturated_s: saturated,
         piezo_energy_j: piezo_energy,
         truth_impacts: run.truth_onsets,
+    }
+}
+
+/// The mean and the worst of every metric over an ensemble of runs of one
+/// case (the same controller, the surface at several positions).
+///
+/// The impact count of a single run is chaotic in the scenario's details
+/// (surfaces 0.2 mm apart can give twice the impacts), so designs are
+/// judged on ensembles. "Worst" is, per metric: the most impacts, contact
+/// losses, the highest peak forces, the latest first contact and settle
+/// (`None` if any member never settles), the highest voltage, the longest
+/// saturation, the least energy removed, and the largest ratio of a later
+/// impact's peak to the first impact's peak.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleMetrics {
+    /// Number of members.
+    pub members: usize,
+    /// Every member's metrics, in order.
+    pub runs: Vec<ImpactMetrics>,
+    /// The means; settle only if every member settles.
+    pub mean: MeanMetrics,
+    /// The worst member value of each metric (see the type docs).
+    pub worst: ImpactMetrics,
+    /// max over members of later_impact_peak_n / first_impact_peak_n
+    /// (`None` if no member has a second impact): ≤ 1 means no bounce hit
+    /// harder than the arrival.
+    pub worst_later_over_first: Option<f64>,
+    /// The longest saturation as a fraction of the run [-].
+    pub worst_saturated_fraction: f64,
+}
+
+/// The mean of each metric over an ensemble.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MeanMetrics {
+    /// Mean impacts [-].
+    pub impacts: f64,
+    /// Mean contact losses [-].
+    pub contact_losses: f64,
+    /// Mean peak force [N].
+    pub peak_force_n: f64,
+    /// Mean first-contact time [s], over members with contact.
+    pub first_contact_s: Option<f64>,
+    /// Mean settle time [s]; `None` unless every member settles.
+    pub settle_s: Option<f64>,
+    /// Mean peak voltage [V].
+    pub peak_voltage_v: f64,
+    /// Mean time in saturation [s].
+    pub saturated_s: f64,
+}
+
+impl EnsembleMetrics {
+    /// Summarises `runs` (non-empty), each of `duration_s` [s].
+    pub fn of(runs: &[ImpactMetrics], duration_s: f64) -> Option<Self> {
+        runs.first()?;
+        let n = runs.len() as f64;
+        let mean = |f: &dyn Fn(&ImpactMetrics) -> f64| runs.iter().map(f).sum::<f64>() / n;
+        let all = |f: &dyn Fn(&ImpactMetrics) -> Option<f64>| -> Option<Vec<f64>> {
+            runs.iter().map(f).collect()
+        };
+        let some = |f: &dyn Fn(&ImpactMetrics) -> Option<f64>| -> Vec<f64> {
+            runs.iter().filter_map(f).collect()
+        };
+        let max_of = |v: Vec<f64>| v.into_iter().reduce(f64::max);
+        let ratio = runs
+            .iter()
+            .filter_map(|m| Some(m.later_impact_peak_n? / m.first_impact_peak_n?))
+            .reduce(f64::max);
+        let worst = ImpactMetrics {
+            impacts: runs.iter().map(|m| m.impacts).max().unwrap_or(0),
+            contact_losses: runs.iter().map(|m| m.contact_losses).max().unwrap_or(0),
+            peak_force_n: runs
+                .iter()
+                .map(|m| m.peak_force_n)
+                .fold(f64::NEG_INFINITY, f64::max),
+            first_impact_peak_n: max_of(some(&|m| m.first_impact_peak_n)),
+            later_impact_peak_n: max_of(some(&|m| m.later_impact_peak_n)),
+            first_contact_s: max_of(some(&|m| m.first_contact_s)),
+            settle_s: all(&|m| m.settle_s).and_then(max_of),
+            peak_voltage_v: runs.iter().map(|m| m.peak_voltage_v).fold(0.0, f64::max),
+            saturated_s: runs.iter().map(|m| m.saturated_s).fold(0.0, f64::max),
+            piezo_energy_j: all(&|m| m.piezo_energy_j).and_then(|v| v.into_iter().reduce(f64::min)),
+            truth_impacts: runs.iter().filter_map(|m| m.truth_impacts).max(),
+        };
+        let firsts = some(&|m| m.first_contact_s);
+        Some(Self {
+            members: runs.len(),
+            mean: MeanMetrics {
+                impacts: mean(&|m| f64::from(m.impacts)),
+                contact_losses: mean(&|m| f64::from(m.contact_losses)),
+                peak_force_n: mean(&|m| m.peak_force_n),
+                first_contact_s: (!firsts.is_empty())
+                    .then(|| firsts.iter().sum::<f64>() / firsts.len() as f64),
+                settle_s: all(&|m| m.settle_s).map(|v| v.iter().sum::<f64>() / n),
+                peak_voltage_v: mean(&|m| m.peak_voltage_v),
+                saturated_s: mean(&|m| m.saturated_s),
+            },
+            worst_saturated_fraction: if duration_s > 0.0 {
+                worst.saturated_s / duration_s
+            } else {
+                0.0
+            },
+            worst,
+            worst_later_over_first: ratio,
+            runs: runs.to_vec(),
+        })
     }
 }
 
@@ -760,7 +890,9 @@ mod tests {
             [
                 "contact_losses",
                 "first_contact_s",
+                "first_impact_peak_n",
                 "impacts",
+                "later_impact_peak_n",
                 "peak_force_n",
                 "peak_voltage_v",
                 "piezo_energy_j",
@@ -860,5 +992,40 @@ mod tests {
                 prop_assert!((last - FD).abs() <= 0.05 * FD);
             }
         }
+    }
+
+    #[test]
+    fn first_and_later_impact_peaks() {
+        // Three contacts with peaks 5, 3 and 4 N (one sample each above
+        // the threshold between zeros): first 5, later max(3, 4) = 4.
+        let t = time(0.001);
+        let mut f = vec![0.0; t.len()];
+        f[2] = 5.0;
+        f[5] = 3.0;
+        f[8] = 4.0;
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!(m.impacts, 3);
+        assert_eq!(m.first_impact_peak_n, Some(5.0));
+        assert_eq!(m.later_impact_peak_n, Some(4.0));
+        // One contact only: no later peak.
+        let mut g = vec![0.0; t.len()];
+        g[3] = 2.0;
+        g[4] = 2.5;
+        let m1 = impact_metrics(&RunTrace::new(&t, &g, &[]).unwrap(), &params());
+        assert_eq!(
+            (m1.first_impact_peak_n, m1.later_impact_peak_n),
+            (Some(2.5), None)
+        );
+        // The ensemble: worst impacts 3, worst later/first 4/5, mean
+        // impacts 2, settle undefined (neither trace ends in the band).
+        let e = EnsembleMetrics::of(&[m.clone(), m1.clone()], 0.01).unwrap();
+        assert_eq!(e.members, 2);
+        assert_eq!(e.worst.impacts, 3);
+        assert_eq!(e.worst.peak_force_n, 5.0);
+        assert_eq!(e.worst_later_over_first, Some(0.8));
+        assert_eq!(e.mean.impacts, 2.0);
+        assert_eq!(e.mean.settle_s, None);
+        assert_eq!(e.worst.settle_s, None);
+        assert!(EnsembleMetrics::of(&[], 1.0).is_none());
     }
 }

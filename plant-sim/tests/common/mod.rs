@@ -22,6 +22,7 @@ pub fn params(cfg: &Config, modes: usize, substeps: u32) -> (StructuralModel, Li
         model: model.rotating(),
         sensor: sensor_matrix(&model, SensorModel::Eq7),
         contact_stiffness: c.contact.stiffness,
+        restitution: c.contact.restitution,
         surface_y: c.scenario.surface_y,
         period: 1.0 / c.control.rate_hz,
         substeps,

@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 use super::scale::percentile;
 use super::time_plots::format_percent;
 use super::{DesignSummary, FigureFiles, ReportRun};
-use crate::metrics::{ImpactMetrics, MetricParams};
+use crate::metrics::{EnsembleMetrics, ImpactMetrics, MetricParams};
 
 const NONE: &str = "—";
 
@@ -97,6 +97,12 @@ pub fn format_metrics_table(runs: &[(&str, &ImpactMetrics)]) -> String {
         row("peak contact force [N]", &|m| {
             format!("{:.3}", m.peak_force_n)
         }),
+        row("peak force, first impact [N]", &|m| {
+            opt(m.first_impact_peak_n, |v| format!("{v:.3}"))
+        }),
+        row("peak force, later impacts [N]", &|m| {
+            opt(m.later_impact_peak_n, |v| format!("{v:.3}"))
+        }),
         row("first contact [s]", &|m| {
             opt(m.first_contact_s, |v| format!("{v:.4}"))
         }),
@@ -115,8 +121,80 @@ pub fn format_metrics_table(runs: &[(&str, &ImpactMetrics)]) -> String {
     ]);
     let mut out = table(&header, &rows);
     if rows.iter().flatten().any(|c| c == NONE) {
-        out += "\n— : no contact (first contact), not in the band at the end (settle), \
-                no ground truth recorded (energy).\n";
+        out += "\n— : no contact (first contact, first impact), no second impact (later \
+                impacts), not in the band at the end (settle), no ground truth recorded (energy).\n";
+    }
+    out
+}
+
+/// The ensemble metrics of each case as a Markdown table: one column per
+/// case, each cell "mean / worst" (see [`EnsembleMetrics`] for "worst").
+/// The demo prints exactly this string with `--ensemble` and `report.md`
+/// contains it verbatim.
+pub fn format_ensemble_table(cases: &[(&str, &EnsembleMetrics)]) -> String {
+    let mut header = vec!["metric (mean / worst)".to_string()];
+    header.extend(cases.iter().map(|(l, _)| l.to_string()));
+    let row = |name: &str, f: &dyn Fn(&EnsembleMetrics) -> String| {
+        let mut r = vec![name.to_string()];
+        r.extend(cases.iter().map(|(_, e)| f(e)));
+        r
+    };
+    let mw = |mean: String, worst: String| format!("{mean} / {worst}");
+    let rows = vec![
+        row("members", &|e| e.members.to_string()),
+        row("impacts (contact onsets)", &|e| {
+            mw(
+                format!("{:.1}", e.mean.impacts),
+                e.worst.impacts.to_string(),
+            )
+        }),
+        row("contact losses", &|e| {
+            mw(
+                format!("{:.1}", e.mean.contact_losses),
+                e.worst.contact_losses.to_string(),
+            )
+        }),
+        row("peak contact force [N]", &|e| {
+            mw(
+                format!("{:.3}", e.mean.peak_force_n),
+                format!("{:.3}", e.worst.peak_force_n),
+            )
+        }),
+        row("later / first impact peak (worst) [-]", &|e| {
+            opt(e.worst_later_over_first, |v| format!("{v:.3}"))
+        }),
+        row("first contact [s]", &|e| {
+            mw(
+                opt(e.mean.first_contact_s, |v| format!("{v:.4}")),
+                opt(e.worst.first_contact_s, |v| format!("{v:.4}")),
+            )
+        }),
+        row("in the settle band from [s]", &|e| {
+            mw(
+                opt(e.mean.settle_s, |v| format!("{v:.4}")),
+                opt(e.worst.settle_s, |v| format!("{v:.4}")),
+            )
+        }),
+        row("peak v_pa magnitude [V]", &|e| {
+            mw(
+                format!("{:.1}", e.mean.peak_voltage_v + 0.0),
+                format!("{:.1}", e.worst.peak_voltage_v + 0.0),
+            )
+        }),
+        row("time in saturation [s]", &|e| {
+            mw(
+                format!("{:.4}", e.mean.saturated_s + 0.0),
+                format!("{:.4}", e.worst.saturated_s + 0.0),
+            )
+        }),
+        row("time in saturation, worst [% of run]", &|e| {
+            format!("{:.1}", 100.0 * e.worst_saturated_fraction + 0.0)
+        }),
+    ];
+    let mut out = table(&header, &rows);
+    if rows.iter().flatten().any(|c| c.contains(NONE)) {
+        out += "\n— : a member never settles (settle), no member has a second impact \
+                (later / first), no contact (first contact).\n";
     }
     out
 }
@@ -228,6 +306,7 @@ pub(crate) struct Inputs<'a> {
     pub timing_summary: &'a str,
     pub params: &'a MetricParams,
     pub figures: &'a [FigureFiles],
+    pub ensemble_table: Option<&'a str>,
 }
 
 fn figure_title(name: &str) -> &'static str {
@@ -259,6 +338,12 @@ pub(crate) fn report_markdown(i: &Inputs<'_>) -> String {
         p.voltage_limit()
     );
 
+    if let Some(e) = i.ensemble_table {
+        let _ = writeln!(s, "## Impact metrics over the surface ensemble\n");
+        s += e;
+        s += "\nThe figures and the single-run table below show the member with the \
+              surface closest to its nominal position.\n\n";
+    }
     let _ = writeln!(s, "## Impact metrics\n");
     let pairs: Vec<(&str, &ImpactMetrics)> = i
         .runs
@@ -321,6 +406,8 @@ mod tests {
             impacts: 3,
             contact_losses: 2,
             peak_force_n: 31.4159,
+            first_impact_peak_n: Some(31.4159),
+            later_impact_peak_n: Some(12.5),
             first_contact_s: Some(0.60123),
             settle_s: None,
             peak_voltage_v: 200.0,
@@ -341,7 +428,7 @@ mod tests {
         };
         let t = format_metrics_table(&[("with control", &a), ("without", &b)]);
         let lines: Vec<&str> = t.lines().take_while(|l| l.starts_with('|')).collect();
-        assert_eq!(lines.len(), 2 + 8);
+        assert_eq!(lines.len(), 2 + 10);
         let w = lines[0].chars().count();
         assert!(lines.iter().all(|l| l.chars().count() == w), "{t}");
         assert!(t.contains(" 31.416 |"), "{t}");
@@ -349,7 +436,7 @@ mod tests {
         assert!(t.contains("1.2346e-3"));
         assert!(t.contains(" 200.0 |"));
         assert!(t.contains("— : no contact"));
-        assert_eq!(t.lines().filter(|l| l.starts_with('|')).count(), 10);
+        assert_eq!(t.lines().filter(|l| l.starts_with('|')).count(), 12);
         assert!(t.contains("—"));
         assert!(!t.contains("ground truth |"), "no truth row without truth");
         let c = ImpactMetrics {

@@ -42,7 +42,9 @@ use serde::Serialize;
 
 use crate::metrics::{ImpactMetrics, MetricParams, MetricsError, RunTrace};
 
-pub use markdown::{format_design_table, format_latency_table, format_metrics_table};
+pub use markdown::{
+    format_design_table, format_ensemble_table, format_latency_table, format_metrics_table,
+};
 
 /// Pixel size of every figure except `piezo_voltage` with more than four
 /// channels, which grows in height.
@@ -303,13 +305,15 @@ fn validate(
     modes: Option<&ReportModes>,
     design: Option<&DesignSummary>,
 ) -> Result<(), ReportError> {
-    if runs.is_empty() || runs.len() > 2 {
+    if runs.is_empty() || runs.len() > MAX_RUNS {
         return Err(ReportError::RunCount { found: runs.len() });
     }
-    if runs.len() == 2 && runs[0].label == runs[1].label {
-        return Err(ReportError::DuplicateLabel {
-            label: runs[0].label.clone(),
-        });
+    for (i, a) in runs.iter().enumerate() {
+        if runs[..i].iter().any(|b| b.label == a.label) {
+            return Err(ReportError::DuplicateLabel {
+                label: a.label.clone(),
+            });
+        }
     }
     for r in runs {
         let err = |source| ReportError::Run {
@@ -381,8 +385,8 @@ fn write_file(path: PathBuf, text: &str) -> Result<PathBuf, ReportError> {
 /// the module docs (`modes` only with `modes`), `metrics.json` and
 /// `report.md`.
 ///
-/// * `runs`: one or two runs, overlaid with a legend (e.g. without and with
-///   structural control); their labels must differ.
+/// * `runs`: one to [`MAX_RUNS`] runs, overlaid with a legend (e.g. the
+///   demo's without / paper / flexlink); their labels must differ.
 /// * `modes`, `design`: the pole sets and the Table 3 summary, if a design
 ///   was made.
 /// * `config_text`: the run's configuration (TOML), quoted verbatim.
@@ -398,6 +402,35 @@ pub fn write_report(
     config_text: &str,
     timing_summary: &str,
     params: &MetricParams,
+) -> Result<ReportFiles, ReportError> {
+    write_report_with(
+        out_dir,
+        runs,
+        modes,
+        design,
+        config_text,
+        timing_summary,
+        params,
+        None,
+    )
+}
+
+/// The most runs one report overlays.
+pub const MAX_RUNS: usize = 3;
+
+/// [`write_report`] with an ensemble table ([`format_ensemble_table`])
+/// placed in `report.md` before the single-run metrics (the figures then
+/// show one member per case).
+#[allow(clippy::too_many_arguments)]
+pub fn write_report_with(
+    out_dir: &Path,
+    runs: &[ReportRun],
+    modes: Option<&ReportModes>,
+    design: Option<&DesignSummary>,
+    config_text: &str,
+    timing_summary: &str,
+    params: &MetricParams,
+    ensemble_table: Option<&str>,
 ) -> Result<ReportFiles, ReportError> {
     validate(runs, modes, design)?;
     if !font::ensure_registered() {
@@ -434,6 +467,7 @@ pub fn write_report(
         timing_summary,
         params,
         figures: &figures,
+        ensemble_table,
     });
     let report_md = write_file(out_dir.join("report.md"), &md)?;
     Ok(ReportFiles {

@@ -29,7 +29,11 @@ pub const LEGEND_PX: f64 = 16.0;
 pub const NOTE_PX: f64 = 15.0;
 
 /// Colours of the runs (tab10 blue and orange), by run index.
-pub const RUN_COLORS: [RGBColor; 2] = [RGBColor(31, 119, 180), RGBColor(255, 127, 14)];
+pub const RUN_COLORS: [RGBColor; 3] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(214, 39, 40),
+];
 /// Reference lines: f_d, limits, surface.
 pub const REF_COLOR: RGBColor = RGBColor(40, 40, 40);
 /// The settle band fill.

@@ -1,15 +1,20 @@
-//! `flexlink demo`: the paper's impact scenario (Figs. 9 and 10), run twice
-//! by two real processes over iceoryx2 — without and with structural
-//! control — then compared side by side and written up as a report.
+//! `flexlink demo`: the paper's impact scenario (Figs. 9 and 10), run by
+//! two real processes over iceoryx2 for three controllers — no structural
+//! control, the paper's laws as published, and the flexlink profile — then
+//! compared side by side and written up as a report. With `--ensemble N`
+//! every case runs N times with the surface spread over ±0.4 mm, and the
+//! mean and the worst of each metric are reported: a single run's impact
+//! count is chaotic in the scenario's details.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
+use flexlink::config::{Config, Loaded, Profile};
 use flexlink_tools::analysis;
-use flexlink_tools::metrics::{ImpactMetrics, MetricParams};
-use flexlink_tools::report;
+use flexlink_tools::metrics::{EnsembleMetrics, ImpactMetrics, MetricParams};
+use flexlink_tools::report::{self, ReportRun};
 use flexlink_tools::telemetry::{Recording, read_recording};
 
 use crate::procs::{Guarded, ensure_siblings, interrupt_flag};
@@ -21,9 +26,15 @@ pub struct DemoArgs {
     /// Configuration file (default: the embedded default).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Print one JSON object {"without": {...}, "with": {...}} instead of the table.
+    /// Print one JSON object {"without": …, "paper": …, "flexlink": …}
+    /// instead of the table (with --ensemble each holds mean, worst and
+    /// every member).
     #[arg(long)]
     json: bool,
+    /// Run each case N times with the surface at N positions spread evenly
+    /// over ±0.4 mm around `scenario.surface_y`, and report mean and worst.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=101))]
+    ensemble: Option<u32>,
     /// Pace both processes by the wall clock instead of lockstep.
     #[arg(long)]
     realtime: bool,
@@ -41,11 +52,98 @@ pub struct DemoArgs {
     iceoryx_config: Option<PathBuf>,
 }
 
-/// One run: its label, whether the piezo loop is on, and the file stem.
-const RUNS: [(&str, bool, &str); 2] = [
-    ("without structural control", false, "without"),
-    ("with structural control", true, "with"),
+/// One case of the comparison.
+struct Case {
+    /// Its label in tables and figures.
+    label: &'static str,
+    /// Its JSON key and file stem.
+    stem: &'static str,
+    /// The controller profile.
+    profile: Profile,
+    /// Whether the structural (damping) laws run.
+    structural: bool,
+}
+
+/// The three cases: the paper's baseline with and without its piezo loop,
+/// and the flexlink profile.
+const CASES: [Case; 3] = [
+    Case {
+        label: "without structural control",
+        stem: "without",
+        profile: Profile::Paper,
+        structural: false,
+    },
+    Case {
+        label: "paper (Eq. 9 + Eq. 10)",
+        stem: "paper",
+        profile: Profile::Paper,
+        structural: true,
+    },
+    Case {
+        label: "flexlink",
+        stem: "flexlink",
+        profile: Profile::Flexlink,
+        structural: true,
+    },
 ];
+
+/// Half the width of the ensemble's surface spread [m].
+pub const ENSEMBLE_HALF_WIDTH_M: f64 = 0.4e-3;
+
+/// The surface offsets of an N-member ensemble [m]: evenly over
+/// ±[`ENSEMBLE_HALF_WIDTH_M`], or 0 for one member.
+pub fn ensemble_offsets(n: u32) -> Vec<f64> {
+    if n <= 1 {
+        return vec![0.0];
+    }
+    (0..n)
+        .map(|i| {
+            -ENSEMBLE_HALF_WIDTH_M + 2.0 * ENSEMBLE_HALF_WIDTH_M * f64::from(i) / f64::from(n - 1)
+        })
+        .collect()
+}
+
+/// Writes the config of `case` with the surface moved by `offset` [m], and
+/// its two gains files, into `dir`; returns the config's path.
+fn write_case_config(
+    dir: &Path,
+    loaded: &Loaded,
+    case: &Case,
+    offset: f64,
+) -> Result<PathBuf, Failure> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| Failure::runtime(format!("cannot create {}: {e}", dir.display())))?;
+    let mut cfg: Config = loaded.config.clone();
+    cfg.control.profile = case.profile;
+    cfg.scenario.surface_y += offset;
+    cfg.control.piezo.gains = "gains.toml".into();
+    cfg.control.flexlink.gains = "gains-flexlink.toml".into();
+    // The paper's gains are stable on the nominal plant but not on the
+    // robustness set (that is the finding): run them as the published
+    // baseline, which flexlinkd logs as such.
+    if case.profile == Profile::Paper {
+        cfg.robustness.enforce = false;
+    }
+    let write = |name: &str, text: String| -> Result<(), Failure> {
+        let p = dir.join(name);
+        std::fs::write(&p, text)
+            .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", p.display())))
+    };
+    write("config.toml", to_toml(&cfg)?)?;
+    write("gains.toml", to_toml(&loaded.gains)?)?;
+    if let Some(f) = &loaded.flexlink {
+        write("gains-flexlink.toml", to_toml(f)?)?;
+    } else if case.profile == Profile::Flexlink {
+        return Err(Failure::input(
+            "the flexlink case needs control.flexlink.gains (write it with `flexlink design`)",
+        ));
+    }
+    Ok(dir.join("config.toml"))
+}
+
+fn to_toml<T: serde::Serialize>(v: &T) -> Result<String, Failure> {
+    toml::to_string(v).map_err(|e| Failure::runtime(format!("cannot serialise the config: {e}")))
+}
 
 pub fn run(a: &DemoArgs) -> Result<(), Failure> {
     let loaded = load_config(a.config.as_ref())?;
@@ -55,73 +153,118 @@ pub fn run(a: &DemoArgs) -> Result<(), Failure> {
     let logs = a.out.join("logs");
     std::fs::create_dir_all(&logs)
         .map_err(|e| Failure::runtime(format!("cannot create {}: {e}", logs.display())))?;
-    // A plain config file for the children: the one given, or the default
-    // written out next to the recordings.
-    let config_path = match &a.config {
-        Some(p) => p.clone(),
-        None => {
-            let p = a.out.join("config.toml");
-            std::fs::write(&p, flexlink::config::DEFAULT_TOML)
-                .and_then(|_| {
-                    std::fs::write(
-                        a.out.join("gains.toml"),
-                        flexlink::config::DEFAULT_GAINS_TOML,
-                    )
-                })
-                .map_err(|e| Failure::runtime(format!("cannot write {}: {e}", p.display())))?;
-            p
-        }
-    };
-    let mut recordings: Vec<(String, Recording)> = Vec::new();
-    for (label, structural, stem) in RUNS {
-        let rec_path = a.out.join(format!("{stem}.mcap"));
-        let _ = std::fs::remove_file(&rec_path);
-        tracing::info!("run {stem}: {label}");
-        run_once(
-            a,
-            &daemon,
-            &plant,
-            &config_path,
-            stem,
-            structural,
-            &rec_path,
-            &logs,
-            cfg.scenario.duration,
-            &stop,
-        )?;
-        let rec = read_recording(&rec_path).map_err(|e| {
-            Failure::runtime(format!(
-                "cannot read the recording {}: {e}",
-                rec_path.display()
-            ))
-        })?;
-        recordings.push((label.to_string(), rec));
-    }
-    let mut runs = Vec::new();
-    for (label, rec) in &recordings {
-        runs.push(analysis::run_from_recording(rec, label, cfg).map_err(Failure::runtime)?);
-    }
-    let metrics: Vec<(&str, &ImpactMetrics)> = runs
+    let offsets = ensemble_offsets(a.ensemble.unwrap_or(1));
+    // The member shown in the figures: the surface closest to nominal.
+    let shown = offsets
         .iter()
-        .map(|r| (r.label.as_str(), &r.metrics))
+        .enumerate()
+        .min_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
+        .map_or(0, |(i, _)| i);
+    let mut shown_runs: Vec<(String, Recording, ReportRun)> = Vec::new();
+    let mut members: Vec<Vec<ImpactMetrics>> = Vec::new();
+    for case in &CASES {
+        let mut ms = Vec::new();
+        for (i, &off) in offsets.iter().enumerate() {
+            let tag = if offsets.len() > 1 {
+                format!("{}-{i}", case.stem)
+            } else {
+                case.stem.to_string()
+            };
+            let dir = a.out.join("cases").join(&tag);
+            let config_path = write_case_config(&dir, &loaded, case, off)?;
+            let rec_path = if i == shown {
+                a.out.join(format!("{}.mcap", case.stem))
+            } else {
+                dir.join("run.mcap")
+            };
+            let _ = std::fs::remove_file(&rec_path);
+            tracing::info!("run {tag}: {} (surface {:+.3} mm)", case.label, off * 1e3);
+            run_once(
+                a,
+                &daemon,
+                &plant,
+                &config_path,
+                &tag,
+                case.structural,
+                &rec_path,
+                &logs,
+                cfg.scenario.duration,
+                &stop,
+            )?;
+            let rec = read_recording(&rec_path).map_err(|e| {
+                Failure::runtime(format!(
+                    "cannot read the recording {}: {e}",
+                    rec_path.display()
+                ))
+            })?;
+            let run =
+                analysis::run_from_recording(&rec, case.label, cfg).map_err(Failure::runtime)?;
+            ms.push(run.metrics.clone());
+            if i == shown {
+                shown_runs.push((case.label.to_string(), rec, run));
+            } else {
+                // Only the shown member's recording is kept.
+                let _ = std::fs::remove_file(&rec_path);
+            }
+        }
+        members.push(ms);
+    }
+    let ensembles: Vec<EnsembleMetrics> = members
+        .iter()
+        .map(|ms| {
+            EnsembleMetrics::of(ms, cfg.scenario.duration)
+                .ok_or_else(|| Failure::runtime("an ensemble without members"))
+        })
+        .collect::<Result<_, _>>()?;
+    let single: Vec<(&str, &ImpactMetrics)> = shown_runs
+        .iter()
+        .map(|(l, _, r)| (l.as_str(), &r.metrics))
         .collect();
+    let ensemble_table = (offsets.len() > 1).then(|| {
+        let pairs: Vec<(&str, &EnsembleMetrics)> = CASES
+            .iter()
+            .zip(&ensembles)
+            .map(|(c, e)| (c.label, e))
+            .collect();
+        report::format_ensemble_table(&pairs)
+    });
     if a.json {
-        println!(
-            "{}",
-            serde_json::json!({"without": runs[0].metrics, "with": runs[1].metrics})
-        );
+        let mut obj = serde_json::Map::new();
+        for ((case, e), (_, _, run)) in CASES.iter().zip(&ensembles).zip(&shown_runs) {
+            let v = if offsets.len() > 1 {
+                serde_json::to_value(e)
+            } else {
+                serde_json::to_value(&run.metrics)
+            }
+            .map_err(|e| Failure::runtime(e.to_string()))?;
+            obj.insert(case.stem.to_string(), v);
+        }
+        if offsets.len() > 1 {
+            obj.insert(
+                "ensemble".into(),
+                serde_json::json!({
+                    "members": offsets.len(),
+                    "surface_offsets_m": offsets,
+                    "surface_y_m": cfg.scenario.surface_y,
+                }),
+            );
+        }
+        println!("{}", serde_json::Value::Object(obj));
+    } else if let Some(t) = &ensemble_table {
+        println!("{t}");
     } else {
-        println!("{}", report::format_metrics_table(&metrics));
+        println!("{}", report::format_metrics_table(&single));
     }
     if !a.no_report {
         let (modes, design) =
             analysis::model_report(cfg, &loaded.gains).map_err(Failure::runtime)?;
         let recs: Vec<(&str, &Recording)> =
-            recordings.iter().map(|(l, r)| (l.as_str(), r)).collect();
+            shown_runs.iter().map(|(l, r, _)| (l.as_str(), r)).collect();
         let timing = analysis::timing_summary(&recs);
-        let config_text = std::fs::read_to_string(&config_path).unwrap_or_default();
+        let config_text = toml::to_string(cfg).unwrap_or_default();
         let params = MetricParams::from_config(cfg).map_err(Failure::runtime)?;
-        let files = report::write_report(
+        let runs: Vec<ReportRun> = shown_runs.into_iter().map(|(_, _, r)| r).collect();
+        let files = report::write_report_with(
             &a.out,
             &runs,
             Some(&modes),
@@ -129,6 +272,7 @@ pub fn run(a: &DemoArgs) -> Result<(), Failure> {
             &config_text,
             &timing,
             &params,
+            ensemble_table.as_deref(),
         )
         .map_err(Failure::runtime)?;
         eprintln!("report written to {}", files.report_md.display());
