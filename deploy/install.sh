@@ -141,7 +141,7 @@ Build them first, in $repo_dir:
 or point --bin-dir at the directory that holds them."
 fi
 
-for src in config/default.toml config/gains.toml deploy/iceoryx2.toml \
+for src in config/default.toml config/gains.toml config/gains-flexlink.toml deploy/iceoryx2.toml \
     deploy/flexlinkd.service deploy/flexlink-plant.service \
     deploy/60-flexlink-cpu-dma-latency.rules deploy/README.md; do
     [[ -f $repo_dir/$src ]] || die "repository file $repo_dir/$src is missing; run install.sh from a complete flexlink checkout"
@@ -308,6 +308,7 @@ done
 
 install_conf "$repo_dir/config/default.toml" /etc/flexlink/default.toml
 install_conf "$repo_dir/config/gains.toml" /etc/flexlink/gains.toml
+install_conf "$repo_dir/config/gains-flexlink.toml" /etc/flexlink/gains-flexlink.toml
 install_conf "$repo_dir/deploy/iceoryx2.toml" /etc/flexlink/iceoryx2.toml
 install_conf "$repo_dir/deploy/flexlinkd.service" /etc/systemd/system/flexlinkd.service
 install_conf "$repo_dir/deploy/flexlink-plant.service" /etc/systemd/system/flexlink-plant.service

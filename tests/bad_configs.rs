@@ -59,6 +59,11 @@ fn write_config(dir: &Path, edits: &[Edit], gains: Option<&str>) -> PathBuf {
         gains.unwrap_or(flexlink::config::DEFAULT_GAINS_TOML),
     )
     .unwrap();
+    std::fs::write(
+        dir.join("gains-flexlink.toml"),
+        flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+    )
+    .unwrap();
     p
 }
 

@@ -29,9 +29,14 @@ const UNITS: [&str; 2] = ["flexlinkd.service", "flexlink-plant.service"];
 
 /// (file in the repository, path below the install root, mode) of every file
 /// that `install.sh` installs, apart from the binaries.
-const INSTALLED_FILES: [(&str, &str, u32); 7] = [
+const INSTALLED_FILES: [(&str, &str, u32); 8] = [
     ("config/default.toml", "etc/flexlink/default.toml", 0o644),
     ("config/gains.toml", "etc/flexlink/gains.toml", 0o644),
+    (
+        "config/gains-flexlink.toml",
+        "etc/flexlink/gains-flexlink.toml",
+        0o644,
+    ),
     ("deploy/iceoryx2.toml", "etc/flexlink/iceoryx2.toml", 0o644),
     (
         "deploy/flexlinkd.service",

@@ -1,25 +1,54 @@
 //! The demo end to end: two real processes over iceoryx2, lockstep, the
-//! paper's scenario without and with structural control.
+//! paper's scenario for the three cases (no structural control, the
+//! paper's laws, the flexlink profile), and the acceptance of the contact
+//! transition on the worst member of a surface ensemble and on the plants
+//! the gains were not tuned on.
 
 mod common;
 
 use common::*;
 
-fn get(v: &serde_json::Value, run: &str, key: &str) -> f64 {
-    v[run][key]
+fn get(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut cur = v;
+    for p in path {
+        cur = &cur[*p];
+    }
+    cur.as_f64()
+        .unwrap_or_else(|| panic!("{} missing or null in {v}", path.join(".")))
+}
+
+/// The contact-transition bounds of the flexlink profile on one run (or a
+/// worst-of-ensemble summary): impacts, settle time, no bounce harder than
+/// the arrival.
+fn assert_transition(m: &serde_json::Value, max_impacts: f64, settle_by: f64, what: &str) {
+    let impacts = get(m, &["impacts"]);
+    assert!(impacts <= max_impacts, "{what}: {impacts} impacts: {m}");
+    let settle = m["settle_s"]
         .as_f64()
-        .unwrap_or_else(|| panic!("{run}.{key} missing in {v}"))
+        .unwrap_or_else(|| panic!("{what}: never settles: {m}"));
+    assert!(settle <= settle_by, "{what}: settles at {settle} s: {m}");
+    if let (Some(first), Some(later)) = (
+        m["first_impact_peak_n"].as_f64(),
+        m["later_impact_peak_n"].as_f64(),
+    ) {
+        assert!(
+            later <= first,
+            "{what}: a bounce of {later} N after {first} N: {m}"
+        );
+    }
 }
 
 #[test]
-fn default_demo_shows_the_structural_improvement_and_is_deterministic() {
+fn default_demo_compares_three_cases_and_is_deterministic() {
     let dir = tempfile::tempdir().unwrap();
     let (a, _) = demo_json(&dir.path().join("a"), None, &["--no-report"]);
-    for run in ["without", "with"] {
+    for run in ["without", "paper", "flexlink"] {
         for key in [
             "impacts",
             "contact_losses",
             "peak_force_n",
+            "first_impact_peak_n",
+            "later_impact_peak_n",
             "first_contact_s",
             "peak_voltage_v",
             "saturated_s",
@@ -30,34 +59,103 @@ fn default_demo_shows_the_structural_improvement_and_is_deterministic() {
             a[run].get("settle_s").is_some(),
             "settle_s must be present (null if never)"
         );
-        let first = get(&a, run, "first_contact_s");
+        let first = get(&a, &[run, "first_contact_s"]);
         assert!(
             (0.5..0.7).contains(&first),
             "{run}: first contact at {first} s, expected about 0.6 s"
         );
     }
-    // The paper's claim on the default 8-mode plant: fewer impacts and a
-    // lower peak force with the piezo loop.
-    assert!(
-        get(&a, "with", "impacts") < get(&a, "without", "impacts"),
-        "{a}"
+    // The paper's baseline as published: today's numbers (32 impacts,
+    // 24.891 N; within 1 impact and 1 %).
+    let (impacts, peak) = (
+        get(&a, &["paper", "impacts"]),
+        get(&a, &["paper", "peak_force_n"]),
     );
+    assert!((impacts - 32.0).abs() <= 1.0, "paper: {impacts} impacts");
     assert!(
-        get(&a, "with", "peak_force_n") < get(&a, "without", "peak_force_n"),
-        "{a}"
+        (peak - 24.891).abs() <= 0.01 * 24.891,
+        "paper: peak {peak} N"
     );
+    // The paper's claim on the default 8-mode plant: fewer impacts with its
+    // piezo loop than without.
+    assert!(impacts < get(&a, &["without", "impacts"]), "{a}");
     assert_eq!(
-        get(&a, "without", "peak_voltage_v"),
+        get(&a, &["without", "peak_voltage_v"]),
         0.0,
         "no piezo voltage without structural control"
     );
+    // The flexlink profile does the job.
+    assert_transition(&a["flexlink"], 8.0, 1.5, "flexlink");
     // Lockstep is deterministic: a second run gives bit-identical metrics.
     let (b, _) = demo_json(&dir.path().join("b"), None, &["--no-report"]);
     assert_eq!(a.to_string(), b.to_string());
+}
 
+#[test]
+fn flexlink_meets_the_acceptance_on_the_worst_ensemble_member() {
+    let dir = tempfile::tempdir().unwrap();
+    let (v, _) = demo_json(
+        dir.path(),
+        None,
+        &["--no-report", "--ensemble", "5", "--case", "flexlink"],
+    );
+    assert_eq!(get(&v, &["ensemble", "members"]), 5.0);
+    let offsets = v["ensemble"]["surface_offsets_m"].as_array().unwrap();
+    assert_eq!(offsets.len(), 5);
+    assert!((offsets[0].as_f64().unwrap() + 0.4e-3).abs() < 1e-12);
+    let e = &v["flexlink"];
+    assert_eq!(e["runs"].as_array().unwrap().len(), 5);
+    assert_transition(&e["worst"], 8.0, 1.5, "worst member");
+    for (i, m) in e["runs"].as_array().unwrap().iter().enumerate() {
+        assert_transition(m, 8.0, 1.5, &format!("member {i}"));
+    }
+    if let Some(r) = e["worst_later_over_first"].as_f64() {
+        assert!(r <= 1.0, "a bounce harder than the arrival: {r}");
+    }
+    let sat = get(e, &["worst_saturated_fraction"]);
+    assert!(
+        sat <= 0.10,
+        "amplifiers saturated {:.1} % of the run",
+        100.0 * sat
+    );
+}
+
+#[test]
+fn flexlink_holds_on_plants_it_was_not_run_on() {
+    // The same shipped gains on more modes, the exact sensor and a full
+    // period of output delay: at most 10 impacts, settled by 2 s.
+    let dir = tempfile::tempdir().unwrap();
+    for (i, edit) in [
+        ("plant.modes", "12"),
+        ("plant.modes", "16"),
+        ("plant.exact_sensor", "true"),
+        ("plant.output_delay", "1.0e-4"),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let d = dir.path().join(format!("c{i}"));
+        std::fs::create_dir_all(&d).unwrap();
+        let cfg = config_with(&d, &[*edit]);
+        let (v, _) = demo_json(
+            &d.join("out"),
+            Some(&cfg),
+            &["--no-report", "--case", "flexlink"],
+        );
+        assert_transition(
+            &v["flexlink"],
+            10.0,
+            2.0,
+            &format!("{} = {}", edit.0, edit.1),
+        );
+    }
+}
+
+#[test]
+fn paper_design_on_its_own_four_mode_assumption_helps() {
     // The paper's own assumption: a 4-mode plant, and gains designed for it
     // with the paper's Table 3 targets (feasible there, see config docs).
-    // One test, so that the demos never compete for the two cores.
+    let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(
         dir.path(),
         &[
@@ -66,7 +164,7 @@ fn default_demo_shows_the_structural_improvement_and_is_deterministic() {
         ],
     );
     let design = std::process::Command::new(cli())
-        .args(["design", "--config"])
+        .args(["design", "--profile", "paper", "--config"])
         .arg(&cfg)
         .arg("--out")
         .arg(dir.path().join("gains.toml"))
@@ -77,10 +175,17 @@ fn default_demo_shows_the_structural_improvement_and_is_deterministic() {
         "{}",
         String::from_utf8_lossy(&design.stdout)
     );
-    let (v, _) = demo_json(&dir.path().join("out"), Some(&cfg), &["--no-report"]);
-    let (with, without) = (get(&v, "with", "impacts"), get(&v, "without", "impacts"));
+    let (v, _) = demo_json(
+        &dir.path().join("out"),
+        Some(&cfg),
+        &["--no-report", "--case", "without", "--case", "paper"],
+    );
+    let (with, without) = (
+        get(&v, &["paper", "impacts"]),
+        get(&v, &["without", "impacts"]),
+    );
     assert!(
         with >= 1.0 && 3.0 * with <= without,
-        "impacts without {without}, with {with}: {v}"
+        "impacts without {without}, paper {with}: {v}"
     );
 }

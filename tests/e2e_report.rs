@@ -52,9 +52,13 @@ fn demo_report_files_parse_and_match_the_printed_metrics() {
         report.contains(&table),
         "report.md lacks the printed table:\n{table}\n---\n{report}"
     );
-    assert!(
-        report.contains("without structural control") && report.contains("with structural control")
-    );
+    for label in [
+        "without structural control",
+        "paper (Eq. 9 + Eq. 10)",
+        "flexlink",
+    ] {
+        assert!(report.contains(label), "{label} missing from report.md");
+    }
     for name in [
         "tip_displacement",
         "contact_force",
@@ -78,7 +82,8 @@ fn demo_report_files_parse_and_match_the_printed_metrics() {
     let r = Command::new(cli())
         .arg("report")
         .arg(out.join("without.mcap"))
-        .arg(out.join("with.mcap"))
+        .arg(out.join("paper.mcap"))
+        .arg(out.join("flexlink.mcap"))
         .arg("--out")
         .arg(&again)
         .output()

@@ -291,17 +291,13 @@ pub fn regime_poles(
     ctl: &ControllerMatrices,
 ) -> Result<LoopPoles, LoopError> {
     let mut p = poles(sampled, ctl)?;
-    if sampled.regime == Regime::Flight {
-        if let Some(i) = p
+    if sampled.regime == Regime::Flight
+        && let Some(i) = p
             .poles
             .iter()
-            .enumerate()
-            .filter(|(_, q)| (q.z - nalgebra::Complex::new(1.0, 0.0)).norm() < 1e-7)
-            .map(|(i, _)| i)
-            .next()
-        {
-            p.poles.swap_remove(i);
-        }
+            .position(|q| (q.z - nalgebra::Complex::new(1.0, 0.0)).norm() < 1e-7)
+    {
+        p.poles.swap_remove(i);
     }
     Ok(p)
 }

@@ -169,6 +169,11 @@ pub fn config_with(dir: &std::path::Path, edits: &[(&str, &str)]) -> PathBuf {
     std::fs::write(&p, toml::to_string(&t).expect("toml")).expect("write config");
     std::fs::write(dir.join("gains.toml"), flexlink::config::DEFAULT_GAINS_TOML)
         .expect("write gains");
+    std::fs::write(
+        dir.join("gains-flexlink.toml"),
+        flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+    )
+    .expect("write flexlink gains");
     p
 }
 

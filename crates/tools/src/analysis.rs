@@ -14,6 +14,17 @@ use crate::protocol::{MAX_CHANNELS, plant_status};
 use crate::report::{DesignRow, DesignSummary, ReportModes, ReportRun};
 use crate::telemetry::Recording;
 
+/// The label of a run in tables and figures, from its controller profile
+/// ("paper" or "flexlink") and whether its structural laws ran: the demo's
+/// three cases and `flexlink report` use the same words.
+pub fn run_label(profile: &str, structural: bool) -> &'static str {
+    match (profile, structural) {
+        (_, false) => "without structural control",
+        ("flexlink", true) => "flexlink",
+        _ => "paper (Eq. 9 + Eq. 10)",
+    }
+}
+
 /// Why a recording could not be analysed.
 #[derive(Debug, Clone, PartialEq)]
 pub enum AnalysisError {

@@ -484,10 +484,10 @@ struct Oracle<'a> {
 
 impl Oracle<'_> {
     fn eval(&self, x: &[f64]) -> Option<Eval> {
-        if let Some(e) = self.cache.borrow().as_ref() {
-            if e.x == x {
-                return Some(e.clone());
-            }
+        if let Some(e) = self.cache.borrow().as_ref()
+            && e.x == x
+        {
+            return Some(e.clone());
         }
         *self.evaluations.borrow_mut() += 1;
         let nd = self.layout.dim() - 1;

@@ -24,6 +24,7 @@
 //! * `timing` — histogram of the loop's wake-up latency [µs], log counts.
 
 pub mod font;
+mod joint_damping_plot;
 mod legend;
 mod markdown;
 mod modes_plot;
@@ -42,6 +43,7 @@ use serde::Serialize;
 
 use crate::metrics::{ImpactMetrics, MetricParams, MetricsError, RunTrace};
 
+pub use joint_damping_plot::write_joint_damping;
 pub use markdown::{
     format_design_table, format_ensemble_table, format_latency_table, format_metrics_table,
 };

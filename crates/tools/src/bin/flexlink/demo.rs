@@ -35,6 +35,9 @@ pub struct DemoArgs {
     /// over ±0.4 mm around `scenario.surface_y`, and report mean and worst.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=101))]
     ensemble: Option<u32>,
+    /// Run only these cases (repeatable): without, paper, flexlink.
+    #[arg(long = "case", value_name = "CASE", value_parser = ["without", "paper", "flexlink"])]
+    cases: Vec<String>,
     /// Pace both processes by the wall clock instead of lockstep.
     #[arg(long)]
     realtime: bool,
@@ -160,9 +163,13 @@ pub fn run(a: &DemoArgs) -> Result<(), Failure> {
         .enumerate()
         .min_by(|x, y| x.1.abs().total_cmp(&y.1.abs()))
         .map_or(0, |(i, _)| i);
+    let cases: Vec<&Case> = CASES
+        .iter()
+        .filter(|c| a.cases.is_empty() || a.cases.iter().any(|n| n == c.stem))
+        .collect();
     let mut shown_runs: Vec<(String, Recording, ReportRun)> = Vec::new();
     let mut members: Vec<Vec<ImpactMetrics>> = Vec::new();
-    for case in &CASES {
+    for case in &cases {
         let mut ms = Vec::new();
         for (i, &off) in offsets.iter().enumerate() {
             let tag = if offsets.len() > 1 {
@@ -221,7 +228,7 @@ pub fn run(a: &DemoArgs) -> Result<(), Failure> {
         .map(|(l, _, r)| (l.as_str(), &r.metrics))
         .collect();
     let ensemble_table = (offsets.len() > 1).then(|| {
-        let pairs: Vec<(&str, &EnsembleMetrics)> = CASES
+        let pairs: Vec<(&str, &EnsembleMetrics)> = cases
             .iter()
             .zip(&ensembles)
             .map(|(c, e)| (c.label, e))
@@ -230,7 +237,7 @@ pub fn run(a: &DemoArgs) -> Result<(), Failure> {
     });
     if a.json {
         let mut obj = serde_json::Map::new();
-        for ((case, e), (_, _, run)) in CASES.iter().zip(&ensembles).zip(&shown_runs) {
+        for ((case, e), (_, _, run)) in cases.iter().zip(&ensembles).zip(&shown_runs) {
             let v = if offsets.len() > 1 {
                 serde_json::to_value(e)
             } else {
@@ -347,4 +354,30 @@ fn run_once(
         )));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn case_labels_are_the_report_s() {
+        for c in &CASES {
+            assert_eq!(
+                c.label,
+                analysis::run_label(c.profile.name(), c.structural),
+                "{}",
+                c.stem
+            );
+        }
+    }
+
+    #[test]
+    fn ensemble_offsets_span_the_band_evenly() {
+        assert_eq!(ensemble_offsets(1), vec![0.0]);
+        let o = ensemble_offsets(5);
+        assert_eq!(o.len(), 5);
+        assert!((o[0] + 0.4e-3).abs() < 1e-15 && (o[4] - 0.4e-3).abs() < 1e-15);
+        assert!(o[2].abs() < 1e-15);
+    }
 }

@@ -4,6 +4,7 @@
 //! with `--json`) and logs on stderr. Exit codes: 0 success, 1 a runtime
 //! failure, 2 bad input (config, arguments).
 
+mod analyze;
 mod bench;
 mod demo;
 mod design;
@@ -27,11 +28,13 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the impact scenario twice (without, with structural control) over iceoryx2.
+    /// Run the impact scenario for three controllers (without structural control, paper, flexlink) over iceoryx2.
     Demo(demo::DemoArgs),
+    /// Off-line analyses (joint-damping: the paper's Fig. 3).
+    Analyze(analyze::AnalyzeArgs),
     /// Print the open-loop modes of the configured link.
     Modes(modes::ModesArgs),
-    /// Synthesise G1 and G2 (paper §3.2) and write a gains file.
+    /// Synthesise a profile's gains (flexlink: robust rate feedback; paper: G1, G2 by §3.2) and write a gains file.
     Design(design::DesignArgs),
     /// Print the controller's status (mode, rate, latency, faults).
     Status(ops::StatusArgs),
@@ -89,10 +92,18 @@ pub fn load_config(path: Option<&PathBuf>) -> Result<flexlink::config::Loaded, F
 }
 
 fn main() -> ExitCode {
+    // A closed pipe (`flexlink … | head`) ends the process quietly, as it
+    // does for any Unix tool, instead of panicking in println!.
+    // SAFETY: restoring the default disposition of one signal at start-up,
+    // before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     flexlink::logging::init("info");
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => demo::run(&a),
+        Command::Analyze(a) => analyze::run(&a),
         Command::Modes(a) => modes::run(&a),
         Command::Design(a) => design::run(&a),
         Command::Status(a) => ops::status(&a),

@@ -273,8 +273,9 @@ pub fn export(a: &ExportArgs) -> Result<(), Failure> {
 /// `flexlink report`.
 #[derive(clap::Args)]
 pub struct ReportArgs {
-    /// One or two MCAP recordings (e.g. without and with structural control).
-    #[arg(required = true, num_args = 1..=2)]
+    /// One to three MCAP recordings (e.g. the demo's without.mcap,
+    /// paper.mcap and flexlink.mcap).
+    #[arg(required = true, num_args = 1..=3)]
     files: Vec<PathBuf>,
     /// Output folder.
     #[arg(long, default_value = "out")]
@@ -286,9 +287,12 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
     let (cfg, gains) = analysis::recorded_config(&recs[0]).map_err(Failure::input)?;
     let mut runs = Vec::new();
     for (path, rec) in a.files.iter().zip(&recs) {
+        // Recordings from before the profiles existed have no "profile":
+        // they ran the paper's laws.
+        let profile = rec.metadata.get("profile").map_or("paper", String::as_str);
         let label = match rec.metadata.get("structural").map(String::as_str) {
-            Some("true") => "with structural control".to_string(),
-            Some("false") => "without structural control".to_string(),
+            Some("true") => analysis::run_label(profile, true).to_string(),
+            Some("false") => analysis::run_label(profile, false).to_string(),
             _ => path
                 .file_stem()
                 .map_or("run".into(), |s| s.to_string_lossy().into_owned()),
