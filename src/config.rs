@@ -9,6 +9,31 @@
 //!
 //! The embedded default is `config/default.toml`; its gains come from
 //! `config/gains.toml` (written by `flexlink design`).
+//!
+//! # Bounds that protect the processes
+//! Beyond the physical rules (lengths > 0, ζ in [0, 1], …) a few bounds keep
+//! a clumsy or hostile config from taking a binary down before it can say
+//! why; each is a named constant below and is stated in
+//! `config/default.toml`:
+//! - a config or gains file is read only up to [`MAX_CONFIG_BYTES`] (1 MiB):
+//!   `--config /dev/zero` is refused instead of read until memory runs out;
+//! - the finite-element model has at most [`MAX_FE_ELEMENTS`] (1000)
+//!   elements, `beam.length / model.element_length <= 1000`, and the beam is
+//!   at most [`MAX_BEAM_LENGTH`] (10 m): the dense FE eigenproblem grows
+//!   with the cube of the element count (about 5 s for 1000 elements on a
+//!   2-core VM, a minute for 2500, memory exhausted for 10⁶), and start-up
+//!   must stay well inside the unit's 30 s start timeout;
+//! - `plant.watchdog_timeout` is > 0 and < [`MAX_WATCHDOG_TIMEOUT`]
+//!   (10 ms), the protocol's promise (docs/protocol.md §6);
+//! - `supervisor.stale_cycles` spans at most [`MAX_STALE_WINDOW`] (100 ms)
+//!   at `control.rate_hz`, so the stale interlock cannot be switched off by
+//!   a huge count;
+//! - `contact.stiffness` is at most [`MAX_CONTACT_STIFFNESS`]
+//!   (10¹² N/m^1.5, stiffer than diamond on diamond at a 1 m radius);
+//! - `rt.cpu` is below [`MAX_CPUS`] (the size of a `cpu_set_t`).
+//!
+//! Values in messages are printed compactly ([`Compact`]: `1e308`, not 309
+//! digits), so that a reason still fits the 160-byte operator reply.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -351,7 +376,28 @@ pub enum ConfigError {
         /// The OS error text.
         reason: String,
     },
-    /// The TOML did not parse or did not fit the schema.
+    /// The file is larger than [`MAX_CONFIG_BYTES`] (or endless, like
+    /// `/dev/zero`); it was not read further.
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// The most bytes a config or gains file may have.
+        limit: u64,
+    },
+    /// The text is not TOML. The message gives the place and the reason
+    /// but never the offending line: a mistyped path could point at any
+    /// file, and its content must not end up in a log.
+    Syntax {
+        /// The file, `None` for text given directly (the embedded default).
+        path: Option<PathBuf>,
+        /// 1-based line of the error.
+        line: usize,
+        /// 1-based column (in characters) of the error.
+        column: usize,
+        /// What the TOML parser expected.
+        reason: String,
+    },
+    /// The TOML did not fit the schema.
     Parse {
         /// Key path where it failed ("." for the root).
         key: String,
@@ -373,16 +419,37 @@ impl ConfigError {
     /// The key path the error is about.
     pub fn key(&self) -> &str {
         match self {
-            Self::Io { .. } => "",
+            Self::Io { .. } | Self::TooLarge { .. } | Self::Syntax { .. } => "",
             Self::Parse { key, .. } | Self::Invalid { key, .. } => key,
         }
     }
 
     fn invalid(key: impl Into<String>, value: impl fmt::Debug, rule: impl Into<String>) -> Self {
+        // `{:?}` of an f64 is its shortest round-trip form with an exponent
+        // for large and small values (1e308, 1e-7), never 309 digits.
         Self::Invalid {
             key: key.into(),
             value: format!("{value:?}"),
             rule: rule.into(),
+        }
+    }
+
+    /// The same error, said of the file at `path` (syntax errors only: the
+    /// others name their key or file already).
+    fn in_file(self, file: &Path) -> Self {
+        match self {
+            Self::Syntax {
+                path: None,
+                line,
+                column,
+                reason,
+            } => Self::Syntax {
+                path: Some(file.to_path_buf()),
+                line,
+                column,
+                reason,
+            },
+            other => other,
         }
     }
 }
@@ -391,6 +458,25 @@ impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Io { path, reason } => write!(f, "cannot read {}: {reason}", path.display()),
+            Self::TooLarge { path, limit } => write!(
+                f,
+                "{}: larger than {limit} bytes, the most a config or gains file may have; not read",
+                path.display()
+            ),
+            Self::Syntax {
+                path,
+                line,
+                column,
+                reason,
+            } => {
+                let file = path
+                    .as_ref()
+                    .map_or_else(|| "config text".to_string(), |p| p.display().to_string());
+                write!(
+                    f,
+                    "{file}: line {line}, column {column}: not valid TOML: {reason}"
+                )
+            }
             Self::Parse { key, reason } => write!(f, "{key}: {reason}"),
             Self::Invalid { key, value, rule } => write!(f, "{key} = {value}: {rule}"),
         }
@@ -424,10 +510,19 @@ impl From<ConfigError> for ConfigErrors {
 }
 
 /// Parses any serde type from TOML text, naming the key path on failure.
+/// A syntax error gives its line and column and the parser's reason, never
+/// the text itself ([`ConfigError::Syntax`]).
 pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, ConfigError> {
-    let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
-        key: ".".into(),
-        reason: one_line(&e.to_string()),
+    let de = toml::Deserializer::parse(text).map_err(|e| {
+        let (line, column) = e
+            .span()
+            .map_or((1, 1), |span| line_column(text, span.start));
+        ConfigError::Syntax {
+            path: None,
+            line,
+            column,
+            reason: one_line(e.message()),
+        }
     })?;
     serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
@@ -444,6 +539,23 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, Confi
         };
         ConfigError::Parse { key, reason }
     })
+}
+
+/// The 1-based line and column (in characters) of byte offset `at`.
+fn line_column(text: &str, at: usize) -> (usize, usize) {
+    let mut at = at.min(text.len());
+    while !text.is_char_boundary(at) {
+        at -= 1;
+    }
+    let before = &text[..at];
+    let line = before.matches('\n').count() + 1;
+    let column = before
+        .rfind('\n')
+        .map_or(before, |i| &before[i + 1..])
+        .chars()
+        .count()
+        + 1;
+    (line, column)
 }
 
 fn one_line(s: &str) -> String {
@@ -478,6 +590,15 @@ impl Config {
         Ok(cfg)
     }
 
+    /// Reads (at most [`MAX_CONFIG_BYTES`]), parses and validates a config
+    /// file; the gains it names are not read.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigErrors> {
+        let text = read_bounded(path)?;
+        let cfg: Config = parse_toml(&text).map_err(|e| e.in_file(path))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// Loads a config file (or the embedded default with `None`) and the
     /// gains it names, and validates both together.
     pub fn load(path: Option<&Path>) -> Result<Loaded, ConfigErrors> {
@@ -490,13 +611,13 @@ impl Config {
                 )
             }
             Some(p) => {
-                let text = read(p)?;
-                let c = Self::from_toml(&text)?;
+                let c = Self::from_file(p)?;
                 let gp = p
                     .parent()
                     .unwrap_or(Path::new("."))
                     .join(&c.control.piezo.gains);
-                let g = parse_toml::<Gains>(&read(&gp)?).map_err(prefix_gains)?;
+                let g = parse_toml::<Gains>(&read_bounded(&gp)?)
+                    .map_err(|e| prefix_gains(e).in_file(&gp))?;
                 (c, g)
             }
         };
@@ -513,6 +634,15 @@ impl Config {
         let mut v = Validator::default();
         let b = &self.beam;
         v.positive("beam.length", b.length);
+        if b.length > MAX_BEAM_LENGTH {
+            v.fail(
+                "beam.length",
+                b.length,
+                format!(
+                    "must be <= {MAX_BEAM_LENGTH} m (a lab link; the FE model is sized for it)"
+                ),
+            );
+        }
         v.positive("beam.thickness", b.thickness);
         v.positive("beam.width", b.width);
         v.positive("beam.flexural_rigidity", b.flexural_rigidity);
@@ -523,6 +653,16 @@ impl Config {
         v.non_negative("tip.mass", self.tip.mass);
         v.non_negative("tip.inertia", self.tip.inertia);
         v.positive("contact.stiffness", self.contact.stiffness);
+        if self.contact.stiffness > MAX_CONTACT_STIFFNESS {
+            v.fail(
+                "contact.stiffness",
+                self.contact.stiffness,
+                format!(
+                    "must be <= {} N/m^1.5 (stiffer than any real contact)",
+                    Compact(MAX_CONTACT_STIFFNESS)
+                ),
+            );
+        }
         let p = &self.piezo;
         v.positive("piezo.material.s11_e", p.material.s11_e);
         v.positive("piezo.material.density", p.material.density);
@@ -580,12 +720,29 @@ impl Config {
         {
             v.fail("piezo.stations", &p.stations, "plates must not overlap");
         }
-        v.positive("model.element_length", self.model.element_length);
-        if self.model.element_length > b.length / 8.0 {
+        let h = self.model.element_length;
+        v.positive("model.element_length", h);
+        if h > b.length / 8.0 {
+            v.fail("model.element_length", h, "must be <= beam.length / 8");
+        }
+        // Only meaningful once both lengths passed their own rules.
+        let elements = b.length / h;
+        if h.is_finite()
+            && h > 0.0
+            && b.length > 0.0
+            && b.length <= MAX_BEAM_LENGTH
+            && !(elements <= MAX_FE_ELEMENTS as f64)
+        {
             v.fail(
                 "model.element_length",
-                self.model.element_length,
-                "must be <= beam.length / 8",
+                h,
+                format!(
+                    "gives {} elements over beam.length = {} m; must be >= beam.length / {MAX_FE_ELEMENTS} = {} m \
+                     (at most {MAX_FE_ELEMENTS} finite elements)",
+                    Compact(elements.ceil()),
+                    Compact(b.length),
+                    Compact(b.length / MAX_FE_ELEMENTS as f64)
+                ),
             );
         }
         v.range("model.modal_damping", self.model.modal_damping, 0.0, 1.0);
@@ -635,6 +792,20 @@ impl Config {
         let su = &self.supervisor;
         if su.stale_cycles == 0 {
             v.fail("supervisor.stale_cycles", su.stale_cycles, "must be >= 1");
+        } else if c.rate_hz.is_finite()
+            && c.rate_hz > 0.0
+            && f64::from(su.stale_cycles) > MAX_STALE_WINDOW * c.rate_hz
+        {
+            v.fail(
+                "supervisor.stale_cycles",
+                su.stale_cycles,
+                format!(
+                    "must be <= {} (a stale window of at most {} s at control.rate_hz = {} Hz)",
+                    (MAX_STALE_WINDOW * c.rate_hz).floor(),
+                    MAX_STALE_WINDOW,
+                    Compact(c.rate_hz)
+                ),
+            );
         }
         v.positive("supervisor.force_limit", su.force_limit);
         if su.force_limit <= c.force.desired {
@@ -693,7 +864,16 @@ impl Config {
         v.positive("plant.amplifier_limit", pl.amplifier_limit);
         v.positive("plant.amplifier_bandwidth_hz", pl.amplifier_bandwidth_hz);
         v.positive("plant.torque_limit", pl.torque_limit);
-        v.positive("plant.watchdog_timeout", pl.watchdog_timeout);
+        if !(pl.watchdog_timeout > 0.0 && pl.watchdog_timeout < MAX_WATCHDOG_TIMEOUT) {
+            v.fail(
+                "plant.watchdog_timeout",
+                pl.watchdog_timeout,
+                format!(
+                    "must be > 0 and < {MAX_WATCHDOG_TIMEOUT} s (the protocol promises the plant \
+                     zeroes its outputs within 10 ms of the last command)"
+                ),
+            );
+        }
         let n = &pl.sensors;
         v.non_negative("plant.sensors.force_noise", n.force_noise);
         v.finite("plant.sensors.force_bias", n.force_bias);
@@ -701,6 +881,13 @@ impl Config {
         v.non_negative("plant.sensors.encoder_resolution", n.encoder_resolution);
         if !(1..=99).contains(&self.rt.priority) {
             v.fail("rt.priority", self.rt.priority, "must be in 1..=99");
+        }
+        if self.rt.cpu >= MAX_CPUS as i32 {
+            v.fail(
+                "rt.cpu",
+                self.rt.cpu,
+                format!("must be < {MAX_CPUS} (a CPU index), or negative for no pinning"),
+            );
         }
         if let Err(e) = ServiceNames::new(&self.ipc.prefix) {
             v.fail("ipc.prefix", &self.ipc.prefix, e.to_string());
@@ -726,11 +913,71 @@ pub const MIN_RATE_HZ: f64 = 100.0;
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// The most modes a model may carry.
 pub const MAX_MODES: usize = 16;
+/// The largest config or gains file read [bytes] (1 MiB; the default
+/// config is 6 kB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+/// The most finite elements of the structural model: `beam.length /
+/// model.element_length` may not exceed it. The dense FE eigenproblem costs
+/// O(n³): 1000 elements take about 5 s on a 2-core VM.
+pub const MAX_FE_ELEMENTS: usize = 1000;
+/// The longest beam accepted [m].
+pub const MAX_BEAM_LENGTH: f64 = 10.0;
+/// `plant.watchdog_timeout` must be below this [s]: the protocol's bound.
+pub const MAX_WATCHDOG_TIMEOUT: f64 = 0.010;
+/// The longest stale window `supervisor.stale_cycles / control.rate_hz`
+/// accepted [s]: beyond it the laws would run on a held measurement for a
+/// good part of the first mode's period (0.28 s).
+pub const MAX_STALE_WINDOW: f64 = 0.1;
+/// The stiffest contact accepted [N/m^1.5]. Hertz: K_e = 4/3·E*·√R, and
+/// diamond on diamond at R = 1 m gives about 8·10¹¹.
+pub const MAX_CONTACT_STIFFNESS: f64 = 1e12;
+/// CPU indices must be below this (`CPU_SETSIZE`, the bits of a `cpu_set_t`).
+pub const MAX_CPUS: usize = 8 * core::mem::size_of::<libc::cpu_set_t>();
 
-fn read(p: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(p).map_err(|e| ConfigError::Io {
+/// A number printed compactly for a message: plain for moderate values
+/// (`0.2`, `2`, `150`), with an exponent otherwise (`1e308`, `2.5e-7`), in
+/// the shortest form that reads back to the same value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Compact(pub f64);
+
+impl fmt::Display for Compact {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let x = self.0;
+        let a = x.abs();
+        if x == 0.0 || !x.is_finite() || (1e-4..1e7).contains(&a) {
+            write!(f, "{x}")
+        } else {
+            write!(f, "{x:e}")
+        }
+    }
+}
+
+/// Reads a text file of at most [`MAX_CONFIG_BYTES`]. Reading stops one byte
+/// past the limit, so an endless file (`/dev/zero`) costs 1 MiB, not all
+/// memory.
+pub fn read_bounded(p: &Path) -> Result<String, ConfigError> {
+    use std::io::Read;
+    let io = |e: std::io::Error| ConfigError::Io {
         path: p.to_path_buf(),
         reason: e.to_string(),
+    };
+    let file = std::fs::File::open(p).map_err(io)?;
+    let mut bytes = Vec::new();
+    file.take(MAX_CONFIG_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(ConfigError::TooLarge {
+            path: p.to_path_buf(),
+            limit: MAX_CONFIG_BYTES,
+        });
+    }
+    String::from_utf8(bytes).map_err(|e| ConfigError::Io {
+        path: p.to_path_buf(),
+        reason: format!(
+            "not UTF-8 text (invalid byte at offset {})",
+            e.utf8_error().valid_up_to()
+        ),
     })
 }
 
@@ -927,6 +1174,107 @@ mod tests {
             g2: vec![vec![1.0]],
         };
         assert!(validate_gains(&g, 2).is_err());
+    }
+
+    #[test]
+    fn process_protecting_bounds_name_their_key() {
+        use toml::Value::*;
+        let cases: Vec<(&str, toml::Value, &str, &str)> = vec![
+            (
+                "plant.watchdog_timeout",
+                Float(0.01),
+                "plant.watchdog_timeout",
+                "< 0.01 s",
+            ),
+            (
+                "plant.watchdog_timeout",
+                Float(1e300),
+                "plant.watchdog_timeout",
+                "1e300",
+            ),
+            (
+                "plant.watchdog_timeout",
+                Float(0.0),
+                "plant.watchdog_timeout",
+                "> 0",
+            ),
+            ("beam.length", Float(1e308), "beam.length", "1e308"),
+            (
+                "model.element_length",
+                Float(1e-7),
+                "model.element_length",
+                "1000 finite elements",
+            ),
+            (
+                "model.element_length",
+                Float(2e-4),
+                "model.element_length",
+                "2500 elements",
+            ),
+            (
+                "contact.stiffness",
+                Float(1e308),
+                "contact.stiffness",
+                "1e308",
+            ),
+            (
+                "supervisor.stale_cycles",
+                Integer(4_294_967_295),
+                "supervisor.stale_cycles",
+                "<= 1000",
+            ),
+            ("rt.cpu", Integer(5000), "rt.cpu", "< 1024"),
+        ];
+        for (path, value, key, text) in cases {
+            let e = with(|t| set(t, path, value.clone())).expect_err(path);
+            assert_eq!(e.0[0].key(), key, "{path}: {e}");
+            assert!(e.to_string().contains(text), "{path}: {e}");
+            // A value never takes more room than its shortest form.
+            assert!(e.to_string().len() < 200, "{path}: {e}");
+        }
+        // The largest accepted values pass.
+        assert!(with(|t| set(t, "plant.watchdog_timeout", Float(0.00999))).is_ok());
+        assert!(with(|t| set(t, "supervisor.stale_cycles", Integer(1000))).is_ok());
+        assert!(with(|t| set(t, "model.element_length", Float(5e-4))).is_ok());
+        assert!(with(|t| set(t, "rt.cpu", Integer(1023))).is_ok());
+    }
+
+    #[test]
+    fn syntax_errors_give_the_place_but_never_the_text() {
+        let secret = "x = [\nroot:x:0:0:secret\n";
+        let e = parse_toml::<Gains>(secret).unwrap_err();
+        let msg = e.to_string();
+        assert!(!msg.contains("root") && !msg.contains("secret"), "{msg}");
+        assert!(msg.contains("line 2"), "{msg}");
+        match e {
+            ConfigError::Syntax { line, column, .. } => assert!(line == 2 && column >= 1),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn files_are_read_only_up_to_the_limit() {
+        let e = Config::from_file(Path::new("/dev/zero")).unwrap_err();
+        assert!(
+            matches!(&e.0[0], ConfigError::TooLarge { limit, .. } if *limit == MAX_CONFIG_BYTES),
+            "{e}"
+        );
+        assert!(e.to_string().contains("/dev/zero"), "{e}");
+    }
+
+    #[test]
+    fn compact_numbers() {
+        for (x, s) in [
+            (1e308, "1e308"),
+            (0.2, "0.2"),
+            (2.0, "2"),
+            (-150.5, "-150.5"),
+            (2.5e-7, "2.5e-7"),
+            (0.0, "0"),
+            (f64::NAN, "NaN"),
+        ] {
+            assert_eq!(Compact(x).to_string(), s);
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use flexlink::config::Config;
 use flexlink::protocol::{Command, MAX_CHANNELS, Measurement};
-use plant_sim::{Plant, PlantOptions};
+use plant_sim::{Plant, PlantOptions, Watch};
 
 fn answer(m: &Measurement, prev: &mut [f64; MAX_CHANNELS], seq: u64) -> Command {
     let mut v_pa = [0.0; MAX_CHANNELS];
@@ -47,7 +47,7 @@ fn rtf(cfg: &Config, seconds: f64) -> (f64, f64, u32) {
     let start = Instant::now();
     for k in 0..periods {
         let c = answer(&m, &mut prev, k + 1);
-        m = black_box(plant.step(Some(&c), None));
+        m = black_box(plant.step(Some(&c), Watch::Off));
     }
     let wall = start.elapsed().as_secs_f64();
     (

@@ -23,4 +23,4 @@ pub mod watchdog;
 
 pub use dynamics::{Drive, Dynamics, LinkError, LinkOutput, LinkParams};
 pub use pacing::{Endpoint, Pacing, RunEnd, RunSignals, RunSummary};
-pub use plant::{Plant, PlantError, PlantOptions};
+pub use plant::{Plant, PlantError, PlantOptions, Watch};

@@ -53,7 +53,8 @@ Pacing: --lockstep (default) waits for a controller, publishes seq 1 at t = 0 an
 then advances exactly one control period per command received (deterministic,
 bit-identical runs; the watchdog is inert). --realtime paces by CLOCK_MONOTONIC
 at control.rate_hz, applies the newest command each period (zero-order hold) and
-zeroes the actuators when no command came for plant.watchdog_timeout (cleared by
+zeroes the actuators once a period would end more than plant.watchdog_timeout
+(< 10 ms, at least one period) of plant time after the last command (cleared by
 the next command).
 
 Exit codes: 0 clean stop, 1 runtime failure, 2 bad input.";
@@ -119,11 +120,9 @@ fn load_config(args: &Args) -> Result<Config, Failure> {
     let bad = |e: &dyn std::fmt::Display| (2, format!("invalid configuration:\n{e}"));
     let mut cfg = match &args.config {
         None => Config::embedded_default().map_err(|e| bad(&e))?,
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| (2, format!("cannot read {}: {e}", path.display())))?;
-            Config::from_toml(&text).map_err(|e| bad(&e))?
-        }
+        // Read at most flexlink::config::MAX_CONFIG_BYTES, so an endless
+        // file (`/dev/zero`) is refused instead of read until memory runs out.
+        Some(path) => Config::from_file(path).map_err(|e| bad(&e))?,
     };
     if let Some(p) = &args.prefix {
         cfg.ipc.prefix = p.clone();

@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 
 use flexlink::protocol::{Command, Measurement, plant_status};
 
-use crate::plant::Plant;
+use crate::plant::{Plant, Watch};
 
 /// The plant's side of the wire: receive the newest command, publish one
 /// measurement. Implementations must not allocate or block in either call.
@@ -233,7 +233,7 @@ fn run_lockstep<E: Endpoint>(
             continue;
         };
         backoff.reset();
-        let m = plant.step(Some(&cmd), None);
+        let m = plant.step(Some(&cmd), Watch::Off);
         publish(ep, &m)?;
         if m.status & plant_status::FINISHED != 0 {
             return Ok(summary(plant, RunEnd::Finished, 0, 0));
@@ -311,9 +311,16 @@ fn run_realtime<E: Endpoint>(
             });
         }
         let cmd = read(ep)?;
-        plant.advance(cmd.as_ref(), Some(now));
+        // A fresh command at this wake-up: the controller was alive through
+        // every period due now (the watchdog counts plant time).
+        let watch = if cmd.is_some() {
+            Watch::Heard
+        } else {
+            Watch::Silent
+        };
+        plant.advance(cmd.as_ref(), watch);
         for _ in 1..due {
-            plant.advance(None, Some(now));
+            plant.advance(None, watch);
         }
         done += due;
         let m = plant.measure();

@@ -2,13 +2,13 @@
 //! control period at a time, with no I/O and no clock of its own.
 //!
 //! This is the pure core that both pacing modes drive ([`crate::pacing`]):
-//! `step(command, wall_time) -> Measurement`. Keeping the clock injected and
+//! `step(command, watch) -> Measurement`. Keeping the clock injected and
 //! the I/O outside is what makes lockstep runs bit-identical and lets the
 //! tests run the plant for 10⁵ periods without a process or a sleep.
 //!
 //! Per period:
 //! 1. a fresh command (if any) is latched and held (zero-order hold) and
-//!    feeds the watchdog;
+//!    feeds the watchdog, which runs on plant time ([`crate::watchdog`]);
 //! 2. the actuators take their targets from it — zero when the command has
 //!    `enable = 0`, when the watchdog has tripped, or after shutdown;
 //! 3. the link is integrated over the period with the held torque and the
@@ -21,7 +21,7 @@
 
 use core::fmt;
 
-use flexlink::config::Config;
+use flexlink::config::{Compact, Config};
 use flexlink::model::{ModelError, StructuralModel};
 use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_status};
 
@@ -69,6 +69,14 @@ pub enum PlantError {
         /// `control.rate_hz`.
         rate_hz: f64,
     },
+    /// Real time only: the watchdog timeout is shorter than one control
+    /// period, so the watchdog would trip between any two commands.
+    WatchdogBelowPeriod {
+        /// `plant.watchdog_timeout` [s].
+        timeout: f64,
+        /// The control period [s].
+        period: f64,
+    },
 }
 
 impl fmt::Display for PlantError {
@@ -83,6 +91,13 @@ impl fmt::Display for PlantError {
             Self::Period { rate_hz } => write!(
                 f,
                 "control.rate_hz = {rate_hz}: expected a period of at least 1 ns"
+            ),
+            Self::WatchdogBelowPeriod { timeout, period } => write!(
+                f,
+                "plant.watchdog_timeout = {}: must be >= one control period (1 / control.rate_hz \
+                 = {} s) in real time, or the watchdog trips between any two commands",
+                Compact(*timeout),
+                Compact(*period)
             ),
         }
     }
@@ -100,6 +115,20 @@ impl From<LinkError> for PlantError {
     fn from(e: LinkError) -> Self {
         Self::Link(e)
     }
+}
+
+/// What the command watchdog ([`crate::watchdog`]) is told about a period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Watch {
+    /// The watchdog is inert: lockstep pacing (every period has its
+    /// command), or a test of the physics.
+    Off,
+    /// Real time, and the wake-up that integrates this period found a fresh
+    /// command: the controller was alive through it. A late wake-up passes
+    /// this for every period due at it, the command itself with the first.
+    Heard,
+    /// Real time, and nothing new arrived.
+    Silent,
 }
 
 /// The command as latched (zero-order hold).
@@ -202,6 +231,13 @@ impl Plant {
         let period = params.period;
         let period_ns = (period * 1e9).round() as u64;
         let pl = &cfg.plant;
+        let watchdog = Watchdog::new(pl.watchdog_timeout);
+        if !opts.lockstep && watchdog.timeout_ns() < period_ns {
+            return Err(PlantError::WatchdogBelowPeriod {
+                timeout: pl.watchdog_timeout,
+                period,
+            });
+        }
         let finish_period = opts
             .finish_after
             .map(|t| ((t / period) - 1e-9).ceil().max(0.0) as u64);
@@ -210,7 +246,7 @@ impl Plant {
             amps: Amplifiers::new(channels, pl.amplifier_limit, pl.amplifier_bandwidth_hz),
             motor: MotorDrive::new(pl.torque_limit),
             sensors: Sensors::new(&pl.sensors, channels),
-            watchdog: Watchdog::new(pl.watchdog_timeout),
+            watchdog,
             injector: Injector::new(&opts.injections),
             held: Held::default(),
             drive: Drive::default(),
@@ -246,26 +282,30 @@ impl Plant {
     /// ([`Plant::advance`] then [`Plant::measure`]).
     ///
     /// `command`: a fresh command (latched and held), or `None` to hold the
-    /// previous one. `wall_ns`: the wall clock (`CLOCK_MONOTONIC` ns) for
-    /// the watchdog, or `None` in lockstep (watchdog inert).
-    pub fn step(&mut self, command: Option<&Command>, wall_ns: Option<u64>) -> Measurement {
-        self.advance(command, wall_ns);
+    /// previous one. `watch`: what the watchdog learns about this period
+    /// ([`Watch::Off`] in lockstep, where the watchdog is inert anyway).
+    pub fn step(&mut self, command: Option<&Command>, watch: Watch) -> Measurement {
+        self.advance(command, watch);
         self.measure()
     }
 
     /// Advances one control period without taking a sample (realtime
     /// catch-up after a late wake-up integrates the missed periods and
     /// samples once).
-    pub fn advance(&mut self, command: Option<&Command>, wall_ns: Option<u64>) {
+    pub fn advance(&mut self, command: Option<&Command>, watch: Watch) {
+        let start_ns = self.periods * self.period_ns;
         if let Some(c) = command {
             self.latch(c);
-            if let Some(now) = wall_ns {
-                self.watchdog.feed(now);
-            }
         }
-        let tripped = match wall_ns {
-            Some(now) if !self.lockstep => self.watchdog.check(now),
-            _ => false,
+        let tripped = match watch {
+            Watch::Off => false,
+            _ if self.lockstep => false,
+            Watch::Heard | Watch::Silent => {
+                if command.is_some() || watch == Watch::Heard {
+                    self.watchdog.feed(start_ns);
+                }
+                self.watchdog.check(start_ns, self.period_ns)
+            }
         };
         let enabled = self.held.enable && !tripped && !self.shutdown;
         if enabled {
@@ -295,7 +335,7 @@ impl Plant {
     /// the zeroing is seen, and returns that last sample.
     pub fn shutdown_step(&mut self) -> Measurement {
         self.shutdown = true;
-        self.step(None, None)
+        self.step(None, Watch::Off)
     }
 
     fn latch(&mut self, c: &Command) {
@@ -404,6 +444,11 @@ impl Plant {
     /// How often the watchdog has tripped.
     pub fn watchdog_trips(&self) -> u64 {
         self.watchdog.trips()
+    }
+
+    /// The watchdog timeout [ns].
+    pub fn watchdog_timeout_ns(&self) -> u64 {
+        self.watchdog.timeout_ns()
     }
 
     /// The link (ground truth, state).

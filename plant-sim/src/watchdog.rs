@@ -5,27 +5,43 @@
 //! must not leave 200 V on the plates or torque on the joint. This watchdog
 //! does the same for the simulator.
 //!
-//! Rules (wall clock, `CLOCK_MONOTONIC` ns, injected by the caller so tests
-//! need no sleeping):
+//! Rules (plant time in ns, injected by the caller so tests need no
+//! sleeping; in real time plant time is locked to `CLOCK_MONOTONIC`):
 //! - it is armed by the first command; before that the actuators are off
 //!   anyway and it never trips;
-//! - it trips when no new command arrived for `plant.watchdog_timeout`
-//!   (default 5 ms): the plant then zeroes the amplifier targets and the
-//!   torque and sets [`flexlink::protocol::plant_status::WATCHDOG_TRIPPED`];
+//! - the controller counts as alive up to the start of the last period for
+//!   which a fresh command was heard ([`Watchdog::feed`]);
+//! - a period is driven only if it *ends* no later than
+//!   `plant.watchdog_timeout` after that instant; otherwise the watchdog
+//!   trips for it ([`Watchdog::check`]): the plant zeroes the amplifier
+//!   targets and the torque and sets
+//!   [`flexlink::protocol::plant_status::WATCHDOG_TRIPPED`]. So the outputs
+//!   follow a dead controller's last command for at most the timeout of
+//!   plant time (default 5 ms, always < 10 ms: the protocol's promise),
+//!   whatever the rate and however late the simulator wakes up. This needs
+//!   a timeout of at least one control period, which the real-time plant
+//!   checks at start-up;
 //! - it clears on the next fresh command, which is applied at once (a
 //!   drive re-enables when valid commands resume).
 //!
+//! Plant time, not the wall clock at the wake-up, is the time base: a
+//! simulator that wakes up late integrates the missed periods in one go
+//! ([`crate::pacing`]), and a wall-clock watchdog would then count from the
+//! late wake-up instead of from the period the command drives, which let a
+//! dead controller's last command act for the timeout *plus* the lateness.
+//! A wake-up that finds a fresh command tells the watchdog that the
+//! controller was alive through every period due at it, so a stall of the
+//! simulator itself never trips it.
+//!
 //! In lockstep the plant advances one period per command, so every period
 //! has a fresh command by construction and plant time stands still while
-//! the controller is silent; the watchdog is therefore inert there (a wall
-//! clock acting on a lockstep run would also break its bit-identical
-//! repeatability).
+//! the controller is silent; the watchdog is therefore inert there.
 
 /// The command watchdog.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Watchdog {
     timeout_ns: u64,
-    last_command_ns: Option<u64>,
+    last_heard_ns: Option<u64>,
     tripped: bool,
     trips: u64,
 }
@@ -35,24 +51,35 @@ impl Watchdog {
     pub fn new(timeout: f64) -> Self {
         Self {
             timeout_ns: (timeout * 1e9).round().max(0.0) as u64,
-            last_command_ns: None,
+            last_heard_ns: None,
             tripped: false,
             trips: 0,
         }
     }
 
-    /// A fresh command arrived at `now_ns`: re-arm and clear any trip.
-    pub fn feed(&mut self, now_ns: u64) {
-        self.last_command_ns = Some(now_ns);
+    /// The timeout [ns].
+    pub fn timeout_ns(&self) -> u64 {
+        self.timeout_ns
+    }
+
+    /// The controller was heard for the period starting at `period_start_ns`
+    /// (plant time): re-arm and clear any trip.
+    pub fn feed(&mut self, period_start_ns: u64) {
+        self.last_heard_ns = Some(period_start_ns);
         self.tripped = false;
     }
 
-    /// Whether the watchdog is tripped at `now_ns` (trips once the timeout
-    /// has elapsed since the last command; stays tripped until [`Self::feed`]).
-    pub fn check(&mut self, now_ns: u64) -> bool {
-        if let Some(last) = self.last_command_ns
+    /// Whether the period [`period_start_ns`, `period_start_ns + period_ns`]
+    /// of plant time is to run with zeroed outputs: it trips once the period
+    /// would end more than the timeout after the controller was last heard,
+    /// and stays tripped until [`Self::feed`].
+    pub fn check(&mut self, period_start_ns: u64, period_ns: u64) -> bool {
+        if let Some(last) = self.last_heard_ns
             && !self.tripped
-            && now_ns.saturating_sub(last) >= self.timeout_ns
+            && period_start_ns
+                .saturating_add(period_ns)
+                .saturating_sub(last)
+                > self.timeout_ns
         {
             self.tripped = true;
             self.trips += 1;
@@ -75,20 +102,51 @@ impl Watchdog {
 mod tests {
     use super::*;
 
+    const MS: u64 = 1_000_000;
+    const T: u64 = 100_000; // 10 kHz
+
     #[test]
-    fn trips_after_timeout_and_clears_on_command() {
+    fn trips_when_a_period_would_end_past_the_timeout_and_clears_on_command() {
         let mut w = Watchdog::new(0.005);
         // Unarmed: never trips before the first command.
-        assert!(!w.check(1_000_000_000));
-        w.feed(1_000_000_000);
-        assert!(!w.check(1_004_999_999));
-        assert!(w.check(1_005_000_000));
-        assert!(w.check(1_100_000_000));
+        assert!(!w.check(1_000 * MS, T));
+        w.feed(1_000 * MS);
+        // The periods ending at most 5 ms after the last command run...
+        let mut start = 1_000 * MS;
+        while start + T <= 1_005 * MS {
+            assert!(!w.check(start, T), "tripped at {start}");
+            start += T;
+        }
+        // ...the next one would end 5.1 ms after it: zeroed.
+        assert!(w.check(start, T));
+        assert!(w.check(1_100 * MS, T));
         assert_eq!(w.trips(), 1);
-        w.feed(1_100_000_000);
+        w.feed(1_100 * MS);
         assert!(!w.tripped());
-        assert!(!w.check(1_101_000_000));
-        assert!(w.check(1_200_000_000));
+        assert!(!w.check(1_101 * MS, T));
+        assert!(w.check(1_200 * MS, T));
         assert_eq!(w.trips(), 2);
+    }
+
+    #[test]
+    fn outputs_never_follow_a_dead_controller_for_longer_than_the_timeout() {
+        // Any rate, the largest timeout the config accepts: the last driven
+        // period ends within the timeout of the last command.
+        for period in [50_000, 100_000, 2_000_000, 3_000_000, 7_000_000] {
+            let mut w = Watchdog::new(0.00999);
+            w.feed(0);
+            let mut start = 0;
+            while !w.check(start, period) {
+                start += period;
+            }
+            assert!(
+                start <= w.timeout_ns(),
+                "period {period}: driven until {start}"
+            );
+            assert!(
+                start + period > w.timeout_ns(),
+                "period {period}: tripped early"
+            );
+        }
     }
 }

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use common::*;
 use plant_sim::inject::Injection;
-use plant_sim::{Plant, PlantOptions};
+use plant_sim::{Plant, PlantOptions, Watch};
 
 struct Counting;
 
@@ -86,10 +86,11 @@ fn a_period_never_allocates() {
     ARMED.with(|a| a.set(true));
     for k in 0..periods {
         let cmd = ctl.answer(&m);
-        // Realtime-style wall clock so the watchdog path runs too; every
-        // 1000th period goes without a command.
+        // Realtime-style so the watchdog path runs too; every 1000th period
+        // goes without a command.
         let fresh = k % 1000 != 999;
-        m = plant.step(fresh.then_some(&cmd), Some(k * 100_000));
+        let watch = if fresh { Watch::Heard } else { Watch::Silent };
+        m = plant.step(fresh.then_some(&cmd), watch);
         onsets = m.truth.contact_onsets;
         checksum += m.truth.energy;
     }

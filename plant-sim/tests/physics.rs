@@ -7,7 +7,7 @@ use common::*;
 use flexlink::model::modal;
 use nalgebra::DVector;
 use plant_sim::dynamics::{self, Drive, Link};
-use plant_sim::{Plant, PlantOptions};
+use plant_sim::{Plant, PlantOptions, Watch};
 
 /// A deflected start: the static shape under a tip load that bends the tip
 /// by `tip` m (q_b = K_b⁻¹ψ(L)F), the joint at θ0 turning at θ̇0.
@@ -254,7 +254,7 @@ fn piezo_energy_removed_closes_the_energy_balance() {
         // A stand-in mode-1 damper: every channel pushes against the tip
         // velocity (mode 1 has B̄p > 0 on every channel); peaks near 70 V.
         let v = [-600.0 * m.truth.tip_y_dot; 4];
-        m = plant.step(Some(&command(k + 1, 0.0, &v)), None);
+        m = plant.step(Some(&command(k + 1, 0.0, &v)), Watch::Off);
         peak_v = peak_v.max(m.truth.applied_v_pa[0].abs());
     }
     let removed = m.truth.piezo_energy_removed;

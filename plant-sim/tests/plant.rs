@@ -9,7 +9,7 @@ use common::*;
 use flexlink::protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
 use plant_sim::inject::Injection;
 use plant_sim::pacing::{self, Endpoint, Pacing, RunEnd, RunSignals};
-use plant_sim::{Plant, PlantOptions};
+use plant_sim::{Plant, PlantOptions, Watch};
 
 fn plant(opts: &PlantOptions) -> Plant {
     Plant::new(&cfg(), opts).unwrap()
@@ -26,7 +26,7 @@ fn amplifier_bandwidth_and_limit_seen_in_truth() {
     let c = command(1, 0.0, &[100.0, 500.0, -100.0, 0.0]);
     let tau_amp = 1.0 / (2.0 * std::f64::consts::PI * cfg().plant.amplifier_bandwidth_hz);
     for k in 1..=4u64 {
-        let m = p.step(Some(&c), None);
+        let m = p.step(Some(&c), Watch::Off);
         let t = k as f64 * 1e-4;
         let rise = 1.0 - (-t / tau_amp).exp();
         let v = m.truth.applied_v_pa;
@@ -45,9 +45,9 @@ fn amplifier_bandwidth_and_limit_seen_in_truth() {
     }
     // After many periods the lag has settled on the clamped ±200 V.
     for _ in 0..20 {
-        p.step(Some(&c), None);
+        p.step(Some(&c), Watch::Off);
     }
-    let m = p.step(Some(&c), None);
+    let m = p.step(Some(&c), Watch::Off);
     assert!((m.truth.applied_v_pa[1] - 200.0).abs() < 1e-9);
 }
 
@@ -55,23 +55,23 @@ fn amplifier_bandwidth_and_limit_seen_in_truth() {
 fn torque_is_clamped_and_enable_zero_means_safe() {
     let mut p = plant(&PlantOptions::default());
     p.initial_measurement();
-    let m = p.step(Some(&command(1, 12.0, &[50.0; 4])), None);
+    let m = p.step(Some(&command(1, 12.0, &[50.0; 4])), Watch::Off);
     assert_eq!(m.truth.applied_torque, 5.0);
     assert!(m.status & plant_status::ACTUATORS_ENABLED != 0);
-    let m = p.step(Some(&command(2, -12.0, &[50.0; 4])), None);
+    let m = p.step(Some(&command(2, -12.0, &[50.0; 4])), Watch::Off);
     assert_eq!(m.truth.applied_torque, -5.0);
     let mut off = command(3, 3.0, &[150.0; 4]);
     off.enable = 0;
     let before = m.truth.applied_v_pa[0];
-    let m = p.step(Some(&off), None);
+    let m = p.step(Some(&off), Watch::Off);
     assert_eq!(m.truth.applied_torque, 0.0);
     assert!(m.status & plant_status::ACTUATORS_ENABLED == 0);
     // The amplifiers are commanded to 0 V and decay towards it.
     assert!(m.truth.applied_v_pa[0].abs() < 0.05 * before);
     for _ in 0..10 {
-        p.step(None, None);
+        p.step(None, Watch::Off);
     }
-    let m = p.step(None, None);
+    let m = p.step(None, Watch::Off);
     assert!(m.truth.applied_v_pa.iter().all(|v| v.abs() < 1e-9));
     assert_eq!(m.command_seq, 3);
 }
@@ -82,40 +82,83 @@ fn watchdog_zeroes_actuators_after_timeout_and_clears_on_commands() {
     p.initial_measurement();
     let ms = 1_000_000_u64;
     let cmd = command(1, 2.0, &[100.0; 4]);
-    // Commands every 0.1 ms for 1 ms of wall time.
-    let mut wall = 1_000 * ms;
+    // Commands every period (0.1 ms) for 1 ms of plant time; the last one
+    // drives the period starting at 0.9 ms.
     for k in 0..10 {
-        let m = p.step(Some(&command(k + 1, 2.0, &[100.0; 4])), Some(wall));
+        let m = p.step(Some(&command(k + 1, 2.0, &[100.0; 4])), Watch::Heard);
         assert!(m.status & plant_status::WATCHDOG_TRIPPED == 0);
-        wall += ms / 10;
     }
-    // The controller goes silent: the command is held for < 5 ms...
-    let last_command = wall - ms / 10;
-    while wall < last_command + 5 * ms {
-        let m = p.step(None, Some(wall));
-        assert!(m.status & plant_status::WATCHDOG_TRIPPED == 0);
+    let last_command = 9 * ms / 10;
+    // The controller goes silent: the command is held while the periods end
+    // at most 5 ms (the timeout) after the last command...
+    loop {
+        let m = p.step(None, Watch::Silent);
+        if m.stamp_ns > last_command + 5 * ms {
+            // ...and the first period that would end later is zeroed.
+            assert!(m.status & plant_status::WATCHDOG_TRIPPED != 0);
+            assert!(m.status & plant_status::ACTUATORS_ENABLED == 0);
+            assert_eq!(m.truth.applied_torque, 0.0);
+            break;
+        }
+        assert!(
+            m.status & plant_status::WATCHDOG_TRIPPED == 0,
+            "{}",
+            m.stamp_ns
+        );
         assert_eq!(m.truth.applied_torque, 2.0);
-        wall += ms / 10;
     }
-    // ...then the watchdog trips: zero torque, zero amplifier targets.
-    let m = p.step(None, Some(wall));
-    assert!(m.status & plant_status::WATCHDOG_TRIPPED != 0);
-    assert!(m.status & plant_status::ACTUATORS_ENABLED == 0);
-    assert_eq!(m.truth.applied_torque, 0.0);
     assert_eq!(p.watchdog_trips(), 1);
     for _ in 0..20 {
-        wall += ms / 10;
-        let m = p.step(None, Some(wall));
+        let m = p.step(None, Watch::Silent);
         assert!(m.status & plant_status::WATCHDOG_TRIPPED != 0);
     }
-    let m = p.step(None, Some(wall + ms / 10));
+    let m = p.step(None, Watch::Silent);
     assert!(m.truth.applied_v_pa.iter().all(|v| v.abs() < 1e-6));
     // A fresh command clears it and is applied at once.
-    let m = p.step(Some(&cmd), Some(wall + ms / 5));
+    let m = p.step(Some(&cmd), Watch::Heard);
     assert!(m.status & plant_status::WATCHDOG_TRIPPED == 0);
     assert!(m.status & plant_status::ACTUATORS_ENABLED != 0);
     assert_eq!(m.truth.applied_torque, 2.0);
     assert_eq!(p.watchdog_trips(), 1);
+}
+
+#[test]
+fn a_late_wake_up_with_a_command_never_trips_the_watchdog() {
+    // The simulator stalls for 30 ms (six timeouts) while the controller
+    // keeps sending: the wake-up integrates the missed periods with the
+    // newest command and tells the watchdog the controller was alive.
+    let mut p = plant(&PlantOptions::default());
+    p.initial_measurement();
+    p.step(Some(&command(1, 2.0, &[])), Watch::Heard);
+    p.advance(Some(&command(2, 2.0, &[])), Watch::Heard);
+    for _ in 1..300 {
+        p.advance(None, Watch::Heard);
+    }
+    let m = p.measure();
+    assert_eq!(p.watchdog_trips(), 0);
+    assert!(m.status & plant_status::WATCHDOG_TRIPPED == 0);
+    assert_eq!(m.truth.applied_torque, 2.0);
+    // The same stall with nothing heard zeroes the outputs within the
+    // timeout of plant time.
+    for _ in 0..300 {
+        p.advance(None, Watch::Silent);
+    }
+    assert_eq!(p.watchdog_trips(), 1);
+    assert_eq!(p.measure().truth.applied_torque, 0.0);
+}
+
+#[test]
+fn a_realtime_plant_refuses_a_watchdog_shorter_than_a_period() {
+    let mut c = cfg();
+    c.plant.watchdog_timeout = 5e-5; // half a 10 kHz period
+    let e = Plant::new(&c, &PlantOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("plant.watchdog_timeout"), "{e}");
+    // Lockstep has no watchdog to speak of.
+    let lockstep = PlantOptions {
+        lockstep: true,
+        ..PlantOptions::default()
+    };
+    assert!(Plant::new(&c, &lockstep).is_ok());
 }
 
 #[test]
@@ -126,8 +169,11 @@ fn watchdog_is_inert_in_lockstep() {
     });
     let m = p.initial_measurement();
     assert!(m.status & plant_status::LOCKSTEP != 0);
-    p.step(Some(&command(1, 1.0, &[])), Some(0));
-    let m = p.step(None, Some(1_000_000_000));
+    p.step(Some(&command(1, 1.0, &[])), Watch::Heard);
+    for _ in 0..1000 {
+        p.step(None, Watch::Silent);
+    }
+    let m = p.step(None, Watch::Silent);
     assert!(m.status & plant_status::WATCHDOG_TRIPPED == 0);
     assert_eq!(m.truth.applied_torque, 1.0);
 }
@@ -145,7 +191,7 @@ fn flags_truth_and_finish() {
     assert_eq!(m.truth.surface_y, 0.05);
     let mut last = m;
     for k in 0..10 {
-        last = p.step(Some(&command(k + 1, 0.5, &[])), None);
+        last = p.step(Some(&command(k + 1, 0.5, &[])), Watch::Off);
         assert_eq!(last.status & plant_status::FINISHED != 0, k == 9, "{k}");
     }
     assert!((p.time() - 0.001).abs() < 1e-15);
@@ -171,7 +217,7 @@ fn injected_faults_and_channel_override_reach_the_wire() {
     });
     let mut ms = vec![p.initial_measurement()];
     for k in 0..7 {
-        ms.push(p.step(Some(&command(k + 1, 1.0, &[10.0; 4])), None));
+        ms.push(p.step(Some(&command(k + 1, 1.0, &[10.0; 4])), Watch::Off));
     }
     let seqs: Vec<u64> = ms.iter().map(|m| m.seq).collect();
     assert_eq!(seqs, [1, 2, 3, 4, 5, 7, 8, 9]);
@@ -195,7 +241,7 @@ fn exact_sensor_option_changes_vps_only() {
         p.initial_measurement();
         let mut m = Measurement::default();
         for k in 0..50 {
-            m = p.step(Some(&command(k + 1, 1.0, &[])), None);
+            m = p.step(Some(&command(k + 1, 1.0, &[])), Watch::Off);
         }
         m
     };

@@ -77,6 +77,19 @@ pub enum ModelError {
         /// Free DOFs available.
         available: usize,
     },
+    /// The FE mesh would have more elements than the model allows
+    /// ([`crate::config::MAX_FE_ELEMENTS`], plus one per segment).
+    TooManyElements {
+        /// Elements the mesh would have (f64: it may not fit a usize).
+        elements: f64,
+        /// The most allowed for this layout.
+        limit: usize,
+    },
+    /// The element length is not a positive finite number.
+    ElementLength {
+        /// The element length asked for [m].
+        value: f64,
+    },
     /// The clamped FE stiffness matrix was not positive definite.
     StiffnessNotPositiveDefinite,
     /// The symmetric eigen-solver did not converge.
@@ -100,6 +113,17 @@ impl std::fmt::Display for ModelError {
                 f,
                 "{requested} modes requested, but the FE model has only {available} degrees of freedom; \
                  expected modes <= {available} (refine model.element_length)"
+            ),
+            Self::TooManyElements { elements, limit } => write!(
+                f,
+                "the FE mesh would have {} elements: expected at most {limit} \
+                 (raise model.element_length or shorten beam.length)",
+                crate::config::Compact(*elements)
+            ),
+            Self::ElementLength { value } => write!(
+                f,
+                "element length {}: expected a finite length > 0 m",
+                crate::config::Compact(*value)
             ),
             Self::EigenSolverFailed => write!(
                 f,
@@ -153,7 +177,7 @@ impl StructuralModel {
     pub fn build(cfg: &Config, opts: &ModelOptions) -> Result<Self, ModelError> {
         let layout = section::stations(cfg, opts.with_plates);
         let h = opts.element_length.unwrap_or(cfg.model.element_length);
-        let fe = FeBeam::assemble(&layout, h, cfg.tip.mass, cfg.tip.inertia);
+        let fe = FeBeam::assemble(&layout, h, cfg.tip.mass, cfg.tip.inertia)?;
         let n = opts.modes;
         let free = fe.dof() - 2;
         if n > free {
@@ -502,7 +526,8 @@ mod tests {
     fn modes_are_mass_normalised_and_signed() {
         let c = cfg();
         let layout = section::stations(&c, true);
-        let fe = FeBeam::assemble(&layout, c.model.element_length, c.tip.mass, c.tip.inertia);
+        let fe =
+            FeBeam::assemble(&layout, c.model.element_length, c.tip.mass, c.tip.inertia).unwrap();
         let m = StructuralModel::plant(&c).unwrap();
         let mb = m.shapes.transpose() * &fe.mass * &m.shapes;
         let kb = m.shapes.transpose() * &fe.stiffness * &m.shapes;

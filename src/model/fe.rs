@@ -13,7 +13,9 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::ModelError;
 use super::section::LinkLayout;
+use crate::config::MAX_FE_ELEMENTS;
 
 /// The assembled model (all nodes, including the clamped one).
 #[derive(Debug, Clone, PartialEq)]
@@ -78,20 +80,49 @@ pub fn hermite(xi: f64, l: f64) -> ([f64; 4], [f64; 4]) {
     (n, dn)
 }
 
+/// The element count of each segment of `layout` with elements no longer
+/// than `max_element` [m], or why the mesh is refused: more than
+/// [`MAX_FE_ELEMENTS`] elements (plus one per segment for the rounding up
+/// at plate ends), which `Config::validate` already rules out for
+/// `model.element_length`, or an element length that is not > 0.
+pub fn element_counts(layout: &LinkLayout, max_element: f64) -> Result<Vec<usize>, ModelError> {
+    if !(max_element.is_finite() && max_element > 0.0) {
+        return Err(ModelError::ElementLength { value: max_element });
+    }
+    let counts: Vec<f64> = layout
+        .segments
+        .iter()
+        .map(|seg| ((seg.x1 - seg.x0) / max_element - 1e-9).ceil().max(1.0))
+        .collect();
+    let total: f64 = counts.iter().sum();
+    let limit = MAX_FE_ELEMENTS + layout.segments.len();
+    // Checked in f64 before any allocation: 1e308 / 0.005 is no usize.
+    if !(total <= limit as f64) {
+        return Err(ModelError::TooManyElements {
+            elements: total,
+            limit,
+        });
+    }
+    Ok(counts.into_iter().map(|c| c as usize).collect())
+}
+
 impl FeBeam {
     /// Assembles the stepped beam of `layout` with elements no longer than
-    /// `max_element` and the tip body (mass [kg], inertia [kg·m²]).
+    /// `max_element` and the tip body (mass [kg], inertia [kg·m²]). Refuses
+    /// a mesh [`element_counts`] refuses, before allocating anything.
     pub fn assemble(
         layout: &LinkLayout,
         max_element: f64,
         tip_mass: f64,
         tip_inertia: f64,
-    ) -> Self {
-        let mut nodes = vec![0.0];
-        let mut elems: Vec<(f64, f64)> = Vec::new(); // (EI, m) per element
-        for seg in &layout.segments {
+    ) -> Result<Self, ModelError> {
+        let counts = element_counts(layout, max_element)?;
+        let total: usize = counts.iter().sum();
+        let mut nodes = Vec::with_capacity(total + 1);
+        nodes.push(0.0);
+        let mut elems: Vec<(f64, f64)> = Vec::with_capacity(total); // (EI, m) per element
+        for (seg, &count) in layout.segments.iter().zip(&counts) {
             let len = seg.x1 - seg.x0;
-            let count = (len / max_element - 1e-9).ceil().max(1.0) as usize;
             for k in 1..=count {
                 nodes.push(seg.x0 + len * k as f64 / count as f64);
                 elems.push((seg.section.ei, seg.section.mass_per_length));
@@ -112,11 +143,11 @@ impl FeBeam {
         }
         mass[(dof - 2, dof - 2)] += tip_mass;
         mass[(dof - 1, dof - 1)] += tip_inertia;
-        Self {
+        Ok(Self {
             nodes,
             mass,
             stiffness,
-        }
+        })
     }
 
     /// Total DOFs including the clamped node.
@@ -168,6 +199,26 @@ mod tests {
         let me = element_mass(2.0, 0.5);
         let total = me[0][0] + me[0][2] + me[2][0] + me[2][2];
         assert!((total - 1.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn oversized_meshes_are_refused_before_allocating() {
+        let c = crate::config::Config::embedded_default().unwrap();
+        let layout = crate::model::section::stations(&c, true);
+        for h in [1e-7, 2e-4, 0.0, -1.0, f64::NAN] {
+            assert!(
+                FeBeam::assemble(&layout, h, 0.5, 0.0).is_err(),
+                "element length {h} accepted"
+            );
+        }
+        // The bound itself: 0.5 m / 1000 elements still builds.
+        assert!(FeBeam::assemble(&layout, 5e-4, 0.5, 0.0).is_ok());
+        let mut huge = layout.clone();
+        huge.segments.last_mut().unwrap().x1 = 1e308;
+        assert!(matches!(
+            FeBeam::assemble(&huge, 0.005, 0.5, 0.0),
+            Err(ModelError::TooManyElements { .. })
+        ));
     }
 
     #[test]
