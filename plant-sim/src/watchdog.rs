@@ -15,7 +15,7 @@
 //!   `plant.watchdog_timeout` after that instant; otherwise the watchdog
 //!   trips for it ([`Watchdog::check`]): the plant zeroes the amplifier
 //!   targets and the torque and sets
-//!   [`flexlink::protocol::plant_status::WATCHDOG_TRIPPED`]. So the outputs
+//!   [`flexlink_protocol::plant_status::WATCHDOG_TRIPPED`]. So the outputs
 //!   follow a dead controller's last command for at most the timeout of
 //!   plant time (default 5 ms, always < 10 ms: the protocol's promise),
 //!   whatever the rate and however late the simulator wakes up. This needs
