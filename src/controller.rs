@@ -20,9 +20,10 @@
 //! sensor, so its time base stays exact.
 //!
 //! # Live parameters, double-buffered
-//! [`Controller::stage`] validates a change (f_d, K_pf, structural on/off)
-//! and parks it; the next [`Controller::step`] applies every parked change
-//! at its start, so a cycle never runs with half an update. K_pf and f_d
+//! [`Controller::stage_all`] validates a set of changes (f_d, K_pf,
+//! structural on/off) as a whole and parks all of them, or refuses all of
+//! them and parks nothing; the next [`Controller::step`] applies every
+//! parked change at its start, so a cycle never runs with half an update. K_pf and f_d
 //! are checked against a table of the largest stable K_pf per f_d
 //! ([`KpfLimits`], computed off-line by [`crate::stability::force_margin`]):
 //! raising f_d stiffens the linearised contact and can make a K_pf unstable
@@ -35,7 +36,7 @@
 
 use core::fmt;
 
-use crate::config::{Config, ConfigErrors, Gains, validate_gains};
+use crate::config::{Compact, Config, ConfigErrors, Gains, validate_gains};
 use crate::law::approach::{ApproachLaw, TipSpeedRamp};
 use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::law::force_law::ForceLaw;
@@ -77,8 +78,11 @@ impl fmt::Display for ParamsError {
                 desired_force,
             } => write!(
                 f,
-                "control.force.kpf = {value}: must be < {limit:.4}, the largest stable K_pf at \
-                 control.force.desired = {desired_force} N"
+                "control.force.kpf = {}: must be < {}, the largest stable K_pf at \
+                 control.force.desired = {} N",
+                Compact(*value),
+                Compact4(*limit),
+                Compact(*desired_force)
             ),
             Self::Kpf {
                 value,
@@ -86,8 +90,10 @@ impl fmt::Display for ParamsError {
                 desired_force,
             } => write!(
                 f,
-                "control.force.kpf = {value}: no stability limit known at \
-                 control.force.desired = {desired_force} N"
+                "control.force.kpf = {}: no stability limit known at \
+                 control.force.desired = {} N",
+                Compact(*value),
+                Compact(*desired_force)
             ),
         }
     }
@@ -243,8 +249,34 @@ impl ParamUpdate {
     }
 }
 
+/// A limit printed to four significant digits, compactly (`0.3927`,
+/// `3.2e-6`): a stability limit is a computed figure, not a typed one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Compact4(pub f64);
+
+impl fmt::Display for Compact4 {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let a = self.0.abs();
+        if self.0 == 0.0 || !self.0.is_finite() || (1e-3..1e6).contains(&a) {
+            write!(f, "{}", Compact(sig4(self.0)))
+        } else {
+            write!(f, "{:.3e}", self.0)
+        }
+    }
+}
+
+/// `x` rounded to four significant digits.
+fn sig4(x: f64) -> f64 {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let scale = 10f64.powi(3 - x.abs().log10().floor() as i32);
+    (x * scale).round() / scale
+}
+
 /// Why a request was refused; nothing changed. `Copy`, so the loop can
-/// pass it to a non-RT thread to be formatted.
+/// pass it to a non-RT thread to be formatted. Values print compactly
+/// ([`Compact`]) so a reason fits the 160-byte operator reply.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Refusal {
     /// A mode request was refused by the supervisor.
@@ -258,6 +290,17 @@ pub enum Refusal {
     UnknownParam {
         /// The id received.
         param: u32,
+    },
+    /// A `SET` carried no parameter, or more than
+    /// [`crate::protocol::MAX_SET_PARAMS`].
+    ParamCount {
+        /// The count received.
+        count: u32,
+    },
+    /// A `SET` named the same parameter twice.
+    Duplicate {
+        /// The config key of the parameter.
+        key: &'static str,
     },
     /// The value broke a rule.
     Invalid {
@@ -311,26 +354,43 @@ impl fmt::Display for Refusal {
                 f,
                 "parameter {param}: expected force_desired (1), kpf (2) or structural (3)"
             ),
-            Self::Invalid { key, value, rule } => write!(f, "{key} = {value}: {rule}"),
+            Self::ParamCount { count } => write!(
+                f,
+                "set with {count} parameters: expected 1..={}",
+                crate::protocol::MAX_SET_PARAMS
+            ),
+            Self::Duplicate { key } => write!(f, "{key} given twice: expected each key once"),
+            Self::Invalid { key, value, rule } => write!(f, "{key} = {}: {rule}", Compact(*value)),
             Self::OutOfRange {
                 key,
                 value,
                 above,
                 below,
-            } => write!(f, "{key} = {value}: must be > {above} and < {below}"),
+            } => write!(
+                f,
+                "{key} = {}: must be > {} and < {}",
+                Compact(*value),
+                Compact(*above),
+                Compact(*below)
+            ),
             Self::UnstableKpf {
                 kpf,
                 limit,
                 desired_force,
             } => write!(
                 f,
-                "control.force.kpf = {kpf}: the force loop would be unstable; must be < {limit:.4} \
-                 at control.force.desired = {desired_force} N"
+                "control.force.kpf = {}: the force loop would be unstable; must be < {} \
+                 at control.force.desired = {} N",
+                Compact(*kpf),
+                Compact4(*limit),
+                Compact(*desired_force)
             ),
             Self::NoStabilityLimit { kpf, desired_force } => write!(
                 f,
-                "control.force.kpf = {kpf}: no stability limit known at control.force.desired = \
-                 {desired_force} N; refused"
+                "control.force.kpf = {}: no stability limit known at control.force.desired = \
+                 {} N; refused",
+                Compact(*kpf),
+                Compact(*desired_force)
             ),
         }
     }
@@ -456,45 +516,84 @@ impl Controller {
         self.events.as_slice()
     }
 
-    /// Validates a live change and parks it for the start of the next
-    /// `step`. A later `stage` of the same parameter replaces it.
+    /// Validates one live change and parks it for the start of the next
+    /// `step`; [`Self::stage_all`] of one update.
     pub fn stage(&mut self, update: ParamUpdate) -> Result<(), Refusal> {
-        let f_d = self.staged.desired_force.unwrap_or(self.live.desired_force);
-        let kpf = self.staged.kpf.unwrap_or(self.live.kpf);
-        match update {
-            ParamUpdate::DesiredForce(f) => {
-                let p = &self.params.supervisor;
-                if !f.is_finite() {
-                    return Err(Refusal::Invalid {
-                        key: "control.force.desired",
-                        value: f,
-                        rule: "must be finite",
-                    });
+        self.stage_all(&[update])
+    }
+
+    /// Validates a set of live changes as a whole and parks all of them for
+    /// the start of the next `step`, or refuses them all and parks nothing
+    /// (the first broken rule is the reason). Each parameter may appear
+    /// once. The K_pf stability limit is checked for the pair (K_pf, f_d)
+    /// that would run, so `f_d=3 kpf=0.3` is judged together. A later
+    /// stage of a parameter, before the next step, replaces it.
+    pub fn stage_all(&mut self, updates: &[ParamUpdate]) -> Result<(), Refusal> {
+        let mut next = Staged::default();
+        for &update in updates {
+            match update {
+                ParamUpdate::DesiredForce(f) => {
+                    if next.desired_force.is_some() {
+                        return Err(Refusal::Duplicate {
+                            key: "control.force.desired",
+                        });
+                    }
+                    let p = &self.params.supervisor;
+                    if !f.is_finite() {
+                        return Err(Refusal::Invalid {
+                            key: "control.force.desired",
+                            value: f,
+                            rule: "must be finite",
+                        });
+                    }
+                    if !(f > p.contact_threshold && f < p.force_limit) {
+                        return Err(Refusal::OutOfRange {
+                            key: "control.force.desired",
+                            value: f,
+                            above: p.contact_threshold,
+                            below: p.force_limit,
+                        });
+                    }
+                    next.desired_force = Some(f);
                 }
-                if !(f > p.contact_threshold && f < p.force_limit) {
-                    return Err(Refusal::OutOfRange {
-                        key: "control.force.desired",
-                        value: f,
-                        above: p.contact_threshold,
-                        below: p.force_limit,
-                    });
+                ParamUpdate::Kpf(k) => {
+                    if next.kpf.is_some() {
+                        return Err(Refusal::Duplicate {
+                            key: "control.force.kpf",
+                        });
+                    }
+                    if !(k.is_finite() && k >= 0.0) {
+                        return Err(Refusal::Invalid {
+                            key: "control.force.kpf",
+                            value: k,
+                            rule: "must be finite and >= 0",
+                        });
+                    }
+                    next.kpf = Some(k);
                 }
-                self.check_stable(kpf, f)?;
-                self.staged.desired_force = Some(f);
+                ParamUpdate::Structural(on) => {
+                    if next.structural.is_some() {
+                        return Err(Refusal::Duplicate {
+                            key: "control.piezo.enabled",
+                        });
+                    }
+                    next.structural = Some(on);
+                }
             }
-            ParamUpdate::Kpf(k) => {
-                if !(k.is_finite() && k >= 0.0) {
-                    return Err(Refusal::Invalid {
-                        key: "control.force.kpf",
-                        value: k,
-                        rule: "must be finite and >= 0",
-                    });
-                }
-                self.check_stable(k, f_d)?;
-                self.staged.kpf = Some(k);
-            }
-            ParamUpdate::Structural(on) => self.staged.structural = Some(on),
         }
+        // The pair that would run after this and everything parked before.
+        let f_d = next
+            .desired_force
+            .or(self.staged.desired_force)
+            .unwrap_or(self.live.desired_force);
+        let kpf = next.kpf.or(self.staged.kpf).unwrap_or(self.live.kpf);
+        if next.desired_force.is_some() || next.kpf.is_some() {
+            self.check_stable(kpf, f_d)?;
+        }
+        let s = &mut self.staged;
+        s.desired_force = next.desired_force.or(s.desired_force);
+        s.kpf = next.kpf.or(s.kpf);
+        s.structural = next.structural.or(s.structural);
         Ok(())
     }
 
@@ -723,7 +822,7 @@ mod tests {
             .unwrap_err();
         assert_eq!(
             e.to_string(),
-            "control.force.kpf = 0.2: must be < 0.1500, the largest stable K_pf at \
+            "control.force.kpf = 0.2: must be < 0.15, the largest stable K_pf at \
              control.force.desired = 2 N"
         );
         assert!(p.clone().with_kpf_limits(KpfLimits::none()).is_err());
@@ -1004,7 +1103,7 @@ mod tests {
         let e = c.stage(ParamUpdate::Kpf(0.4)).unwrap_err();
         assert_eq!(
             e.to_string(),
-            "control.force.kpf = 0.4: the force loop would be unstable; must be < 0.4000 at \
+            "control.force.kpf = 0.4: the force loop would be unstable; must be < 0.4 at \
              control.force.desired = 3 N"
         );
         let e = c.stage(ParamUpdate::DesiredForce(60.0)).unwrap_err();
@@ -1025,6 +1124,63 @@ mod tests {
         );
         let cmd = c.step(Some(&meas(4, 0.0, 0.0, 1.0, V)), 3.0 * T);
         assert!((cmd.torque - 1.8).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_multi_key_set_is_all_or_nothing() {
+        let mut c = controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 1.0, V)), 0.0);
+        let before = c.live();
+        // f_d = 3 is fine on its own, K_pf = 0.9 is not: neither is parked.
+        let e = c
+            .stage_all(&[ParamUpdate::DesiredForce(3.0), ParamUpdate::Kpf(0.9)])
+            .unwrap_err();
+        assert!(matches!(e, Refusal::UnstableKpf { .. }), "{e}");
+        c.step(Some(&meas(2, 0.0, 0.0, 1.0, V)), T);
+        assert_eq!(c.live(), before);
+        // The same key twice is refused whole, too.
+        assert_eq!(
+            c.stage_all(&[ParamUpdate::Kpf(0.1), ParamUpdate::Kpf(0.2)]),
+            Err(Refusal::Duplicate {
+                key: "control.force.kpf"
+            })
+        );
+        // A valid set lands in one cycle, every key at once.
+        c.stage_all(&[
+            ParamUpdate::DesiredForce(3.0),
+            ParamUpdate::Kpf(0.1),
+            ParamUpdate::Structural(false),
+        ])
+        .unwrap();
+        assert_eq!(c.live(), before);
+        c.step(Some(&meas(3, 0.0, 0.0, 1.0, V)), 2.0 * T);
+        assert_eq!(
+            c.live(),
+            LiveParams {
+                desired_force: 3.0,
+                kpf: 0.1,
+                structural: false
+            }
+        );
+    }
+
+    #[test]
+    fn refusals_print_values_compactly() {
+        let mut c = controller();
+        let e = c.stage(ParamUpdate::DesiredForce(1e308)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "control.force.desired = 1e308: must be > 0.05 and < 60"
+        );
+        // The largest f64 still leaves the reason whole in the 160-byte
+        // operator reply ("refused: " + this).
+        let e = c.stage(ParamUpdate::Kpf(f64::MAX)).unwrap_err();
+        assert!(
+            "refused: ".len() + e.to_string().len() <= crate::protocol::MESSAGE_LEN,
+            "{e}"
+        );
+        assert_eq!(Compact4(0.392_712).to_string(), "0.3927");
+        assert_eq!(Compact4(3.2e-9).to_string(), "3.200e-9");
     }
 
     #[test]

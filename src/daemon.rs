@@ -27,12 +27,14 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use crate::bridge::OperatorBridge;
 use crate::config::{Config, Loaded};
 use crate::controller::{Controller, ControllerParams};
-use crate::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
+use crate::io::ipc::{ControlCall, ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
 use crate::model::StructuralModel;
-use crate::protocol::{ControlResponse, ControllerStatus, request_kind};
+use crate::protocol::ControllerStatus;
 use crate::rt::alloc;
+use crate::rt::clock::now_ns;
 use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
 use crate::rt::{RtSetup, RtStats};
 use crate::runtime::{
@@ -243,8 +245,8 @@ pub fn run(
         None => (None, None),
     };
     let (status_tx, mut status_rx) = rtrb::RingBuffer::<ControllerStatus>::new(64);
-    let (mut req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
-    let (reply_tx, mut reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
+    let (req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
+    let (reply_tx, reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
 
     let mut ipc = IpcOptions::from(&cfg.ipc);
     ipc.iceoryx_config = opts.iceoryx_config.clone();
@@ -330,49 +332,33 @@ pub fn run(
     let mut status_pub =
         StatusPublisher::open(&ipc).map_err(|e| DaemonError::Runtime(e.to_string()))?;
     let mut server = ControlServer::open(&ipc).map_err(|e| DaemonError::Runtime(e.to_string()))?;
-    let mut next_id = 1u64;
+    let mut bridge = OperatorBridge::new(req_tx, reply_rx, shared.clone());
+    let mut call: Option<ControlCall> = None;
     let mut ready = false;
     let mut last_pet = (Instant::now(), 0u64);
     let mut last_status_pub = Instant::now();
     let mut newest: Option<ControllerStatus> = None;
     while !rt_thread.is_finished() {
-        let _ = server.poll(|req| {
-            let id = next_id;
-            next_id += 1;
-            let mut resp = ControlResponse::default();
-            if req_tx.push(OperatorRequest { id, request: *req }).is_err() {
-                resp.set_message("controller busy: request queue full, nothing changed");
-                return resp;
-            }
-            let deadline = Instant::now() + Duration::from_millis(500);
-            while Instant::now() < deadline {
-                if let Ok(r) = reply_rx.pop() {
-                    if r.id != id {
-                        continue;
-                    }
-                    resp.mode = r.mode;
-                    resp.f_d = r.live.desired_force;
-                    resp.kpf = r.live.kpf;
-                    resp.structural_enabled = r.live.structural as u32;
-                    match r.result {
-                        Ok(()) => {
-                            resp.accepted = 1;
-                            let what = match req.kind {
-                                request_kind::GET => "ok",
-                                request_kind::SET => "applied at the next cycle boundary",
-                                _ => "accepted",
-                            };
-                            resp.set_message(what);
-                        }
-                        Err(refusal) => resp.set_message(&format!("refused: {refusal}")),
-                    }
-                    return resp;
+        // Control requests, one in flight at a time, never blocking this
+        // loop (status and systemd go on while the RT loop decides).
+        if call.is_none()
+            && let Ok(Some(c)) = server.receive()
+        {
+            match bridge.submit(c.request(), now_ns(), newest.as_ref()) {
+                Some(resp) => {
+                    let _ = c.answer(resp);
                 }
-                std::thread::sleep(Duration::from_micros(200));
+                None => call = Some(c),
             }
-            resp.set_message("controller did not answer within 500 ms; nothing changed");
-            resp
-        });
+        }
+        if let Some(c) = call.take() {
+            match bridge.poll(now_ns(), newest.as_ref()) {
+                Some(resp) => {
+                    let _ = c.answer(resp);
+                }
+                None => call = Some(c),
+            }
+        }
         while let Ok(s) = status_rx.pop() {
             let mode_changed = newest.is_none_or(|n| n.mode != s.mode || n.faults != s.faults);
             newest = Some(s);
@@ -401,6 +387,16 @@ pub fn run(
             last_pet = (Instant::now(), progress);
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+    // A request in flight when the loop ended: its reply, if the loop
+    // decided, or a cancel (the loop will never take it now).
+    if let Some(c) = call.take() {
+        let resp = bridge
+            .poll(u64::MAX, newest.as_ref())
+            .or_else(|| bridge.poll(u64::MAX, newest.as_ref()));
+        if let Some(resp) = resp {
+            let _ = c.answer(resp);
+        }
     }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     let outcome = rt_thread

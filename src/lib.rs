@@ -15,6 +15,7 @@
 //! RT daemon never links plotting or optimisation.
 #![deny(missing_docs)]
 
+pub mod bridge;
 pub mod config;
 pub mod controller;
 pub mod daemon;

@@ -22,12 +22,27 @@
 //!
 //! Operator requests are applied at the cycle boundary, before the laws run,
 //! so a change never takes effect mid-cycle (ros2_control's rule).
+//!
+//! # Operator requests have deadlines
+//! Each [`OperatorRequest`] carries a deadline on the loop's own clock
+//! (`CLOCK_MONOTONIC`, [`now_ns`]), and a [`RequestGate`] in
+//! [`LoopShared`] decides who owns it: the loop *takes* it at a cycle
+//! boundary, or the operator thread *cancels* it once the deadline has
+//! passed, never both (one compare-and-swap each). The loop applies a
+//! request only if it took it and the deadline has not passed; otherwise
+//! it answers [`Decision::Cancelled`] or [`Decision::Expired`] and changes
+//! nothing. So a request whose answer timed out is never applied later,
+//! e.g. when a silent lockstep plant comes back, and the operator thread
+//! always knows whether the loop has the request. No allocation, lock or
+//! formatting: two atomics and one clock read per request.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::controller::{Controller, LiveParams, ParamUpdate, Refusal};
 use crate::io::PlantIo;
-use crate::protocol::{Command, ControlRequest, ControllerStatus, Measurement, request_kind};
+use crate::protocol::{
+    Command, ControlRequest, ControllerStatus, MAX_SET_PARAMS, Measurement, request_kind,
+};
 use crate::rt::alloc;
 use crate::rt::clock::{ClockError, PeriodicClock, Tick, now_ns};
 use crate::rt::events::{EventCode, EventLevel, EventQueue};
@@ -81,15 +96,77 @@ pub struct LoopShared {
     pub progress: AtomicU64,
     /// The current mode ([`mode`] wire value).
     pub mode: AtomicU64,
+    /// Who owns the operator request in flight (see the module docs).
+    pub requests: RequestGate,
+}
+
+/// The hand-over of one operator request between the operator thread and
+/// the loop: the operator thread [`arm`](Self::arm)s it before queueing
+/// it; then either the loop [`take`](Self::take)s it or the operator
+/// thread [`cancel`](Self::cancel)s it, whichever comes first, and the
+/// other learns that it lost. One request is in flight at a time; an older
+/// one still queued (cancelled) can no longer be taken.
+#[derive(Debug, Default)]
+pub struct RequestGate(AtomicU64);
+
+const GATE_PENDING: u64 = 1;
+const GATE_TAKEN: u64 = 2;
+const GATE_CANCELLED: u64 = 3;
+
+impl RequestGate {
+    /// Marks request `id` (< 2⁶²) pending, before it is queued.
+    pub fn arm(&self, id: u64) {
+        self.0.store(id << 2 | GATE_PENDING, Ordering::SeqCst);
+    }
+
+    /// The loop takes request `id`; false if it was cancelled (or is not
+    /// the one armed).
+    pub fn take(&self, id: u64) -> bool {
+        self.swap(id, GATE_TAKEN)
+    }
+
+    /// The operator thread cancels request `id`; false if the loop has
+    /// taken it already (then its reply is on the way).
+    pub fn cancel(&self, id: u64) -> bool {
+        self.swap(id, GATE_CANCELLED)
+    }
+
+    fn swap(&self, id: u64, to: u64) -> bool {
+        self.0
+            .compare_exchange(
+                id << 2 | GATE_PENDING,
+                id << 2 | to,
+                Ordering::SeqCst,
+                Ordering::SeqCst,
+            )
+            .is_ok()
+    }
 }
 
 /// An operator request handed to the RT thread.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OperatorRequest {
-    /// Matches the reply to the request.
+    /// Matches the reply to the request (and the [`RequestGate`]).
     pub id: u64,
+    /// Applied only before this [`now_ns`] (`CLOCK_MONOTONIC`) [ns].
+    pub deadline_ns: u64,
     /// The request as received.
     pub request: ControlRequest,
+}
+
+/// What the loop made of a request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Decision {
+    /// Applied at this cycle boundary (a `SET` is in effect from this
+    /// cycle's laws on; a `GET` was answered).
+    Applied,
+    /// Refused by a rule; nothing changed.
+    Refused(Refusal),
+    /// Taken at or after its deadline; nothing changed.
+    Expired,
+    /// Cancelled by the operator thread before the loop reached it;
+    /// nothing changed.
+    Cancelled,
 }
 
 /// The RT thread's answer; the non-RT thread formats it.
@@ -97,8 +174,8 @@ pub struct OperatorRequest {
 pub struct OperatorReply {
     /// The request's id.
     pub id: u64,
-    /// Applied (at this cycle boundary) or refused with a reason.
-    pub result: Result<(), Refusal>,
+    /// What the loop made of it.
+    pub decision: Decision,
     /// The mode after the request.
     pub mode: u32,
     /// The live parameters after the request (staged ones show from the
@@ -260,9 +337,39 @@ fn cause_code(c: crate::supervisor::Cause) -> u64 {
 
 fn apply_request(ctrl: &mut Controller, r: &ControlRequest) -> Result<(), Refusal> {
     match r.kind {
-        request_kind::SET => ctrl.stage(ParamUpdate::from_wire(r.param, r.value)?),
+        request_kind::SET => {
+            let n = r.count as usize;
+            if n == 0 || n > MAX_SET_PARAMS {
+                return Err(Refusal::ParamCount { count: r.count });
+            }
+            let mut updates = [ParamUpdate::Structural(false); MAX_SET_PARAMS];
+            for (u, p) in updates.iter_mut().zip(&r.params[..n]) {
+                *u = ParamUpdate::from_wire(p.param, p.value)?;
+            }
+            ctrl.stage_all(&updates[..n])
+        }
         request_kind::GET => Ok(()),
         kind => ctrl.operator(kind),
+    }
+}
+
+/// Decides on one request at a cycle boundary at `now_ns`: take it from
+/// the gate, check its deadline, apply it. Allocation-free.
+pub fn decide(
+    ctrl: &mut Controller,
+    gate: &RequestGate,
+    req: &OperatorRequest,
+    now_ns: u64,
+) -> Decision {
+    if !gate.take(req.id) {
+        return Decision::Cancelled;
+    }
+    if now_ns >= req.deadline_ns {
+        return Decision::Expired;
+    }
+    match apply_request(ctrl, &req.request) {
+        Ok(()) => Decision::Applied,
+        Err(r) => Decision::Refused(r),
     }
 }
 
@@ -372,11 +479,13 @@ pub fn run<P: PlantIo>(
             (None, _) => last.stamp_ns as f64 * 1e-9,
         };
         // Operator requests, at the cycle boundary.
+        let mut applied = false;
         while let Ok(req) = ports.requests.pop() {
-            let result = apply_request(ctrl, &req.request);
+            let decision = decide(ctrl, &shared.requests, &req, now_ns());
+            applied |= decision == Decision::Applied;
             let reply = OperatorReply {
                 id: req.id,
-                result,
+                decision,
                 mode: ctrl.mode().wire(),
                 live: ctrl.live(),
             };
@@ -423,7 +532,9 @@ pub fn run<P: PlantIo>(
                 },
             });
         }
-        if cmd.mode != last_mode || cycle.is_multiple_of(opts.status_every.max(1)) {
+        // A status after every applied request: the status (and a `get`
+        // answered from it) never lags a change the operator was told of.
+        if cmd.mode != last_mode || applied || cycle.is_multiple_of(opts.status_every.max(1)) {
             fill_status(&mut status, ctrl, stats, cycle, t_end);
             let _ = ports.status.push(status);
             last_mode = cmd.mode;

@@ -15,7 +15,9 @@ use common::{config_with, prefix};
 use flexlink::daemon::{self, DaemonOptions};
 use flexlink::io::PlantEndpoint;
 use flexlink::io::ipc::{ControlClient, IpcOptions, IpcPlantEndpoint, StatusSubscriber};
-use flexlink::protocol::{ControlRequest, Measurement, mode, param, plant_status, request_kind};
+use flexlink::protocol::{
+    ControlRequest, Measurement, mode, outcome, param, plant_status, request_kind,
+};
 use flexlink::runtime::LoopShared;
 
 const PERIOD_NS: u64 = 100_000;
@@ -71,14 +73,15 @@ impl Drop for StopOnDrop {
     }
 }
 
-fn request(client: &mut ControlClient, kind: u32, param: u32, value: f64) -> (bool, String, f64) {
+fn request(client: &mut ControlClient, req: ControlRequest) -> (bool, String, f64) {
     let r = client
-        .request(
-            &ControlRequest { kind, param, value },
-            Duration::from_secs(10),
-        )
+        .request(&req, Duration::from_secs(10))
         .expect("control reply");
-    (r.accepted == 1, r.message().to_string(), r.f_d)
+    (
+        r.outcome == outcome::APPLIED,
+        r.message().to_string(),
+        r.f_d,
+    )
 }
 
 #[test]
@@ -126,8 +129,11 @@ fn daemon_runs_in_process_against_a_lockstep_plant_and_serves_the_operator() {
                 );
                 std::thread::sleep(Duration::from_millis(1));
             }
-            let set = request(&mut client, request_kind::SET, param::FORCE_DESIRED, 3.0);
-            let get = request(&mut client, request_kind::GET, 0, 0.0);
+            let set = request(
+                &mut client,
+                ControlRequest::set(&[(param::FORCE_DESIRED, 3.0)], 0).unwrap(),
+            );
+            let get = request(&mut client, ControlRequest::new(request_kind::GET, 0));
             let status = StatusSubscriber::open(&ipc)
                 .expect("status service")
                 .wait(Duration::from_secs(10))

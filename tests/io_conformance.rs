@@ -21,7 +21,8 @@ use flexlink::io::ipc::{
 };
 use flexlink::io::{IoError, PlantEndpoint, PlantIo, PortKind, ServiceKind, inprocess};
 use flexlink::protocol::{
-    Command, ControlRequest, ControlResponse, ControllerStatus, Measurement, mode, request_kind,
+    Command, ControlRequest, ControlResponse, ControllerStatus, Measurement, mode, outcome,
+    request_kind,
 };
 use iceoryx2::prelude::*;
 
@@ -363,18 +364,24 @@ fn spawn_server(o: IpcOptions) -> (mpsc::Sender<()>, std::thread::JoinHandle<usi
             answered += server
                 .poll(|req| {
                     let mut r = ControlResponse {
-                        accepted: u32::from(req.kind == request_kind::START),
+                        outcome: u32::from(req.kind == request_kind::START),
                         mode: if req.kind == request_kind::START {
                             mode::APPROACH
                         } else {
                             mode::IDLE
                         },
-                        f_d: req.value,
+                        f_d: req.params[0].value,
                         kpf: 0.2,
                         structural_enabled: 1,
                         ..ControlResponse::default()
                     };
-                    r.set_message(&format!("kind {} param {}", req.kind, req.param));
+                    // The client sets the deadline; echo whether it did.
+                    r.set_message(&format!(
+                        "kind {} param {} deadline {}",
+                        req.kind,
+                        req.params[0].param,
+                        req.deadline_ns > 0
+                    ));
                     r
                 })
                 .unwrap();
@@ -400,24 +407,20 @@ fn control_request_gets_its_answer() {
     let mut client = ControlClient::open(&o).unwrap();
     let timeout = Duration::from_secs(10);
 
-    let start = ControlRequest {
-        kind: request_kind::START,
-        param: 0,
-        value: 2.5,
-    };
+    let mut start = ControlRequest::new(request_kind::START, 0);
+    start.params[0].value = 2.5;
     let r = client.request(&start, timeout).unwrap();
-    assert_eq!((r.accepted, r.mode, r.f_d), (1, mode::APPROACH, 2.5));
-    assert_eq!(r.message(), "kind 1 param 0");
+    assert_eq!(
+        (r.outcome, r.mode, r.f_d),
+        (outcome::APPLIED, mode::APPROACH, 2.5)
+    );
+    assert_eq!(r.message(), "kind 1 param 0 deadline true");
 
-    let set = ControlRequest {
-        kind: request_kind::SET,
-        param: 2,
-        value: -0.0,
-    };
+    let set = ControlRequest::set(&[(2, -0.0)], 0).unwrap();
     let r = client.request(&set, timeout).unwrap();
-    assert_eq!(r.accepted, 0);
+    assert_eq!(r.outcome, outcome::REFUSED);
     assert_eq!(r.f_d.to_bits(), (-0.0f64).to_bits());
-    assert_eq!(r.message(), "kind 4 param 2");
+    assert_eq!(r.message(), "kind 4 param 2 deadline true");
 
     stop.send(()).unwrap();
     assert_eq!(

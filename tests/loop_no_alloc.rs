@@ -3,8 +3,10 @@
 //! laws → write → stats → events → status, with the controller built from
 //! the default config and gains, through the in-process backend and through
 //! the real iceoryx2 services, with a synthetic plant thread answering each
-//! command. The count comes from [`CountingAlloc`] (this binary's global
-//! allocator) through `LoopReport::rt_allocations`.
+//! command and an operator thread sending requests through the daemon's
+//! [`OperatorBridge`] (applied, refused and expired ones, all decided
+//! inside the RT section). The count comes from [`CountingAlloc`] (this
+//! binary's global allocator) through `LoopReport::rt_allocations`.
 //!
 //! Two guards keep the test honest: the allocator sees an allocation made
 //! inside an RT section, and a backend that allocates in `read` once in a
@@ -13,13 +15,18 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use flexlink::bridge::OperatorBridge;
 use flexlink::config::Config;
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
 use flexlink::io::{IoError, PlantEndpoint, PlantIo, inprocess};
-use flexlink::protocol::{Command, ControllerStatus, MAX_CHANNELS, Measurement, mode};
+use flexlink::protocol::{
+    Command, ControlRequest, ControllerStatus, MAX_CHANNELS, Measurement, mode, outcome, param,
+    request_kind,
+};
 use flexlink::rt::RtStats;
 use flexlink::rt::alloc::{self, CountingAlloc};
+use flexlink::rt::clock::now_ns;
 use flexlink::rt::events::event_queue;
 use flexlink::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
@@ -99,8 +106,43 @@ fn respond<P: PlantEndpoint>(
     answered
 }
 
+/// The operator: once the loop is `after` cycles in, sends a `GET`, a `SET`
+/// the loop applies, one it refuses (no K_pf limit table: any K_pf > 0 is
+/// refused) and one whose deadline passes as the loop takes it; returns
+/// the outcomes in that order.
+fn operator(mut bridge: OperatorBridge, shared: Arc<LoopShared>, after: u64) -> Vec<u32> {
+    while shared.progress.load(Ordering::Relaxed) < after {
+        std::thread::yield_now();
+    }
+    let requests = [
+        (ControlRequest::new(request_kind::GET, 0), 0),
+        (
+            ControlRequest::set(&[(param::STRUCTURAL, 1.0)], 0).unwrap(),
+            0,
+        ),
+        (ControlRequest::set(&[(param::KPF, 0.3)], 0).unwrap(), 0),
+        // Due one nanosecond after receipt: the loop takes it too late.
+        (ControlRequest::new(request_kind::GET, 0), 1),
+    ];
+    let mut outcomes = Vec::new();
+    for (mut req, window) in requests {
+        let now = now_ns();
+        if window > 0 {
+            req.deadline_ns = now + window;
+        }
+        let mut answer = bridge.submit(&req, now, None);
+        while answer.is_none() {
+            std::thread::yield_now();
+            answer = bridge.poll(now_ns(), None);
+        }
+        outcomes.push(answer.map_or(u32::MAX, |a| a.outcome));
+    }
+    outcomes
+}
+
 /// Runs the full loop over `io` for `max_cycles` lockstep cycles with the
-/// default controller; returns the report and the modes seen.
+/// default controller and the operator thread; returns the report and the
+/// modes seen.
 fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport, [bool; 6]) {
     let loaded = Config::load(None).unwrap();
     let cfg = &loaded.config;
@@ -110,8 +152,8 @@ fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport
     let mut stats = RtStats::new(PERIOD_NS);
     let (events, mut event_rx) = event_queue(4096);
     let (status_tx, mut status_rx) = rtrb::RingBuffer::<ControllerStatus>::new(1 << 16);
-    let (_req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
-    let (reply_tx, _reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
+    let (req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
+    let (reply_tx, reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
     let mut ports = LoopPorts {
         record: None,
         events,
@@ -129,8 +171,24 @@ fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport
         warmup_cycles: warmup,
         max_cycles: Some(max_cycles),
     };
-    let shared = LoopShared::default();
+    let shared = Arc::new(LoopShared::default());
+    let bridge = OperatorBridge::new(req_tx, reply_rx, shared.clone());
+    let op = {
+        let shared = shared.clone();
+        std::thread::spawn(move || operator(bridge, shared, warmup + 1_000))
+    };
     let report = runtime::run(io, &mut ctrl, &mut stats, &opts, &mut ports, &shared).unwrap();
+    let outcomes = op.join().unwrap();
+    assert_eq!(
+        outcomes,
+        [
+            outcome::APPLIED,
+            outcome::APPLIED,
+            outcome::REFUSED,
+            outcome::EXPIRED
+        ],
+        "operator requests inside the RT section"
+    );
     let mut seen = [false; 6];
     while let Ok(s) = status_rx.pop() {
         seen[s.mode as usize % 6] = true;

@@ -7,7 +7,7 @@
 use core::mem::{align_of, offset_of, size_of, size_of_val};
 
 use flexlink::protocol::{
-    Command, ControlRequest, ControlResponse, ControllerStatus, Measurement, PlantTruth,
+    Command, ControlRequest, ControlResponse, ControllerStatus, Measurement, ParamValue, PlantTruth,
 };
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -41,6 +41,7 @@ fn doc_type_size(ty: &str) -> usize {
         "u32" => 4,
         "u64" | "f64" => 8,
         "PlantTruth" => size_of::<PlantTruth>(),
+        "ParamValue" => size_of::<ParamValue>(),
         _ => {
             let inner = ty
                 .strip_prefix('[')
@@ -201,14 +202,23 @@ fn control_tables_match() {
         "ControlRequest",
         layout!(ControlRequest {
             kind: "u32",
+            count: "u32",
+            deadline_ns: "u64",
+            params: "[ParamValue; 3]",
+        }),
+    );
+    check::<ParamValue>(
+        "ParamValue",
+        layout!(ParamValue {
             param: "u32",
+            reserved: "u32",
             value: "f64",
         }),
     );
     check::<ControlResponse>(
         "ControlResponse",
         layout!(ControlResponse {
-            accepted: "u32",
+            outcome: "u32",
             mode: "u32",
             f_d: "f64",
             kpf: "f64",
@@ -229,6 +239,7 @@ fn type_names_are_documented() {
             <ControllerStatus as ZeroCopySend>::type_name(),
             <ControlRequest as ZeroCopySend>::type_name(),
             <ControlResponse as ZeroCopySend>::type_name(),
+            <ParamValue as ZeroCopySend>::type_name(),
         ]
     };
     for name in names {
@@ -251,7 +262,7 @@ fn has_row(value: u32, name: &str) -> bool {
 
 #[test]
 fn flag_and_enum_tables_match() {
-    use flexlink::protocol::{fault, mode, param, plant_status, request_kind};
+    use flexlink::protocol::{fault, mode, outcome, param, plant_status, request_kind};
     let bit = |flag: u32| flag.trailing_zeros();
     let rows: &[(u32, &str)] = &[
         (bit(plant_status::ACTUATORS_ENABLED), "ACTUATORS_ENABLED"),
@@ -283,6 +294,10 @@ fn flag_and_enum_tables_match() {
         (param::FORCE_DESIRED, "FORCE_DESIRED"),
         (param::KPF, "KPF"),
         (param::STRUCTURAL, "STRUCTURAL"),
+        (outcome::REFUSED, "REFUSED"),
+        (outcome::APPLIED, "APPLIED"),
+        (outcome::EXPIRED, "EXPIRED"),
+        (outcome::UNKNOWN, "UNKNOWN"),
     ];
     for &(v, name) in rows {
         assert!(

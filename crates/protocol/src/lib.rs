@@ -54,8 +54,11 @@ use iceoryx2::prelude::*;
 /// The number of piezo channels the wire format can carry.
 pub const MAX_CHANNELS: usize = 8;
 
-/// The wire protocol version; it is also the `/vN` suffix of every type name.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// The wire protocol version. Each type name ends in `/vN`, the version in
+/// which that type's layout or meaning last changed: v2 changed only the
+/// control request and response (several parameters per `SET`, a
+/// deadline, an outcome), so the plant-side types are still `/v1`.
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Bit flags in [`Measurement::status`], set by the plant or driver.
 pub mod plant_status {
@@ -364,13 +367,14 @@ pub mod request_kind {
     pub const STOP: u32 = 2;
     /// Fault or Stopped → Idle, clears latched faults.
     pub const RESET: u32 = 3;
-    /// Set one live parameter ([`super::param`]) to `value`.
+    /// Set up to [`super::MAX_SET_PARAMS`] live parameters
+    /// ([`super::param`]) at one cycle boundary, all or none.
     pub const SET: u32 = 4;
     /// Read the live parameters; changes nothing.
     pub const GET: u32 = 5;
 }
 
-/// Live parameters that `SET` may change ([`ControlRequest::param`]).
+/// Live parameters that `SET` may change ([`ParamValue::param`]).
 pub mod param {
     /// Desired contact force f_d [N].
     pub const FORCE_DESIRED: u32 = 1;
@@ -380,17 +384,98 @@ pub mod param {
     pub const STRUCTURAL: u32 = 3;
 }
 
-/// An operator request on the `<p>/control` request-response service.
+/// The most parameters one `SET` carries (every [`param`] once).
+pub const MAX_SET_PARAMS: usize = 3;
+
+/// One parameter of a `SET`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/control-request/v1")]
+#[type_name("flexlink/param-value/v2")]
+#[repr(C)]
+pub struct ParamValue {
+    /// A [`param`] value.
+    pub param: u32,
+    /// Padding, always zero.
+    pub reserved: u32,
+    /// The new value (SI units of the parameter).
+    pub value: f64,
+}
+
+/// The longest a request may wait for the control loop [ns]: a later
+/// [`ControlRequest::deadline_ns`] is cut to this much after receipt, and
+/// 0 (no deadline) means [`DEFAULT_REQUEST_WINDOW_NS`].
+pub const MAX_REQUEST_WINDOW_NS: u64 = 5_000_000_000;
+/// The window of a request without a deadline [ns] (500 ms).
+pub const DEFAULT_REQUEST_WINDOW_NS: u64 = 500_000_000;
+
+/// An operator request on the `<p>/control` request-response service.
+///
+/// The controller decides on a request at a cycle boundary of its control
+/// loop, before `deadline_ns`, or not at all: a request the loop did not
+/// reach in time is never applied later, and the answer says so
+/// ([`outcome::EXPIRED`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("flexlink/control-request/v2")]
 #[repr(C)]
 pub struct ControlRequest {
     /// A [`request_kind`] value.
     pub kind: u32,
-    /// A [`param`] value for `SET`, otherwise 0.
-    pub param: u32,
-    /// The new value for `SET` (SI units of the parameter).
-    pub value: f64,
+    /// The number of valid entries in `params` for `SET` (1..=3, each
+    /// parameter at most once); 0 otherwise.
+    pub count: u32,
+    /// `CLOCK_MONOTONIC` of the host [ns] by which the request must be
+    /// decided; never applied at or after it. 0: the controller's default,
+    /// [`DEFAULT_REQUEST_WINDOW_NS`] after it received the request. Cut to
+    /// [`MAX_REQUEST_WINDOW_NS`] after receipt.
+    pub deadline_ns: u64,
+    /// The parameters of a `SET`, applied together or not at all.
+    pub params: [ParamValue; MAX_SET_PARAMS],
+}
+
+impl ControlRequest {
+    /// A request of `kind` without parameters (START, STOP, RESET, GET).
+    pub fn new(kind: u32, deadline_ns: u64) -> Self {
+        Self {
+            kind,
+            deadline_ns,
+            ..Self::default()
+        }
+    }
+
+    /// A `SET` of the (param, value) pairs; `None` if there are none or
+    /// more than [`MAX_SET_PARAMS`].
+    pub fn set(pairs: &[(u32, f64)], deadline_ns: u64) -> Option<Self> {
+        if pairs.is_empty() || pairs.len() > MAX_SET_PARAMS {
+            return None;
+        }
+        let mut r = Self::new(request_kind::SET, deadline_ns);
+        r.count = pairs.len() as u32;
+        for (slot, &(param, value)) in r.params.iter_mut().zip(pairs) {
+            *slot = ParamValue {
+                param,
+                reserved: 0,
+                value,
+            };
+        }
+        Some(r)
+    }
+}
+
+/// [`ControlResponse::outcome`]: what became of a request.
+pub mod outcome {
+    /// Refused (a rule, the mode, an unstable gain): nothing changed, and
+    /// `message` says why.
+    pub const REFUSED: u32 = 0;
+    /// Applied at a cycle boundary (a `SET` takes effect from that cycle;
+    /// a `GET` was answered).
+    pub const APPLIED: u32 = 1;
+    /// The control loop did not reach a cycle boundary before the deadline
+    /// (e.g. a lockstep plant that went silent); the request was cancelled
+    /// and will never be applied. Nothing changed.
+    pub const EXPIRED: u32 = 2;
+    /// The controller cannot tell (its loop took the request but did not
+    /// answer before the deadline and a grace period). Read the truth with
+    /// a `GET` or the status.
+    pub const UNKNOWN: u32 = 3;
 }
 
 /// The length of the fixed message buffer in [`ControlResponse`].
@@ -398,12 +483,11 @@ pub const MESSAGE_LEN: usize = 160;
 
 /// The controller's answer to a [`ControlRequest`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("flexlink/control-response/v1")]
+#[type_name("flexlink/control-response/v2")]
 #[repr(C)]
 pub struct ControlResponse {
-    /// 1 if the request was applied (or will be at the next cycle boundary),
-    /// 0 if it was refused and nothing changed.
-    pub accepted: u32,
+    /// An [`outcome`] value: refused, applied, expired or unknown.
+    pub outcome: u32,
     /// The controller [`mode`] after the request.
     pub mode: u32,
     /// Desired force f_d in effect [N].
@@ -421,7 +505,7 @@ pub struct ControlResponse {
 impl Default for ControlResponse {
     fn default() -> Self {
         Self {
-            accepted: 0,
+            outcome: outcome::REFUSED,
             mode: mode::IDLE,
             f_d: 0.0,
             kpf: 0.0,
@@ -552,6 +636,21 @@ mod tests {
             8 * 4 + 8 * MAX_CHANNELS + 16
         );
         assert_eq!(core::mem::align_of::<Measurement>(), 8);
+        assert_eq!(
+            core::mem::size_of::<ControlRequest>(),
+            16 + 16 * MAX_SET_PARAMS
+        );
+        assert_eq!(core::mem::size_of::<ControlResponse>(), 32 + MESSAGE_LEN);
+    }
+
+    #[test]
+    fn set_requests_carry_one_to_three_parameters() {
+        assert!(ControlRequest::set(&[], 0).is_none());
+        assert!(ControlRequest::set(&[(1, 1.0); 4], 0).is_none());
+        let r = ControlRequest::set(&[(param::FORCE_DESIRED, 3.0), (param::KPF, 0.1)], 7).unwrap();
+        assert_eq!((r.kind, r.count, r.deadline_ns), (request_kind::SET, 2, 7));
+        assert_eq!(r.params[1].param, param::KPF);
+        assert_eq!(r.params[2], ParamValue::default());
     }
 
     #[test]

@@ -30,7 +30,9 @@
 mod operator;
 mod plant;
 
-pub use operator::{ControlClient, ControlServer, StatusPublisher, StatusSubscriber};
+pub use operator::{
+    ANSWER_GRACE, ControlCall, ControlClient, ControlServer, StatusPublisher, StatusSubscriber,
+};
 pub use plant::{IpcPlantEndpoint, IpcPlantIo};
 
 pub use crate::protocol::rt_service;

@@ -14,6 +14,7 @@
 use core::time::Duration;
 use std::time::Instant;
 
+use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
@@ -32,11 +33,16 @@ use crate::protocol::service::{
     single_publisher,
 };
 use crate::protocol::{ControlRequest, ControlResponse, ControllerStatus};
+use crate::rt::clock::now_ns;
 
 /// How often the CLI side polls while it waits [ms]. iceoryx2's event
 /// wake-ups would be finer but cost a second service per pattern; an
 /// operator does not notice 1 ms.
 const POLL_INTERVAL: Duration = Duration::from_millis(1);
+/// How long past its deadline a client still waits for the answer to a
+/// request: the controller answers within [`crate::bridge::TAKEN_GRACE_NS`]
+/// (200 ms) of the deadline, plus its poll interval.
+pub const ANSWER_GRACE: Duration = Duration::from_secs(1);
 /// Most requests one [`ControlServer::poll`] answers, so a flood of
 /// requests cannot stall the daemon's non-RT thread.
 const MAX_REQUESTS_PER_POLL: usize = 32;
@@ -205,6 +211,17 @@ impl ControlServer {
         })
     }
 
+    /// The next request, if one is waiting; answer it with
+    /// [`ControlCall::answer`], now or later (the client waits). Never
+    /// blocks.
+    pub fn receive(&mut self) -> Result<Option<ControlCall>, IoError> {
+        let active = self.server.receive().map_err(|source| IoError::Receive {
+            service: ServiceKind::Control,
+            source,
+        })?;
+        Ok(active.map(|active| ControlCall { active }))
+    }
+
     /// Answers every pending request (at most 32 per call) with `handler`
     /// and returns how many were answered. Never blocks.
     pub fn poll<F>(&mut self, mut handler: F) -> Result<usize, IoError>
@@ -233,6 +250,36 @@ impl ControlServer {
     /// How many control clients (CLI invocations) are connected.
     pub fn clients(&self) -> usize {
         self.service.dynamic_config().number_of_clients()
+    }
+}
+
+/// One received control request, to be answered once.
+pub struct ControlCall {
+    active: ActiveRequest<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+}
+
+impl ControlCall {
+    /// The request.
+    pub fn request(&self) -> &ControlRequest {
+        self.active.payload()
+    }
+
+    /// Whether the client is still waiting for the answer.
+    pub fn client_waiting(&self) -> bool {
+        self.active.is_connected()
+    }
+
+    /// Sends the answer (a client that gave up is not an error).
+    pub fn answer(self, response: ControlResponse) -> Result<(), IoError> {
+        if !self.active.is_connected() {
+            return Ok(());
+        }
+        self.active
+            .send_copy(response)
+            .map_err(|source| IoError::Send {
+                service: ServiceKind::Control,
+                source,
+            })
     }
 }
 
@@ -275,10 +322,16 @@ impl ControlClient {
         })
     }
 
-    /// Sends `req` and waits up to `timeout` for the controller's answer.
+    /// Sends `req` with its deadline set `timeout` from now
+    /// ([`ControlRequest::deadline_ns`], `CLOCK_MONOTONIC`: the controller
+    /// decides before it or never applies the request) and waits for the
+    /// answer until [`ANSWER_GRACE`] past the deadline; the controller
+    /// answers by then, with [`crate::protocol::outcome::EXPIRED`] if its
+    /// loop did not reach the request in time.
     /// [`IoError::NotRunning`] if no server took the request, or it closed
-    /// the request unanswered; [`IoError::Timeout`] if no answer came in
-    /// time.
+    /// the request unanswered; [`IoError::Timeout`] if no answer came: the
+    /// outcome is then unknown (the controller may have applied the
+    /// request before the deadline).
     pub fn request(
         &mut self,
         req: &ControlRequest,
@@ -288,9 +341,13 @@ impl ControlClient {
             prefix: self.prefix.clone(),
             service: ServiceKind::Control,
         };
+        let mut req = *req;
+        let window = u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX).max(1);
+        req.deadline_ns = now_ns().saturating_add(window);
+        let timeout = timeout.saturating_add(ANSWER_GRACE);
         let pending = self
             .client
-            .send_copy(*req)
+            .send_copy(req)
             .map_err(|source| IoError::Request {
                 service: ServiceKind::Control,
                 source,

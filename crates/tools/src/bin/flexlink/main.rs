@@ -2,7 +2,10 @@
 //!
 //! Every subcommand prints its result on stdout (a table, or one JSON object
 //! with `--json`) and logs on stderr. Exit codes: 0 success, 1 a runtime
-//! failure, 2 bad input (config, arguments).
+//! failure (including an operator request that expired unapplied: nothing
+//! changed), 2 bad input (config, arguments, a refused request: nothing
+//! changed), 3 the outcome of an operator request is unknown (check with
+//! `flexlink get`).
 
 mod bench;
 mod demo;
@@ -41,7 +44,7 @@ enum Command {
     Stop(ops::Target),
     /// Fault/Stopped → Idle, clears latched faults.
     Reset(ops::Target),
-    /// Change live parameters: f_d=<N>, kpf=<->, structural=on|off.
+    /// Change live parameters, all at once or none: f_d=<N>, kpf=<->, structural=on|off.
     Set(ops::SetArgs),
     /// Print the live parameters.
     Get(ops::Target),
@@ -55,7 +58,7 @@ enum Command {
 
 /// A CLI failure with its exit code.
 pub struct Failure {
-    /// 2 for bad input, 1 otherwise.
+    /// 2 for bad input, 3 for an unknown outcome, 1 otherwise.
     pub code: u8,
     /// What went wrong (names the key or argument).
     pub message: String,
@@ -73,6 +76,13 @@ impl Failure {
     pub fn runtime(message: impl std::fmt::Display) -> Self {
         Self {
             code: 1,
+            message: message.to_string(),
+        }
+    }
+    /// An operator request whose outcome is unknown: exit code 3.
+    pub fn unknown(message: impl std::fmt::Display) -> Self {
+        Self {
+            code: 3,
             message: message.to_string(),
         }
     }

@@ -4,8 +4,11 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use flexlink::io::ipc::{ControlClient, IpcOptions, StatusSubscriber};
-use flexlink::protocol::{ControlRequest, ControlResponse, ControllerStatus, param, request_kind};
+use flexlink::io::IoError;
+use flexlink::io::ipc::{ANSWER_GRACE, ControlClient, IpcOptions, StatusSubscriber};
+use flexlink::protocol::{
+    ControlRequest, ControlResponse, ControllerStatus, outcome, param, request_kind,
+};
 use flexlink::runtime::{fault_name, mode_name};
 use flexlink_tools::analysis;
 use flexlink_tools::metrics::MetricParams;
@@ -25,7 +28,8 @@ pub struct Target {
     /// An explicit iceoryx2 config file (as the daemon uses).
     #[arg(long)]
     iceoryx_config: Option<PathBuf>,
-    /// How long to wait for the controller [ms].
+    /// The request's deadline [ms]: the controller applies it within this
+    /// time or never (the CLI waits up to 1 s longer for the answer).
     #[arg(long, default_value_t = 1000)]
     timeout_ms: u64,
 }
@@ -131,28 +135,45 @@ fn send(target: &Target, req: ControlRequest) -> Result<ControlResponse, Failure
     let mut client = ControlClient::open(&opts).map_err(Failure::runtime)?;
     client
         .request(&req, Duration::from_millis(target.timeout_ms))
-        .map_err(Failure::runtime)
+        .map_err(|e| match e {
+            // The controller answers every request by its deadline: no
+            // answer means it (or the machine) is stuck, and it may have
+            // applied the request before the deadline.
+            IoError::Timeout { .. } => Failure::unknown(format!(
+                "outcome unknown: no answer from the controller within {} ms of the request's \
+                 {} ms deadline; it was applied before the deadline or never: check with \
+                 `flexlink get`",
+                ANSWER_GRACE.as_millis(),
+                target.timeout_ms
+            )),
+            e => Failure::runtime(e),
+        })
+}
+
+/// The failure for a response that is not [`outcome::APPLIED`], if any.
+fn not_applied(r: &ControlResponse) -> Option<Failure> {
+    match r.outcome {
+        outcome::APPLIED => None,
+        outcome::REFUSED => Some(Failure::input(r.message())),
+        outcome::UNKNOWN => Some(Failure::unknown(r.message())),
+        // EXPIRED, and any value a newer controller might send.
+        _ => Some(Failure::runtime(r.message())),
+    }
 }
 
 fn report_response(r: &ControlResponse) -> Result<(), Failure> {
-    if r.accepted == 1 {
-        println!("{} (mode {})", r.message(), mode_name(r.mode));
-        Ok(())
-    } else {
-        Err(Failure::input(r.message()))
+    match not_applied(r) {
+        None => {
+            println!("{} (mode {})", r.message(), mode_name(r.mode));
+            Ok(())
+        }
+        Some(f) => Err(f),
     }
 }
 
 /// `flexlink start|stop|reset`.
 pub fn operator(target: &Target, kind: u32) -> Result<(), Failure> {
-    report_response(&send(
-        target,
-        ControlRequest {
-            kind,
-            param: 0,
-            value: 0.0,
-        },
-    )?)
+    report_response(&send(target, ControlRequest::new(kind, 0))?)
 }
 
 /// `flexlink set`.
@@ -194,6 +215,9 @@ fn parse_pair(p: &str) -> Result<(u32, f64), Failure> {
     Ok((id, value))
 }
 
+/// `flexlink set`: every pair in one request, which the controller
+/// validates as a whole and applies at one cycle boundary, or refuses
+/// whole.
 pub fn set(a: &SetArgs) -> Result<(), Failure> {
     // Parse everything first, so that a typo changes nothing.
     let pairs = a
@@ -201,28 +225,29 @@ pub fn set(a: &SetArgs) -> Result<(), Failure> {
         .iter()
         .map(|p| parse_pair(p))
         .collect::<Result<Vec<_>, _>>()?;
-    for (id, value) in pairs {
-        report_response(&send(
-            &a.target,
-            ControlRequest {
-                kind: request_kind::SET,
-                param: id,
-                value,
-            },
-        )?)?;
+    for (i, (id, _)) in pairs.iter().enumerate() {
+        if pairs[..i].iter().any(|(other, _)| other == id) {
+            return Err(Failure::input(format!(
+                "{:?}: a key given twice; expected each of f_d, kpf, structural at most once",
+                a.pairs[i]
+            )));
+        }
     }
-    Ok(())
+    // Three distinct keys at most, so this always fits.
+    let req = ControlRequest::set(&pairs, 0)
+        .ok_or_else(|| Failure::input("expected 1 to 3 KEY=VALUE pairs"))?;
+    report_response(&send(&a.target, req)?)
 }
 
 pub fn get(target: &Target) -> Result<(), Failure> {
-    let r = send(
-        target,
-        ControlRequest {
-            kind: request_kind::GET,
-            param: 0,
-            value: 0.0,
-        },
-    )?;
+    let r = send(target, ControlRequest::new(request_kind::GET, 0))?;
+    if let Some(f) = not_applied(&r) {
+        return Err(f);
+    }
+    if r.message() != "ok" {
+        // Answered from the status: the loop did not reach a cycle boundary.
+        eprintln!("note: {}", r.message());
+    }
     println!("mode        {}", mode_name(r.mode));
     println!("f_d         {} N", r.f_d);
     println!("kpf         {}", r.kpf);
