@@ -82,7 +82,7 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BeamConfig {
-    /// L_b [m].
+    /// L_b [m], at most [`MAX_BEAM_LENGTH`] (10 m).
     pub length: f64,
     /// t_b [m], along the bending direction.
     pub thickness: f64,
@@ -120,7 +120,8 @@ pub struct TipConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContactConfig {
-    /// K_e of the Hertz law f = K_e·δ^1.5 [N/m^1.5].
+    /// K_e of the Hertz law f = K_e·δ^1.5 [N/m^1.5], at most
+    /// [`MAX_CONTACT_STIFFNESS`] (10¹²).
     pub stiffness: f64,
 }
 
@@ -168,7 +169,8 @@ pub struct PiezoConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
-    /// Largest finite-element length [m].
+    /// Largest finite-element length [m]; `beam.length / element_length`
+    /// may not exceed [`MAX_FE_ELEMENTS`] (1000).
     pub element_length: f64,
     /// Open-loop modal damping ratio ζ of every flexible mode [-].
     pub modal_damping: f64,
@@ -254,7 +256,9 @@ pub struct LimitsConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SupervisorConfig {
-    /// Cycles without a fresh measurement before Fault [-].
+    /// Cycles without a fresh measurement before Fault [-], ≥ 1 and at
+    /// most [`MAX_STALE_WINDOW`] (0.1 s) of cycles at `control.rate_hz`
+    /// (1000 at 10 kHz).
     pub stale_cycles: u32,
     /// Measured force beyond which the controller faults [N].
     pub force_limit: f64,
@@ -310,7 +314,9 @@ pub struct PlantConfig {
     pub amplifier_bandwidth_hz: f64,
     /// Motor-drive torque limit ±[N·m].
     pub torque_limit: f64,
-    /// Zero the actuators when no command came for this long [s].
+    /// Zero the actuators when no command came for this long [s]: > 0 and
+    /// < [`MAX_WATCHDOG_TIMEOUT`] (10 ms, the protocol's bound); a real-time
+    /// plant also needs at least one control period.
     pub watchdog_timeout: f64,
     /// Use the exact sensor matrix instead of Eq. 7.
     pub exact_sensor: bool,
@@ -340,7 +346,8 @@ pub struct SensorNoiseConfig {
 pub struct RtConfig {
     /// SCHED_FIFO priority, 1..=99 [-].
     pub priority: i32,
-    /// CPU to pin the RT thread to; negative means no pinning [-].
+    /// CPU to pin the RT thread to, below [`MAX_CPUS`] (1024); negative
+    /// means no pinning [-].
     pub cpu: i32,
     /// Lock all memory (mlockall).
     pub lock_memory: bool,
@@ -944,12 +951,37 @@ impl fmt::Display for Compact {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let x = self.0;
         let a = x.abs();
-        if x == 0.0 || !x.is_finite() || (1e-4..1e7).contains(&a) {
+        if x == 0.0 || !x.is_finite() || (1e-4..1e6).contains(&a) {
             write!(f, "{x}")
         } else {
             write!(f, "{x:e}")
         }
     }
+}
+
+/// A limit printed to four significant digits, compactly (`0.3927`,
+/// `3.2e-6`): a stability limit is a computed figure, not a typed one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Compact4(pub f64);
+
+impl fmt::Display for Compact4 {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let a = self.0.abs();
+        if self.0 == 0.0 || !self.0.is_finite() || (1e-3..1e6).contains(&a) {
+            write!(f, "{}", Compact(sig4(self.0)))
+        } else {
+            write!(f, "{:.3e}", self.0)
+        }
+    }
+}
+
+/// `x` rounded to four significant digits.
+fn sig4(x: f64) -> f64 {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let scale = 10f64.powi(3 - x.abs().log10().floor() as i32);
+    (x * scale).round() / scale
 }
 
 /// Reads a text file of at most [`MAX_CONFIG_BYTES`]. Reading stops one byte

@@ -36,7 +36,7 @@
 
 use core::fmt;
 
-use crate::config::{Compact, Config, ConfigErrors, Gains, validate_gains};
+use crate::config::{Compact, Compact4, Config, ConfigErrors, Gains, validate_gains};
 use crate::law::approach::{ApproachLaw, TipSpeedRamp};
 use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::law::force_law::ForceLaw;
@@ -247,31 +247,6 @@ impl ParamUpdate {
             other => Err(Refusal::UnknownParam { param: other }),
         }
     }
-}
-
-/// A limit printed to four significant digits, compactly (`0.3927`,
-/// `3.2e-6`): a stability limit is a computed figure, not a typed one.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Compact4(pub f64);
-
-impl fmt::Display for Compact4 {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let a = self.0.abs();
-        if self.0 == 0.0 || !self.0.is_finite() || (1e-3..1e6).contains(&a) {
-            write!(f, "{}", Compact(sig4(self.0)))
-        } else {
-            write!(f, "{:.3e}", self.0)
-        }
-    }
-}
-
-/// `x` rounded to four significant digits.
-fn sig4(x: f64) -> f64 {
-    if x == 0.0 || !x.is_finite() {
-        return x;
-    }
-    let scale = 10f64.powi(3 - x.abs().log10().floor() as i32);
-    (x * scale).round() / scale
 }
 
 /// Why a request was refused; nothing changed. `Copy`, so the loop can

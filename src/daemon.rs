@@ -36,7 +36,7 @@ use crate::protocol::ControllerStatus;
 use crate::rt::alloc;
 use crate::rt::clock::now_ns;
 use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
-use crate::rt::{RtSetup, RtStats};
+use crate::rt::{RtSetup, RtSetupError, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
@@ -275,7 +275,17 @@ pub fn run(
             let warnings = match setup.apply() {
                 Ok(report) => report.failures().map(|f| f.to_string()).collect(),
                 Err(e) => {
-                    let _ = start_tx.send(Err(DaemonError::Runtime(format!("--require-rt: {e}"))));
+                    // Only a refused step is about --require-rt; a bad
+                    // priority or CPU is the config's fault (exit 2).
+                    let err = match e {
+                        RtSetupError::Refused { .. } => {
+                            DaemonError::Runtime(format!("--require-rt: {e}"))
+                        }
+                        RtSetupError::InvalidPriority { .. } | RtSetupError::InvalidCpu { .. } => {
+                            DaemonError::Input(format!("invalid configuration: {e}"))
+                        }
+                    };
+                    let _ = start_tx.send(Err(err));
                     return None;
                 }
             };

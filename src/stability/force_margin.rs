@@ -58,7 +58,7 @@ use core::fmt;
 use faer::Mat;
 use nalgebra::{DMatrix, DVector};
 
-use crate::config::{Config, Gains};
+use crate::config::{Compact, Compact4, Config, Gains};
 use crate::model::RotatingModel;
 
 /// A pole counts as stable only if its damping ratio ζ = −Re λ/|λ| exceeds
@@ -168,9 +168,9 @@ impl Pole {
 impl fmt::Display for Pole {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if self.im == 0.0 {
-            write!(f, "{:.4} 1/s", self.re)
+            write!(f, "{} 1/s", Compact4(self.re))
         } else {
-            write!(f, "{:.4} ± {:.4}j 1/s", self.re, self.im)
+            write!(f, "{} ± {}j 1/s", Compact4(self.re), Compact4(self.im))
         }
     }
 }
@@ -243,7 +243,9 @@ impl fmt::Display for MarginError {
                 got.0, got.1, expected.0, expected.1
             ),
             Self::NonFinite { what } => write!(f, "{what} holds NaN or infinity: expected finite"),
-            Self::Parameter { name, value, rule } => write!(f, "{name} = {value}: {rule}"),
+            Self::Parameter { name, value, rule } => {
+                write!(f, "{name} = {}: {rule}", Compact(*value))
+            }
             Self::MassNotPositiveDefinite => {
                 write!(f, "mass matrix M: expected symmetric positive definite")
             }
@@ -274,6 +276,9 @@ pub enum KpfError {
         limit: f64,
         /// The desired force of the check [N].
         desired_force: f64,
+        /// The Hertz stiffness K_e of the check [N/m^1.5]: the limit falls
+        /// as K_e grows, so a refusal names it too.
+        contact_stiffness: f64,
         /// The rightmost pole at `value`.
         rightmost: Pole,
     },
@@ -285,18 +290,43 @@ impl fmt::Display for KpfError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Invalid { value } => {
-                write!(f, "control.force.kpf = {value}: must be finite and >= 0")
+                write!(
+                    f,
+                    "control.force.kpf = {}: must be finite and >= 0",
+                    Compact(*value)
+                )
             }
             Self::Unstable {
                 value,
                 limit,
                 desired_force,
+                contact_stiffness,
                 rightmost,
+            } if *limit > 0.0 => write!(
+                f,
+                "control.force.kpf = {}: the force loop in contact is unstable \
+                 (rightmost pole {rightmost}); must be < {}, the largest stable \
+                 K_pf at control.force.desired = {} N and contact.stiffness = {} N/m^1.5",
+                Compact(*value),
+                Compact4(*limit),
+                Compact(*desired_force),
+                Compact(*contact_stiffness)
+            ),
+            Self::Unstable {
+                value,
+                desired_force,
+                contact_stiffness,
+                rightmost,
+                ..
             } => write!(
                 f,
-                "control.force.kpf = {value}: the force loop in contact is unstable \
-                 (rightmost pole {rightmost}); must be < {limit:.4}, the largest stable \
-                 K_pf at control.force.desired = {desired_force} N"
+                "control.force.kpf = {}: the force loop in contact is unstable \
+                 (rightmost pole {rightmost}) and no K_pf > 0 is stable at \
+                 control.force.desired = {} N and contact.stiffness = {} N/m^1.5: \
+                 check contact.stiffness and the model",
+                Compact(*value),
+                Compact(*desired_force),
+                Compact(*contact_stiffness)
             ),
             Self::Margin(e) => write!(f, "control.force.kpf: cannot check stability: {e}"),
         }
@@ -574,6 +604,7 @@ pub fn check_kpf(
         value: kpf,
         limit,
         desired_force: params.desired_force,
+        contact_stiffness: params.contact_stiffness,
         rightmost: margin.rightmost,
     })
 }
@@ -974,7 +1005,8 @@ mod tests {
         let e = check_kpf(&model, &params(0.5), 1.5 * kmax).unwrap_err();
         let msg = e.to_string();
         assert!(msg.starts_with("control.force.kpf = "), "{msg}");
-        assert!(msg.contains(&format!("{:.4}", kmax)), "{msg}");
+        assert!(msg.contains(&Compact4(kmax).to_string()), "{msg}");
+        assert!(msg.contains("contact.stiffness"), "{msg}");
         match e {
             KpfError::Unstable { value, limit, .. } => {
                 assert_eq!(value, 1.5 * kmax);
@@ -990,7 +1022,7 @@ mod tests {
         let e = check_kpf(&model, &params(0.5), 0.5).unwrap_err();
         let msg = e.to_string();
         assert!(msg.contains("control.force.kpf = 0.5"), "{msg}");
-        assert!(msg.contains("must be < 0.4000"), "{msg}");
+        assert!(msg.contains("must be < 0.4,"), "{msg}");
         assert!(check_kpf(&model, &params(0.5), 0.39).is_ok());
         assert_eq!(
             check_kpf(&model, &params(0.5), -0.1).unwrap_err(),
