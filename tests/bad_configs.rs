@@ -282,3 +282,157 @@ proptest! {
         let _ = flexlink::config::Config::from_toml(&text);
     }
 }
+
+/// Runs `bin --config cfg` (the daemon for 0.01 s, the plant in lockstep,
+/// which would wait for a controller) and returns its exit code and
+/// stderr. The 120 s is a hang guard, not a timing check.
+fn run_binary(bin: &Path, cfg: &Path) -> (Option<i32>, String) {
+    let mut cmd = Command::new(bin);
+    cmd.arg("--config")
+        .arg(cfg)
+        .args(["--prefix", &prefix("bound"), "--duration", "0.01"]);
+    if bin == plant().as_path() {
+        cmd.arg("--lockstep");
+    }
+    let out = Kid::spawn(cmd.stdout(Stdio::null()).stderr(Stdio::piped()))
+        .wait_output(Duration::from_secs(120));
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Both binaries refuse `edits` with exit 2 and a message holding every
+/// text in `expect` and none in `never`.
+fn both_refuse(edits: Vec<Edit>, expect: &[&str], never: &[&str]) -> Vec<String> {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(dir.path(), &edits, None);
+    let mut failures = Vec::new();
+    for bin in [daemon(), plant()] {
+        let name = bin.file_name().unwrap().to_string_lossy().into_owned();
+        let (code, stderr) = run_binary(&bin, &cfg);
+        if code != Some(2) {
+            failures.push(format!("{name}: exit {code:?}, expected 2: {stderr}"));
+            continue;
+        }
+        for e in expect {
+            if !stderr.contains(e) {
+                failures.push(format!("{name}: message lacks {e:?}: {stderr}"));
+            }
+        }
+        for n in never {
+            if stderr.contains(n) {
+                failures.push(format!("{name}: message names {n:?}: {stderr}"));
+            }
+        }
+        // Values print compactly: no 309-digit 1e308.
+        let longest_number = stderr
+            .split(|c: char| !c.is_ascii_digit())
+            .map(str::len)
+            .max()
+            .unwrap_or(0);
+        if longest_number > 24 {
+            failures.push(format!("{name}: a {longest_number}-digit number: {stderr}"));
+        }
+    }
+    failures
+}
+
+#[test]
+fn a_watchdog_timeout_outside_0_to_10_ms_is_refused_by_both_binaries() {
+    use Edit::*;
+    let mut failures = Vec::new();
+    for value in ["0.01", "10.0", "1e300", "0.0", "-0.001"] {
+        failures.extend(both_refuse(
+            vec![Set("plant.watchdog_timeout", value)],
+            &["plant.watchdog_timeout", "must be > 0 and < 0.01 s"],
+            &[],
+        ));
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn an_oversized_model_is_refused_by_both_binaries_naming_the_key() {
+    use Edit::*;
+    let mut failures = Vec::new();
+    // 1e308 m and 1e-7 m elements aborted both binaries in the FE
+    // assembly (memory allocation failed); 0.2 mm elements (2500) took
+    // longer than the unit's 30 s start timeout.
+    failures.extend(both_refuse(
+        vec![Set("beam.length", "1e308")],
+        &["beam.length = 1e308", "must be <= 10 m"],
+        &[],
+    ));
+    for h in ["1e-7", "2e-4"] {
+        failures.extend(both_refuse(
+            vec![Set("model.element_length", h)],
+            &["model.element_length", "at most 1000 finite elements"],
+            &[],
+        ));
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn an_endless_config_file_is_refused_by_both_binaries() {
+    let mut failures = Vec::new();
+    for bin in [daemon(), plant()] {
+        let (code, stderr) = run_binary(&bin, Path::new("/dev/zero"));
+        if code != Some(2) || !stderr.contains("/dev/zero") || !stderr.contains("1048576 bytes")
+        {
+            failures.push(format!("{}: exit {code:?}: {stderr}", bin.display()));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn rt_cpu_beyond_the_cpu_set_is_a_config_error_not_a_require_rt_failure() {
+    use Edit::*;
+    let failures = both_refuse(
+        vec![Set("rt.cpu", "5000")],
+        &["rt.cpu = 5000", "< 1024"],
+        &["--require-rt"],
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn a_huge_contact_stiffness_is_blamed_on_contact_stiffness_compactly() {
+    use Edit::*;
+    let failures = both_refuse(
+        vec![Set("contact.stiffness", "1e308")],
+        &["contact.stiffness = 1e308", "must be <= 1e12"],
+        &["control.force.kpf"],
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn a_stale_window_beyond_100_ms_is_refused() {
+    use Edit::*;
+    // 4294967295 cycles would switch the stale interlock off.
+    let failures = both_refuse(
+        vec![Set("supervisor.stale_cycles", "4294967295")],
+        &["supervisor.stale_cycles = 4294967295", "must be <= 1000"],
+        &[],
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n---\n"));
+}
+
+#[test]
+fn a_gains_file_that_does_not_parse_is_named_but_never_echoed() {
+    let dir = tempfile::tempdir().unwrap();
+    // Whatever file `control.piezo.gains` points at, its text must not end
+    // up on stderr (or in a journal).
+    let secret = "root:x:0:0:do-not-print-me:/root:/bin/bash\nsecond line\n";
+    let cfg = write_config(dir.path(), &[], Some(secret));
+    let (code, stderr) = run_binary(&daemon(), &cfg);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(!stderr.contains("do-not-print-me"), "{stderr}");
+    assert!(!stderr.contains("root:x"), "{stderr}");
+    assert!(!stderr.contains("second line"), "{stderr}");
+    assert!(stderr.contains("gains.toml"), "the file is named: {stderr}");
+    assert!(stderr.contains("line 1, column"), "the place is named: {stderr}");
+}
