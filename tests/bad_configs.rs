@@ -379,8 +379,7 @@ fn an_endless_config_file_is_refused_by_both_binaries() {
     let mut failures = Vec::new();
     for bin in [daemon(), plant()] {
         let (code, stderr) = run_binary(&bin, Path::new("/dev/zero"));
-        if code != Some(2) || !stderr.contains("/dev/zero") || !stderr.contains("1048576 bytes")
-        {
+        if code != Some(2) || !stderr.contains("/dev/zero") || !stderr.contains("1048576 bytes") {
             failures.push(format!("{}: exit {code:?}: {stderr}", bin.display()));
         }
     }
@@ -434,5 +433,8 @@ fn a_gains_file_that_does_not_parse_is_named_but_never_echoed() {
     assert!(!stderr.contains("root:x"), "{stderr}");
     assert!(!stderr.contains("second line"), "{stderr}");
     assert!(stderr.contains("gains.toml"), "the file is named: {stderr}");
-    assert!(stderr.contains("line 1, column"), "the place is named: {stderr}");
+    assert!(
+        stderr.contains("line 1, column"),
+        "the place is named: {stderr}"
+    );
 }

@@ -121,3 +121,155 @@ fn operator_cli_against_a_realtime_controller() {
     assert!(!o.stderr.is_empty(), "refusal without a message");
     assert_eq!(status(&p).unwrap()["mode"], "Idle");
 }
+
+/// `flexlink ARGS --prefix P --timeout-ms T`.
+fn run_t(prefix: &str, args: &[&str], timeout_ms: u32) -> Output {
+    Command::new(cli())
+        .args(args)
+        .args(["--prefix", prefix, "--timeout-ms", &timeout_ms.to_string()])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap()
+}
+
+/// What the CLI said became of a request.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Said {
+    Applied,
+    NothingChanged,
+    Unknown,
+}
+
+fn said(what: &str, o: &Output) -> Said {
+    let err = String::from_utf8_lossy(&o.stderr);
+    match o.status.code() {
+        Some(0) => Said::Applied,
+        Some(1) if err.contains("not applied") && err.contains("nothing changed") => {
+            Said::NothingChanged
+        }
+        Some(3) if err.contains("outcome unknown") => Said::Unknown,
+        code => panic!("{what}: exit {code:?}: {err}"),
+    }
+}
+
+/// `get` as (mode, f_d, kpf).
+fn get(prefix: &str) -> (String, f64, f64) {
+    let text = ok(prefix, &["get"]);
+    let field = |name: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(name))
+            .map(|v| v.trim().trim_end_matches(" N").to_string())
+            .unwrap_or_else(|| panic!("no {name} in {text}"))
+    };
+    (
+        field("mode"),
+        field("f_d").parse().unwrap(),
+        field("kpf").parse().unwrap(),
+    )
+}
+
+fn cycles(prefix: &str) -> u64 {
+    status(prefix)
+        .and_then(|s| s["cycles"].as_u64())
+        .unwrap_or(0)
+}
+
+/// The operator contract against a lockstep controller whose plant goes
+/// silent (SIGSTOP): the loop reaches a cycle boundary only every 2 s
+/// (its lockstep timeout), so requests with a 100 ms deadline expire.
+/// Whatever the CLI said must be the truth once the plant is back: a
+/// request it reported as "not applied, nothing changed" is never applied
+/// later, in particular a timed-out `start` never begins motion. Before
+/// that, with the plant running: a multi-key `set` with one bad key
+/// changes nothing, and a refusal of 1e308 keeps its reason.
+#[test]
+fn requests_that_timed_out_are_never_applied_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &[("supervisor.autostart", "false")]);
+    let p = prefix("silent");
+    let plant = Kid::spawn(
+        Command::new(plant())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p, "--lockstep"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let mut d = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p, "--lockstep"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    wait_status(&p, "the lockstep loop running", |s| {
+        s["cycles"].as_u64().unwrap_or(0) > 2_000
+    });
+    assert_eq!(get(&p), ("Idle".to_string(), 2.0, 0.2));
+
+    // All or nothing: f_d = 3 is fine, K_pf = 0.9 fails the force-loop
+    // margin, so neither changes.
+    let o = run(&p, &["set", "f_d=3", "kpf=0.9"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("refused") && err.contains("control.force.kpf = 0.9"),
+        "{err}"
+    );
+    assert_eq!(
+        get(&p),
+        ("Idle".to_string(), 2.0, 0.2),
+        "half a set applied"
+    );
+    // A huge value is printed compactly: the reason survives the 160-byte
+    // reply.
+    let o = run(&p, &["set", "f_d=1e308"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("control.force.desired = 1e308: must be > 0.05 and < 60"),
+        "{err}"
+    );
+
+    // The plant goes silent; the loop waits for its answer.
+    plant.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(50));
+    let start = said("start", &run_t(&p, &["start"], 100));
+    let set = said("set f_d=7", &run_t(&p, &["set", "f_d=7"], 100));
+    let stop = said("stop", &run_t(&p, &["stop"], 100));
+    plant.signal(libc::SIGCONT);
+    let outcomes = [start, set, stop];
+    eprintln!("outcomes {outcomes:?}");
+    assert!(
+        outcomes.contains(&Said::NothingChanged),
+        "no request expired while the plant was silent: {outcomes:?}"
+    );
+    // The plant is back and the loop runs on: anything still queued has
+    // been decided by now.
+    let resumed = cycles(&p);
+    wait_status(&p, "the loop running again", |s| {
+        s["cycles"].as_u64().unwrap_or(0) > resumed + 5_000
+    });
+    let (mode, f_d, _) = get(&p);
+    if set != Said::Unknown {
+        assert_eq!(
+            f_d == 7.0,
+            set == Said::Applied,
+            "set f_d=7 was reported {set:?}, yet f_d = {f_d}"
+        );
+    }
+    if !outcomes.contains(&Said::Unknown) {
+        let expected: &[&str] = match (start, stop) {
+            (Said::NothingChanged, Said::NothingChanged) => &["Idle"],
+            (Said::Applied, Said::NothingChanged) => &["Approach", "Contact", "Regulate"],
+            _ => &["Stopped"],
+        };
+        assert!(
+            expected.contains(&mode.as_str()),
+            "start {start:?}, stop {stop:?}, yet mode {mode}"
+        );
+    }
+    d.signal(libc::SIGTERM);
+    assert!(d.wait(Duration::from_secs(60)).is_some(), "daemon stops");
+}

@@ -594,3 +594,112 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
     }
     eprintln!("{recoveries} of 20 restarts needed a reset after a start-up stall");
 }
+
+/// The protocol's promise with the largest `plant.watchdog_timeout` the
+/// config accepts (just below 10 ms): a controller killed mid-contact
+/// leaves the link driven for less than 10 ms of plant time. Observed on
+/// the plant's published ground truth (`applied_torque`, `applied_v_pa`):
+/// every sample stamped 10 ms or more after the one that applied the last
+/// command shows zero outputs, the trip flag set and the actuators off.
+/// (A sample covers the period that ends at its stamp; a late wake-up of
+/// the simulator integrates several periods and publishes once, which
+/// only makes a sample cover more of them, so the check holds whatever
+/// the machine's jitter. No wall-clock bound is asserted.)
+#[test]
+fn a_controller_killed_mid_contact_leaves_the_link_driven_for_under_10_ms() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut edits = REALTIME.to_vec();
+    edits.retain(|(k, _)| *k != "plant.watchdog_timeout");
+    edits.push(("plant.watchdog_timeout", "0.00999"));
+    let cfg = config_with(dir.path(), &edits);
+    let p = prefix("wdog-contact");
+    let _plant = realtime_plant(&cfg, &p);
+    let tap = Tap::open(&p);
+    let log = dir.path().join("daemon.log");
+    let d = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p])
+            .stdout(Stdio::null())
+            .stderr(File::create(&log).unwrap()),
+    );
+    let enabled = |m: &Measurement| m.status & plant_status::ACTUATORS_ENABLED != 0;
+    let tripped = |m: &Measurement| m.status & plant_status::WATCHDOG_TRIPPED != 0;
+    // Into contact (first contact about 0.6 s in), and 50 ms of plant time
+    // on, driven. A start-up stall of a loaded machine may latch a fault
+    // first; reset + start recovers, as an operator would.
+    let start = Instant::now();
+    let mut onset_ns = None;
+    loop {
+        let s = tap.snapshot();
+        if let Some(last) = s.last() {
+            if onset_ns.is_none() && last.truth.contact_onsets > 0 && enabled(last) {
+                onset_ns = Some(last.stamp_ns);
+            }
+            if let Some(t0) = onset_ns
+                && last.stamp_ns > t0 + 50_000_000
+                && enabled(last)
+                && last.truth.applied_torque != 0.0
+            {
+                break;
+            }
+        }
+        let log_text = std::fs::read_to_string(&log).unwrap();
+        if log_text.matches("-> Fault").count() > usize::from(onset_ns.is_some())
+            && op(&p, &["reset"]).status.success()
+        {
+            onset_ns = None;
+            let _ = op(&p, &["start"]);
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "never in contact and driven: {log_text}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let kill_at = tap.snapshot().len();
+    drop(d); // SIGKILL, mid-contact
+    wait_for(Duration::from_secs(60), "the watchdog to trip", || {
+        tap.snapshot()[kill_at..].iter().any(tripped)
+    });
+    // A little more, so samples well past the trip are in.
+    let trip_seen = tap.snapshot().len();
+    wait_for(Duration::from_secs(60), "samples after the trip", || {
+        tap.snapshot().len() > trip_seen + 20
+    });
+    let s = tap.snapshot();
+    let trip_at = kill_at + s[kill_at..].iter().position(tripped).unwrap();
+    let changed = (1..=trip_at)
+        .rev()
+        .find(|&i| s[i].command_seq != s[i - 1].command_seq)
+        .expect("a command before the trip");
+    let applied = s[changed];
+    assert!(
+        applied.truth.applied_torque != 0.0 && applied.truth.contact_onsets > 0,
+        "killed while driving the contact: {applied:?}"
+    );
+    let bound = applied.stamp_ns + 10_000_000;
+    let late: Vec<_> = s[changed..]
+        .iter()
+        .filter(|m| m.stamp_ns >= bound)
+        .collect();
+    assert!(late.len() > 10, "samples 10 ms after the last command");
+    for m in late {
+        let dt_ms = (m.stamp_ns - applied.stamp_ns) as f64 * 1e-6;
+        assert!(
+            tripped(m) && !enabled(m),
+            "{dt_ms} ms of plant time after the last command: status {:#x}",
+            m.status
+        );
+        assert_eq!(
+            m.truth.applied_torque, 0.0,
+            "{dt_ms} ms of plant time after the last command"
+        );
+        assert!(
+            m.truth.applied_v_pa.iter().all(|v| v.abs() < 1e-6),
+            "{dt_ms} ms of plant time after the last command: {:?}",
+            m.truth.applied_v_pa
+        );
+    }
+}
