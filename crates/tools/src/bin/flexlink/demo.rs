@@ -119,7 +119,7 @@ pub fn run(a: &DemoArgs) -> Result<(), Failure> {
         let recs: Vec<(&str, &Recording)> =
             recordings.iter().map(|(l, r)| (l.as_str(), r)).collect();
         let timing = analysis::timing_summary(&recs);
-        let config_text = std::fs::read_to_string(&config_path).unwrap_or_default();
+        let config_text = flexlink::config::read_bounded(&config_path).unwrap_or_default();
         let params = MetricParams::from_config(cfg).map_err(Failure::runtime)?;
         let files = report::write_report(
             &a.out,

@@ -31,13 +31,10 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
     let config = match &a.config {
         None => flexlink::config::Config::embedded_default()
             .map_err(|e| Failure::input(format!("invalid embedded configuration:\n{e}")))?,
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .map_err(|e| Failure::input(format!("cannot read {}: {e}", p.display())))?;
-            flexlink::config::Config::from_toml(&text).map_err(|e| {
-                Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
-            })?
-        }
+        // Read at most 1 MiB (an endless file is refused, not read).
+        Some(p) => flexlink::config::Config::from_file(p).map_err(|e| {
+            Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
+        })?,
     };
     let mut config = config;
     config.design.energy_scaled |= a.energy_scaled;
