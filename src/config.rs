@@ -738,7 +738,7 @@ impl Config {
             && h > 0.0
             && b.length > 0.0
             && b.length <= MAX_BEAM_LENGTH
-            && !(elements <= MAX_FE_ELEMENTS as f64)
+            && elements > MAX_FE_ELEMENTS as f64
         {
             v.fail(
                 "model.element_length",

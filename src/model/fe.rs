@@ -97,7 +97,7 @@ pub fn element_counts(layout: &LinkLayout, max_element: f64) -> Result<Vec<usize
     let total: f64 = counts.iter().sum();
     let limit = MAX_FE_ELEMENTS + layout.segments.len();
     // Checked in f64 before any allocation: 1e308 / 0.005 is no usize.
-    if !(total <= limit as f64) {
+    if total > limit as f64 {
         return Err(ModelError::TooManyElements {
             elements: total,
             limit,
