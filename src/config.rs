@@ -17,12 +17,15 @@
 //! `config/default.toml`:
 //! - a config or gains file is read only up to [`MAX_CONFIG_BYTES`] (1 MiB):
 //!   `--config /dev/zero` is refused instead of read until memory runs out;
-//! - the finite-element model has at most [`MAX_FE_ELEMENTS`] (1000)
-//!   elements, `beam.length / model.element_length <= 1000`, and the beam is
+//! - the finite-element model has at most [`MAX_FE_ELEMENTS`] (500)
+//!   elements, `beam.length / model.element_length <= 500`, and the beam is
 //!   at most [`MAX_BEAM_LENGTH`] (10 m): the dense FE eigenproblem grows
-//!   with the cube of the element count (about 5 s for 1000 elements on a
-//!   2-core VM, a minute for 2500, memory exhausted for 10⁶), and start-up
-//!   must stay well inside the unit's 30 s start timeout;
+//!   with the cube of the element count (measured on a 2-core VM: 1.4 s of
+//!   `flexlinkd` start-up for 500 elements, 9 s for 1000, over 90 s for
+//!   2500, memory exhausted for 10⁶), and start-up must stay well inside
+//!   the unit's 30 s start timeout while the plant starts beside it; 500
+//!   elements are 1 mm on the default 0.5 m link, five times finer than
+//!   the 5 mm that converge to 0.1 % (DESIGN.md §2);
 //! - `plant.watchdog_timeout` is > 0 and < [`MAX_WATCHDOG_TIMEOUT`]
 //!   (10 ms), the protocol's promise (docs/protocol.md §6);
 //! - `supervisor.stale_cycles` spans at most [`MAX_STALE_WINDOW`] (100 ms)
@@ -170,7 +173,7 @@ pub struct PiezoConfig {
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
     /// Largest finite-element length [m]; `beam.length / element_length`
-    /// may not exceed [`MAX_FE_ELEMENTS`] (1000).
+    /// may not exceed [`MAX_FE_ELEMENTS`] (500).
     pub element_length: f64,
     /// Open-loop modal damping ratio ζ of every flexible mode [-].
     pub modal_damping: f64,
@@ -925,8 +928,9 @@ pub const MAX_MODES: usize = 16;
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
 /// The most finite elements of the structural model: `beam.length /
 /// model.element_length` may not exceed it. The dense FE eigenproblem costs
-/// O(n³): 1000 elements take about 5 s on a 2-core VM.
-pub const MAX_FE_ELEMENTS: usize = 1000;
+/// O(n³): 500 elements take about 1.4 s of `flexlinkd` start-up on a
+/// 2-core VM, 1000 about 9 s.
+pub const MAX_FE_ELEMENTS: usize = 500;
 /// The longest beam accepted [m].
 pub const MAX_BEAM_LENGTH: f64 = 10.0;
 /// `plant.watchdog_timeout` must be below this [s]: the protocol's bound.
@@ -1235,7 +1239,7 @@ mod tests {
                 "model.element_length",
                 Float(1e-7),
                 "model.element_length",
-                "1000 finite elements",
+                "500 finite elements",
             ),
             (
                 "model.element_length",
@@ -1267,7 +1271,8 @@ mod tests {
         // The largest accepted values pass.
         assert!(with(|t| set(t, "plant.watchdog_timeout", Float(0.00999))).is_ok());
         assert!(with(|t| set(t, "supervisor.stale_cycles", Integer(1000))).is_ok());
-        assert!(with(|t| set(t, "model.element_length", Float(5e-4))).is_ok());
+        assert!(with(|t| set(t, "model.element_length", Float(1e-3))).is_ok());
+        assert!(with(|t| set(t, "model.element_length", Float(9.9e-4))).is_err());
         assert!(with(|t| set(t, "rt.cpu", Integer(1023))).is_ok());
     }
 

@@ -367,7 +367,7 @@ fn an_oversized_model_is_refused_by_both_binaries_naming_the_key() {
     for h in ["1e-7", "2e-4"] {
         failures.extend(both_refuse(
             vec![Set("model.element_length", h)],
-            &["model.element_length", "at most 1000 finite elements"],
+            &["model.element_length", "at most 500 finite elements"],
             &[],
         ));
     }

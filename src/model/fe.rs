@@ -211,8 +211,9 @@ mod tests {
                 "element length {h} accepted"
             );
         }
-        // The bound itself: 0.5 m / 1000 elements still builds.
-        assert!(FeBeam::assemble(&layout, 5e-4, 0.5, 0.0).is_ok());
+        // The bound itself: 0.5 m / 500 elements still builds.
+        assert!(FeBeam::assemble(&layout, 1e-3, 0.5, 0.0).is_ok());
+        assert!(FeBeam::assemble(&layout, 4e-4, 0.5, 0.0).is_err());
         let mut huge = layout.clone();
         huge.segments.last_mut().unwrap().x1 = 1e308;
         assert!(matches!(
