@@ -121,10 +121,12 @@ impl OperatorBridge {
         };
         if self.requests.push(queued).is_err() {
             self.gate().cancel(id);
+            // Full of requests the loop has not reached: it is stuck.
             return Some(from_status(
-                outcome::REFUSED,
+                outcome::EXPIRED,
                 newest,
-                "controller busy: request queue full; nothing changed",
+                "not applied: the control loop has not taken the last requests (queue full); \
+                 nothing changed",
             ));
         }
         self.in_flight = Some(InFlight {
