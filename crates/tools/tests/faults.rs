@@ -610,6 +610,24 @@ fn a_controller_killed_mid_contact_leaves_the_link_driven_for_under_10_ms() {
     let dir = tempfile::tempdir().unwrap();
     let mut edits = REALTIME.to_vec();
     edits.retain(|(k, _)| *k != "plant.watchdog_timeout");
+    // 10 ms itself is not accepted: the largest accepted timeout is below.
+    let mut too_long = edits.clone();
+    too_long.push(("plant.watchdog_timeout", "0.01"));
+    let refused = Kid::spawn(
+        Command::new(plant())
+            .arg("--config")
+            .arg(config_with(dir.path(), &too_long))
+            .args(["--prefix", &prefix("wdog-10ms"), "--realtime"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(120));
+    assert_eq!(
+        refused.status.code(),
+        Some(2),
+        "a 10 ms watchdog accepted: {}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
     edits.push(("plant.watchdog_timeout", "0.00999"));
     let cfg = config_with(dir.path(), &edits);
     let p = prefix("wdog-contact");
