@@ -174,19 +174,12 @@ fn cycles(prefix: &str) -> u64 {
         .unwrap_or(0)
 }
 
-/// The operator contract against a lockstep controller whose plant goes
-/// silent (SIGSTOP): the loop reaches a cycle boundary only every 2 s
-/// (its lockstep timeout), so requests with a 100 ms deadline expire.
-/// Whatever the CLI said must be the truth once the plant is back: a
-/// request it reported as "not applied, nothing changed" is never applied
-/// later, in particular a timed-out `start` never begins motion. Before
-/// that, with the plant running: a multi-key `set` with one bad key
-/// changes nothing, and a refusal of 1e308 keeps its reason.
-#[test]
-fn requests_that_timed_out_are_never_applied_later() {
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = config_with(dir.path(), &[("supervisor.autostart", "false")]);
-    let p = prefix("silent");
+/// A lockstep plant and controller on a fresh prefix, with
+/// `supervisor.autostart = false` (the controller waits in Idle), once
+/// the loop runs.
+fn lockstep_pair(dir: &std::path::Path, tag: &str) -> (String, Kid, Kid) {
+    let cfg = config_with(dir, &[("supervisor.autostart", "false")]);
+    let p = prefix(tag);
     let plant = Kid::spawn(
         Command::new(plant())
             .arg("--config")
@@ -195,7 +188,7 @@ fn requests_that_timed_out_are_never_applied_later() {
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
     );
-    let mut d = Kid::spawn(
+    let d = Kid::spawn(
         Command::new(daemon())
             .arg("--config")
             .arg(&cfg)
@@ -206,10 +199,18 @@ fn requests_that_timed_out_are_never_applied_later() {
     wait_status(&p, "the lockstep loop running", |s| {
         s["cycles"].as_u64().unwrap_or(0) > 2_000
     });
-    assert_eq!(get(&p), ("Idle".to_string(), 2.0, 0.2));
+    (p, plant, d)
+}
 
-    // All or nothing: f_d = 3 is fine, K_pf = 0.9 fails the force-loop
-    // margin, so neither changes.
+/// A multi-key `set` with one bad key changes nothing, and a refusal of
+/// 1e308 keeps its reason in the 160-byte reply.
+#[test]
+fn a_multi_key_set_is_all_or_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, _plant, mut d) = lockstep_pair(dir.path(), "atomic");
+    assert_eq!(get(&p), ("Idle".to_string(), 2.0, 0.2));
+    // f_d = 3 is fine, K_pf = 0.9 fails the force-loop margin: neither
+    // changes.
     let o = run(&p, &["set", "f_d=3", "kpf=0.9"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
@@ -222,8 +223,9 @@ fn requests_that_timed_out_are_never_applied_later() {
         ("Idle".to_string(), 2.0, 0.2),
         "half a set applied"
     );
-    // A huge value is printed compactly: the reason survives the 160-byte
-    // reply.
+    // Both good: both change, at one cycle boundary.
+    ok(&p, &["set", "f_d=3", "kpf=0.1"]);
+    assert_eq!(get(&p), ("Idle".to_string(), 3.0, 0.1));
     let o = run(&p, &["set", "f_d=1e308"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
@@ -231,6 +233,21 @@ fn requests_that_timed_out_are_never_applied_later() {
         err.contains("control.force.desired = 1e308: must be > 0.05 and < 60"),
         "{err}"
     );
+    d.signal(libc::SIGTERM);
+    assert!(d.wait(Duration::from_secs(60)).is_some(), "daemon stops");
+}
+
+/// The operator contract against a lockstep controller whose plant goes
+/// silent (SIGSTOP): the loop reaches a cycle boundary only every 2 s
+/// (its lockstep timeout), so requests with a 100 ms deadline expire.
+/// Whatever the CLI said must be the truth once the plant is back: a
+/// request it reported as "not applied, nothing changed" is never applied
+/// later, in particular a timed-out `start` never begins motion.
+#[test]
+fn requests_that_timed_out_are_never_applied_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let (p, plant, mut d) = lockstep_pair(dir.path(), "silent");
+    assert_eq!(get(&p), ("Idle".to_string(), 2.0, 0.2));
 
     // The plant goes silent; the loop waits for its answer.
     plant.signal(libc::SIGSTOP);
