@@ -13,7 +13,7 @@
 //! while makes the same loop report a non-zero count.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use flexlink::bridge::OperatorBridge;
 use flexlink::config::Config;
@@ -68,12 +68,14 @@ fn synthetic(seq: u64, command_seq: u64, channels: u32) -> Measurement {
 
 /// Answers each command with the next measurement until `stop`. Publishes
 /// the first sample once `ready()` says the controller can receive it.
-/// Returns the number of commands answered.
+/// Returns the number of commands answered, which it also keeps in
+/// `answered_so_far`.
 fn respond<P: PlantEndpoint>(
     p: &mut P,
     stop: &AtomicBool,
     ready: impl Fn(&P) -> bool,
     channels: u32,
+    answered_so_far: &AtomicU64,
 ) -> u64 {
     while !ready(p) {
         if stop.load(Ordering::Relaxed) {
@@ -90,6 +92,7 @@ fn respond<P: PlantEndpoint>(
             Some(cmd) => {
                 seq += 1;
                 answered += 1;
+                answered_so_far.store(answered, Ordering::Relaxed);
                 p.publish(&synthetic(seq, cmd.seq, channels)).unwrap();
                 idle = 0;
             }
@@ -111,8 +114,9 @@ fn respond<P: PlantEndpoint>(
 /// refused) and one whose deadline passes as the loop takes it; returns
 /// the outcomes in that order.
 fn operator(mut bridge: OperatorBridge, shared: Arc<LoopShared>, after: u64) -> Vec<u32> {
+    // Sleeps, not spins: the loop and the plant want both cores.
     while shared.progress.load(Ordering::Relaxed) < after {
-        std::thread::yield_now();
+        std::thread::sleep(std::time::Duration::from_millis(1));
     }
     let requests = [
         (ControlRequest::new(request_kind::GET, 0), 0),
@@ -132,7 +136,7 @@ fn operator(mut bridge: OperatorBridge, shared: Arc<LoopShared>, after: u64) -> 
         }
         let mut answer = bridge.submit(&req, now, None);
         while answer.is_none() {
-            std::thread::yield_now();
+            std::thread::sleep(std::time::Duration::from_micros(200));
             answer = bridge.poll(now_ns(), None);
         }
         outcomes.push(answer.map_or(u32::MAX, |a| a.outcome));
@@ -257,7 +261,8 @@ fn loop_reports_allocations_of_a_leaky_backend() {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     let channels = MAX_CHANNELS.min(4) as u32;
-    let t = std::thread::spawn(move || respond(&mut plant, &s, |_| true, channels));
+    let t =
+        std::thread::spawn(move || respond(&mut plant, &s, |_| true, channels, &AtomicU64::new(0)));
     let mut leaky = Leaky {
         inner: io,
         reads: 0,
@@ -271,6 +276,18 @@ fn loop_reports_allocations_of_a_leaky_backend() {
     );
 }
 
+/// The loop is done once it has sent its last command; the plant thread
+/// may not have read it yet on a loaded machine. Give it up to 10 s (a
+/// hang guard, not a timing check) before stopping it.
+fn let_the_plant_answer_the_last_command(answered: &AtomicU64) {
+    let start = std::time::Instant::now();
+    while answered.load(Ordering::Relaxed) < WARMUP + CYCLES
+        && start.elapsed() < std::time::Duration::from_secs(10)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
 fn channels() -> u32 {
     Config::load(None).unwrap().config.channels() as u32
 }
@@ -281,8 +298,11 @@ fn full_loop_inprocess_does_not_allocate() {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     let m = channels();
-    let t = std::thread::spawn(move || respond(&mut plant, &s, |_| true, m));
+    let answered = Arc::new(AtomicU64::new(0));
+    let a = answered.clone();
+    let t = std::thread::spawn(move || respond(&mut plant, &s, |_| true, m, &a));
     let (report, seen) = run_loop(&mut io, WARMUP + CYCLES, WARMUP);
+    let_the_plant_answer_the_last_command(&answered);
     stop.store(true, Ordering::Relaxed);
     let answered = t.join().unwrap();
     assert!(answered >= WARMUP + CYCLES, "plant answered {answered}");
@@ -296,13 +316,22 @@ fn full_loop_ipc_does_not_allocate() {
     let s = stop.clone();
     let o = opts.clone();
     let m = channels();
+    let answered = Arc::new(AtomicU64::new(0));
+    let a = answered.clone();
     // Each iceoryx2 port lives on the thread that made it.
     let t = std::thread::spawn(move || {
         let mut plant = IpcPlantEndpoint::open(&o).unwrap();
-        respond(&mut plant, &s, IpcPlantEndpoint::controller_connected, m)
+        respond(
+            &mut plant,
+            &s,
+            IpcPlantEndpoint::controller_connected,
+            m,
+            &a,
+        )
     });
     let mut io = IpcPlantIo::open(&opts).unwrap();
     let (report, seen) = run_loop(&mut io, WARMUP + CYCLES, WARMUP);
+    let_the_plant_answer_the_last_command(&answered);
     stop.store(true, Ordering::Relaxed);
     let answered = t.join().unwrap();
     assert!(answered >= WARMUP + CYCLES, "plant answered {answered}");
