@@ -3,23 +3,30 @@
 //! laws → write → stats → events → status, with the controller built from
 //! the default config and gains, through the in-process backend and through
 //! the real iceoryx2 services, with a synthetic plant thread answering each
-//! command. The count comes from [`CountingAlloc`] (this binary's global
-//! allocator) through `LoopReport::rt_allocations`.
+//! command and an operator thread sending requests through the daemon's
+//! [`OperatorBridge`] (applied, refused and expired ones, all decided
+//! inside the RT section). The count comes from [`CountingAlloc`] (this
+//! binary's global allocator) through `LoopReport::rt_allocations`.
 //!
 //! Two guards keep the test honest: the allocator sees an allocation made
 //! inside an RT section, and a backend that allocates in `read` once in a
 //! while makes the same loop report a non-zero count.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+use flexlink::bridge::OperatorBridge;
 use flexlink::config::Config;
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
 use flexlink::io::{IoError, PlantEndpoint, PlantIo, inprocess};
-use flexlink::protocol::{Command, ControllerStatus, MAX_CHANNELS, Measurement, mode};
+use flexlink::protocol::{
+    Command, ControlRequest, ControllerStatus, MAX_CHANNELS, Measurement, mode, outcome, param,
+    request_kind,
+};
 use flexlink::rt::RtStats;
 use flexlink::rt::alloc::{self, CountingAlloc};
+use flexlink::rt::clock::now_ns;
 use flexlink::rt::events::event_queue;
 use flexlink::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
@@ -61,12 +68,14 @@ fn synthetic(seq: u64, command_seq: u64, channels: u32) -> Measurement {
 
 /// Answers each command with the next measurement until `stop`. Publishes
 /// the first sample once `ready()` says the controller can receive it.
-/// Returns the number of commands answered.
+/// Returns the number of commands answered, which it also keeps in
+/// `answered_so_far`.
 fn respond<P: PlantEndpoint>(
     p: &mut P,
     stop: &AtomicBool,
     ready: impl Fn(&P) -> bool,
     channels: u32,
+    answered_so_far: &AtomicU64,
 ) -> u64 {
     while !ready(p) {
         if stop.load(Ordering::Relaxed) {
@@ -83,6 +92,7 @@ fn respond<P: PlantEndpoint>(
             Some(cmd) => {
                 seq += 1;
                 answered += 1;
+                answered_so_far.store(answered, Ordering::Relaxed);
                 p.publish(&synthetic(seq, cmd.seq, channels)).unwrap();
                 idle = 0;
             }
@@ -99,8 +109,44 @@ fn respond<P: PlantEndpoint>(
     answered
 }
 
+/// The operator: once the loop is `after` cycles in, sends a `GET`, a `SET`
+/// the loop applies, one it refuses (no K_pf limit table: any K_pf > 0 is
+/// refused) and one whose deadline passes as the loop takes it; returns
+/// the outcomes in that order.
+fn operator(mut bridge: OperatorBridge, shared: Arc<LoopShared>, after: u64) -> Vec<u32> {
+    // Sleeps, not spins: the loop and the plant want both cores.
+    while shared.progress.load(Ordering::Relaxed) < after {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    let requests = [
+        (ControlRequest::new(request_kind::GET, 0), 0),
+        (
+            ControlRequest::set(&[(param::STRUCTURAL, 1.0)], 0).unwrap(),
+            0,
+        ),
+        (ControlRequest::set(&[(param::KPF, 0.3)], 0).unwrap(), 0),
+        // Due one nanosecond after receipt: the loop takes it too late.
+        (ControlRequest::new(request_kind::GET, 0), 1),
+    ];
+    let mut outcomes = Vec::new();
+    for (mut req, window) in requests {
+        let now = now_ns();
+        if window > 0 {
+            req.deadline_ns = now + window;
+        }
+        let mut answer = bridge.submit(&req, now, None);
+        while answer.is_none() {
+            std::thread::sleep(std::time::Duration::from_micros(200));
+            answer = bridge.poll(now_ns(), None);
+        }
+        outcomes.push(answer.map_or(u32::MAX, |a| a.outcome));
+    }
+    outcomes
+}
+
 /// Runs the full loop over `io` for `max_cycles` lockstep cycles with the
-/// default controller; returns the report and the modes seen.
+/// default controller and the operator thread; returns the report and the
+/// modes seen.
 fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport, [bool; 6]) {
     let loaded = Config::load(None).unwrap();
     let cfg = &loaded.config;
@@ -115,8 +161,8 @@ fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport
     let mut stats = RtStats::new(PERIOD_NS);
     let (events, mut event_rx) = event_queue(4096);
     let (status_tx, mut status_rx) = rtrb::RingBuffer::<ControllerStatus>::new(1 << 16);
-    let (_req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
-    let (reply_tx, _reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
+    let (req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
+    let (reply_tx, reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
     let mut ports = LoopPorts {
         record: None,
         events,
@@ -134,8 +180,24 @@ fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport
         warmup_cycles: warmup,
         max_cycles: Some(max_cycles),
     };
-    let shared = LoopShared::default();
+    let shared = Arc::new(LoopShared::default());
+    let bridge = OperatorBridge::new(req_tx, reply_rx, shared.clone());
+    let op = {
+        let shared = shared.clone();
+        std::thread::spawn(move || operator(bridge, shared, warmup + 1_000))
+    };
     let report = runtime::run(io, &mut ctrl, &mut stats, &opts, &mut ports, &shared).unwrap();
+    let outcomes = op.join().unwrap();
+    assert_eq!(
+        outcomes,
+        [
+            outcome::APPLIED,
+            outcome::APPLIED,
+            outcome::REFUSED,
+            outcome::EXPIRED
+        ],
+        "operator requests inside the RT section"
+    );
     let mut seen = [false; 6];
     while let Ok(s) = status_rx.pop() {
         seen[s.mode as usize % 6] = true;
@@ -204,7 +266,8 @@ fn loop_reports_allocations_of_a_leaky_backend() {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     let channels = MAX_CHANNELS.min(4) as u32;
-    let t = std::thread::spawn(move || respond(&mut plant, &s, |_| true, channels));
+    let t =
+        std::thread::spawn(move || respond(&mut plant, &s, |_| true, channels, &AtomicU64::new(0)));
     let mut leaky = Leaky {
         inner: io,
         reads: 0,
@@ -218,6 +281,18 @@ fn loop_reports_allocations_of_a_leaky_backend() {
     );
 }
 
+/// The loop is done once it has sent its last command; the plant thread
+/// may not have read it yet on a loaded machine. Give it up to 10 s (a
+/// hang guard, not a timing check) before stopping it.
+fn let_the_plant_answer_the_last_command(answered: &AtomicU64) {
+    let start = std::time::Instant::now();
+    while answered.load(Ordering::Relaxed) < WARMUP + CYCLES
+        && start.elapsed() < std::time::Duration::from_secs(10)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
 fn channels() -> u32 {
     Config::load(None).unwrap().config.channels() as u32
 }
@@ -228,8 +303,11 @@ fn full_loop_inprocess_does_not_allocate() {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     let m = channels();
-    let t = std::thread::spawn(move || respond(&mut plant, &s, |_| true, m));
+    let answered = Arc::new(AtomicU64::new(0));
+    let a = answered.clone();
+    let t = std::thread::spawn(move || respond(&mut plant, &s, |_| true, m, &a));
     let (report, seen) = run_loop(&mut io, WARMUP + CYCLES, WARMUP);
+    let_the_plant_answer_the_last_command(&answered);
     stop.store(true, Ordering::Relaxed);
     let answered = t.join().unwrap();
     assert!(answered >= WARMUP + CYCLES, "plant answered {answered}");
@@ -243,13 +321,22 @@ fn full_loop_ipc_does_not_allocate() {
     let s = stop.clone();
     let o = opts.clone();
     let m = channels();
+    let answered = Arc::new(AtomicU64::new(0));
+    let a = answered.clone();
     // Each iceoryx2 port lives on the thread that made it.
     let t = std::thread::spawn(move || {
         let mut plant = IpcPlantEndpoint::open(&o).unwrap();
-        respond(&mut plant, &s, IpcPlantEndpoint::controller_connected, m)
+        respond(
+            &mut plant,
+            &s,
+            IpcPlantEndpoint::controller_connected,
+            m,
+            &a,
+        )
     });
     let mut io = IpcPlantIo::open(&opts).unwrap();
     let (report, seen) = run_loop(&mut io, WARMUP + CYCLES, WARMUP);
+    let_the_plant_answer_the_last_command(&answered);
     stop.store(true, Ordering::Relaxed);
     let answered = t.join().unwrap();
     assert!(answered >= WARMUP + CYCLES, "plant answered {answered}");

@@ -12,7 +12,7 @@ use flexlink::controller::{Controller, ControllerParams};
 use flexlink::daemon::loop_controller;
 use flexlink::stability::closed_loop::Regime;
 use flexlink::stability::robust::{JointParams, configured_plant, regime_poles};
-use plant_sim::{Plant, PlantOptions};
+use plant_sim::{Plant, PlantOptions, Watch};
 
 /// Runs `profile` with an initial deflection of modal coordinate `mode`
 /// (0-based) and returns (model decay rate, measured decay rate, model ω).
@@ -71,7 +71,7 @@ fn decay(profile: Profile, mode: usize, omega_hint: f64) -> (f64, f64, f64) {
     let periods = (6.0 / (-pole.s.re) / dt).min(2e5) as usize;
     for k in 0..periods {
         let c = ctl.step(Some(&m), k as f64 * dt);
-        m = plant.step(Some(&c), None);
+        m = plant.step(Some(&c), Watch::Off);
         plant.link().state(&mut qs, &mut vs).unwrap();
         t.push((k + 1) as f64 * dt);
         // The mode's amplitude from its coordinate and rate, which is

@@ -7,7 +7,7 @@ use common::*;
 use flexlink::model::modal;
 use nalgebra::DVector;
 use plant_sim::dynamics::{self, Drive, Link};
-use plant_sim::{Plant, PlantOptions};
+use plant_sim::{Plant, PlantOptions, Watch};
 
 /// A deflected start: the static shape under a tip load that bends the tip
 /// by `tip` m (q_b = K_b⁻¹ψ(L)F), the joint at θ0 turning at θ̇0.
@@ -254,7 +254,7 @@ fn piezo_energy_removed_closes_the_energy_balance() {
         // A stand-in mode-1 damper: every channel pushes against the tip
         // velocity (mode 1 has B̄p > 0 on every channel); peaks near 70 V.
         let v = [-600.0 * m.truth.tip_y_dot; 4];
-        m = plant.step(Some(&command(k + 1, 0.0, &v)), None);
+        m = plant.step(Some(&command(k + 1, 0.0, &v)), Watch::Off);
         peak_v = peak_v.max(m.truth.applied_v_pa[0].abs());
     }
     let removed = m.truth.piezo_energy_removed;
@@ -423,11 +423,11 @@ fn output_delay_of_one_period_shifts_the_response_by_one_period() {
     };
     let mut ya = Vec::new();
     for k in 1..=3000u64 {
-        ya.push(a.step(Some(&cmd(k)), None).truth);
+        ya.push(a.step(Some(&cmd(k)), Watch::Off).truth);
     }
-    let _ = b.step(Some(&cmd(1)), None);
+    let _ = b.step(Some(&cmd(1)), Watch::Off);
     for k in 2..=3001u64 {
-        let tb = b.step(Some(&cmd(k)), None).truth;
+        let tb = b.step(Some(&cmd(k)), Watch::Off).truth;
         let ta = ya[(k - 2) as usize];
         let scale = ta.tip_y.abs().max(1e-6);
         assert!(
@@ -460,7 +460,7 @@ fn half_period_output_delay_lies_between_none_and_one_period() {
         d.plant.output_delay = delay;
         let mut p = Plant::new(&d, &opts).unwrap();
         (1..=200u64)
-            .map(|k| p.step(Some(&command(k, 1.0, &[])), None).truth.tip_y)
+            .map(|k| p.step(Some(&command(k, 1.0, &[])), Watch::Off).truth.tip_y)
             .collect::<Vec<_>>()
     };
     let t = 1.0 / c.control.rate_hz;
