@@ -319,6 +319,44 @@ pub struct RtConfig {
     pub cpu: i32,
     /// Lock all memory (mlockall).
     pub lock_memory: bool,
+    /// Hold `/dev/cpu_dma_latency` at this value while the daemon runs
+    /// [µs]; 0 keeps every CPU out of deep C-states; negative: no hold.
+    #[serde(default)]
+    pub cpu_dma_latency_us: i32,
+    /// CPUs for the daemon's non-RT threads (logger, recorder, status and
+    /// operator); empty: wherever the process started [-].
+    #[serde(default)]
+    pub housekeeping_cpus: Vec<usize>,
+    /// What a pre-flight wake-up latency over the stale window does.
+    #[serde(default)]
+    pub preflight: PreflightMode,
+    /// How long the pre-flight check measures [s].
+    #[serde(default = "default_preflight_seconds")]
+    pub preflight_seconds: f64,
+}
+
+/// `rt.preflight`: what flexlinkd does when its pre-flight wake-up latency
+/// exceeds the stale window (`supervisor.stale_cycles` periods).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PreflightMode {
+    /// Refuse to start (exit code 2).
+    #[default]
+    Refuse,
+    /// Log a warning and start anyway.
+    Warn,
+    /// Do not measure.
+    Off,
+}
+
+/// The default `rt.preflight_seconds` [s].
+pub const DEFAULT_PREFLIGHT_SECONDS: f64 = 1.0;
+/// The longest `rt.preflight_seconds` accepted [s] (the unit's start-up
+/// timeout is 30 s).
+pub const MAX_PREFLIGHT_SECONDS: f64 = 10.0;
+
+fn default_preflight_seconds() -> f64 {
+    DEFAULT_PREFLIGHT_SECONDS
 }
 
 /// IPC.
@@ -705,6 +743,7 @@ impl Config {
         if let Err(e) = ServiceNames::new(&self.ipc.prefix) {
             v.fail("ipc.prefix", &self.ipc.prefix, e.to_string());
         }
+        validate_rt_threads(&self.rt, &mut v);
         v.finish()
     }
 
@@ -716,6 +755,36 @@ impl Config {
     /// The number of piezo channels m.
     pub fn channels(&self) -> usize {
         self.piezo.stations.len()
+    }
+}
+
+/// The rules of the RT keys that place threads and measure latency.
+fn validate_rt_threads(rt: &RtConfig, v: &mut Validator) {
+    let limit = crate::rt::affinity::MAX_CPUS;
+    if let Some(&c) = rt.housekeeping_cpus.iter().find(|&&c| c >= limit) {
+        v.fail(
+            "rt.housekeeping_cpus",
+            &rt.housekeeping_cpus,
+            format!("CPU {c}: every CPU must be < {limit}"),
+        );
+    } else if rt.cpu >= 0 && rt.housekeeping_cpus.contains(&(rt.cpu as usize)) {
+        v.fail(
+            "rt.housekeeping_cpus",
+            &rt.housekeeping_cpus,
+            format!(
+                "must not contain rt.cpu = {}: the non-RT threads would share the RT core",
+                rt.cpu
+            ),
+        );
+    }
+    if !(rt.preflight_seconds.is_finite()
+        && (0.01..=MAX_PREFLIGHT_SECONDS).contains(&rt.preflight_seconds))
+    {
+        v.fail(
+            "rt.preflight_seconds",
+            rt.preflight_seconds,
+            format!("must be in 0.01..={MAX_PREFLIGHT_SECONDS} s"),
+        );
     }
 }
 
@@ -880,6 +949,13 @@ mod tests {
             ("design.modes", Integer(5), "design.zeta_desired"),
             ("plant.modes", Integer(0), "plant.modes"),
             ("rt.priority", Integer(120), "rt.priority"),
+            ("rt.preflight", String("maybe".into()), "rt.preflight"),
+            ("rt.preflight_seconds", Float(0.0), "rt.preflight_seconds"),
+            (
+                "rt.housekeeping_cpus",
+                Array(vec![Integer(5000)]),
+                "rt.housekeeping_cpus",
+            ),
             ("ipc.prefix", String("bad prefix".into()), "ipc.prefix"),
             (
                 "supervisor.force_limit",

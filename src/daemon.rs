@@ -31,8 +31,11 @@ use crate::config::{Config, Loaded};
 use crate::controller::{Controller, ControllerParams};
 use crate::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
 use crate::model::StructuralModel;
-use crate::protocol::{ControlResponse, ControllerStatus, request_kind};
+use crate::config::PreflightMode;
+use crate::protocol::{ControlResponse, ControllerStatus, preflight, request_kind};
 use crate::rt::alloc;
+use crate::rt::pm_qos::CpuDmaLatency;
+use crate::rt::preflight::PreflightFigures;
 use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
 use crate::rt::{RtSetup, RtStats};
 use crate::runtime::{
@@ -77,14 +80,21 @@ pub enum DaemonError {
     /// A runtime failure, e.g. another controller on the same prefix, or a
     /// refused RT set-up with `--require-rt`. Exit code 1.
     Runtime(String),
+    /// The machine cannot hold the configured deadline: the pre-flight
+    /// wake-up latency exceeded the stale window with
+    /// `rt.preflight = "refuse"`. Exit code 2, like bad input: under
+    /// systemd (`RestartPreventExitStatus=2`) it is not restarted, since a
+    /// restart would measure the same machine; tune it or change the
+    /// config.
+    Environment(String),
 }
 
 impl DaemonError {
-    /// The process exit code: 2 for [`Self::Input`], 1 for
-    /// [`Self::Runtime`].
+    /// The process exit code: 2 for [`Self::Input`] and
+    /// [`Self::Environment`], 1 for [`Self::Runtime`].
     pub const fn exit_code(&self) -> u8 {
         match self {
-            Self::Input(_) => 2,
+            Self::Input(_) | Self::Environment(_) => 2,
             Self::Runtime(_) => 1,
         }
     }
@@ -92,7 +102,7 @@ impl DaemonError {
     /// What went wrong (names the key, the value and the rule where it can).
     pub fn message(&self) -> &str {
         match self {
-            Self::Input(m) | Self::Runtime(m) => m,
+            Self::Input(m) | Self::Runtime(m) | Self::Environment(m) => m,
         }
     }
 }
@@ -105,6 +115,12 @@ impl core::fmt::Display for DaemonError {
 
 impl std::error::Error for DaemonError {}
 
+/// The exit code of a run that finished but whose recording lost cycles
+/// (a write error such as a full disk, or a writer that fell behind): the
+/// file is not the whole run. Under systemd it is a failure, not restarted
+/// (`RestartPreventExitStatus=2 3`): a restart would not free the disk.
+pub const EXIT_RECORDING_INCOMPLETE: u8 = 3;
+
 /// What a run did, for the exit summary.
 #[derive(Debug, Clone)]
 pub struct DaemonReport {
@@ -113,6 +129,41 @@ pub struct DaemonReport {
     /// The RT thread's timing statistics ([`RtStats::summary`] is what
     /// `flexlinkd` prints at exit).
     pub stats: RtStats,
+    /// The recording, if one was made.
+    pub recording: Option<RecordingOutcome>,
+    /// The pre-flight figures, if the check ran.
+    pub preflight: Option<PreflightFigures>,
+}
+
+/// How a recording ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordingOutcome {
+    /// Cycles in the file (complete chunks).
+    pub written: u64,
+    /// Cycles the RT sink dropped because the ring was full.
+    pub dropped: u64,
+    /// Cycles a write error kept from the file.
+    pub lost: u64,
+    /// The error that ended the recording, if any (names the OS error).
+    pub error: Option<String>,
+}
+
+impl RecordingOutcome {
+    /// Whether the file lacks cycles the loop ran.
+    pub fn lost_data(&self) -> bool {
+        self.dropped + self.lost > 0 || self.error.is_some()
+    }
+}
+
+impl DaemonReport {
+    /// `flexlinkd`'s exit code for this run: 0, or
+    /// [`EXIT_RECORDING_INCOMPLETE`] when the recording lost data.
+    pub fn exit_code(&self) -> u8 {
+        match &self.recording {
+            Some(r) if r.lost_data() => EXIT_RECORDING_INCOMPLETE,
+            _ => 0,
+        }
+    }
 }
 
 /// Loads the configuration named in `opts` (or the embedded default),
@@ -175,6 +226,13 @@ pub fn run(
         .and_then(|p| p.with_kpf_limits(limits))
         .map_err(|e| DaemonError::Input(e.to_string()))?;
     let mut controller = Controller::new(params);
+
+    // No deep C-states for as long as the daemon runs (the hold ends when
+    // `_latency_hold` is dropped, at the end of this function).
+    let _latency_hold = hold_cpu_dma_latency(cfg.rt.cpu_dma_latency_us);
+    // The non-RT threads spawned from here on inherit this thread's CPUs.
+    let process_cpus = crate::rt::affinity::current();
+    let _housekeeping = Housekeeping::apply(&cfg.rt.housekeeping_cpus, &process_cpus, opts)?;
 
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let loop_opts = LoopOptions {
@@ -255,8 +313,24 @@ pub fn run(
 
     // The RT thread. It reports start-up (I/O open, RT set-up) over a
     // channel, then runs the loop.
-    let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<Vec<String>, DaemonError>>();
+    let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<RtStart, DaemonError>>();
     let rt_shared = shared.clone();
+    let preflight_plan = (!opts.lockstep && cfg.rt.preflight != PreflightMode::Off).then(|| {
+        Preflight {
+            mode: cfg.rt.preflight,
+            seconds: cfg.rt.preflight_seconds,
+            limit_ns: period_ns.saturating_mul(cfg.supervisor.stale_cycles as u64),
+            context: preflight_context(cfg),
+        }
+    });
+    let rt_preflight = preflight_plan.as_ref().map(|p| Preflight {
+        mode: p.mode,
+        seconds: p.seconds,
+        limit_ns: p.limit_ns,
+        context: p.context.clone(),
+    });
+    let rt_unpin = (setup.cpu.is_none() && !cfg.rt.housekeeping_cpus.is_empty())
+        .then(|| process_cpus.clone());
     let rt_ipc = ipc.clone();
     let mut stats = RtStats::new(period_ns);
     let rt_thread = std::thread::Builder::new()
@@ -270,14 +344,42 @@ pub fn run(
                     return None;
                 }
             };
-            let warnings = match setup.apply() {
-                Ok(report) => report.failures().map(|f| f.to_string()).collect(),
+            let mut warnings: Vec<String> = Vec::new();
+            if let Some(cpus) = &rt_unpin
+                && let Err(e) = crate::rt::affinity::set_current(cpus)
+            {
+                // Not pinned: back to the process's CPUs, off the
+                // housekeeping set it inherited.
+                warnings.push(format!("RT thread on the process's CPUs: {e}"));
+            }
+            match setup.apply() {
+                Ok(report) => warnings.extend(report.failures().map(|f| f.to_string())),
                 Err(e) => {
                     let _ = start_tx.send(Err(DaemonError::Runtime(format!("--require-rt: {e}"))));
                     return None;
                 }
             };
-            let _ = start_tx.send(Ok(warnings));
+            // The pre-flight check, on this thread as it will run the loop,
+            // before any command leaves it.
+            let figures = match &rt_preflight {
+                Some(p) => {
+                    match crate::rt::preflight::measure(period_ns, p.seconds, p.limit_ns, &rt_shared.stop) {
+                        Ok(f) => {
+                            if f.exceeded() && p.mode == PreflightMode::Refuse {
+                                let _ = start_tx.send(Err(DaemonError::Environment(p.refusal(&f))));
+                                return None;
+                            }
+                            Some(f)
+                        }
+                        Err(e) => {
+                            let _ = start_tx.send(Err(DaemonError::Input(format!("pre-flight: {e}"))));
+                            return None;
+                        }
+                    }
+                }
+                None => None,
+            };
+            let _ = start_tx.send(Ok(RtStart { warnings, preflight: figures }));
             let mut ports = LoopPorts {
                 record: sink,
                 events,
@@ -298,11 +400,19 @@ pub fn run(
         })
         .map_err(|e| DaemonError::Runtime(format!("cannot start the RT thread: {e}")))?;
 
-    match start_rx.recv() {
-        Ok(Ok(warnings)) => {
-            for w in warnings {
+    let preflight_figures = match start_rx.recv() {
+        Ok(Ok(start)) => {
+            for w in start.warnings {
                 tracing::warn!("RT set-up: {w}");
             }
+            if let (Some(f), Some(p)) = (&start.preflight, &preflight_plan) {
+                if f.exceeded() {
+                    tracing::warn!("{}", p.warning(f));
+                } else {
+                    tracing::info!("pre-flight passed: {f} ({})", p.context);
+                }
+            }
+            start.preflight
         }
         Ok(Err(e)) => {
             let _ = rt_thread.join();
@@ -313,7 +423,7 @@ pub fn run(
                 "the RT thread died during start-up".into(),
             ));
         }
-    }
+    };
     tracing::info!(
         "flexlinkd running: prefix {:?}, {} Hz, {}, structural control {}",
         cfg.ipc.prefix,
@@ -373,18 +483,20 @@ pub fn run(
             resp.set_message("controller did not answer within 500 ms; nothing changed");
             resp
         });
-        while let Ok(s) = status_rx.pop() {
+        while let Ok(mut s) = status_rx.pop() {
             let mode_changed = newest.is_none_or(|n| n.mode != s.mode || n.faults != s.faults);
+            annotate(&mut s, recorder.as_ref(), preflight_figures.as_ref());
             newest = Some(s);
             if mode_changed {
                 let _ = status_pub.publish(&s);
                 last_status_pub = Instant::now();
             }
         }
-        if let Some(s) = newest
+        if let Some(s) = newest.as_mut()
             && last_status_pub.elapsed() >= Duration::from_millis(100)
         {
-            let _ = status_pub.publish(&s);
+            annotate(s, recorder.as_ref(), preflight_figures.as_ref());
+            let _ = status_pub.publish(s);
             last_status_pub = Instant::now();
         }
         let progress = shared.progress.load(Ordering::Relaxed);
@@ -406,24 +518,45 @@ pub fn run(
     let outcome = rt_thread
         .join()
         .map_err(|_| DaemonError::Runtime("the RT thread panicked".to_string()))?;
+    let recording = recorder.as_mut().map(|r| {
+        let result = r.finish();
+        let outcome = RecordingOutcome {
+            written: r.written(),
+            dropped: r.dropped(),
+            lost: r.lost(),
+            error: result.as_ref().err().map(ToString::to_string),
+        };
+        if outcome.lost_data() {
+            tracing::error!(
+                "recording incomplete: {}: {} cycles lost ({} dropped by a full ring, {} to a write \
+                 error); the file holds {} cycles in complete chunks{}",
+                r.path().display(),
+                outcome.dropped + outcome.lost,
+                outcome.dropped,
+                outcome.lost,
+                outcome.written,
+                outcome
+                    .error
+                    .as_ref()
+                    .map_or(String::new(), |e| format!("; cause: {e}"))
+            );
+        } else {
+            tracing::info!(
+                "recording complete: {} ({} cycles, 0 lost)",
+                r.path().display(),
+                outcome.written
+            );
+        }
+        outcome
+    });
     while let Ok(s) = status_rx.pop() {
         newest = Some(s);
     }
-    if let Some(s) = newest {
+    if let Some(mut s) = newest {
+        annotate(&mut s, recorder.as_ref(), preflight_figures.as_ref());
         let _ = status_pub.publish(&s);
     }
     logger.stop();
-    if let Some(r) = recorder.as_mut() {
-        match r.finish() {
-            Ok(sum) => tracing::info!(
-                "recording complete: {} ({} cycles, {} dropped)",
-                sum.path.display(),
-                sum.cycles_written,
-                sum.dropped
-            ),
-            Err(e) => tracing::error!("recording incomplete: {e}"),
-        }
-    }
     let Some((report, stats)) = outcome else {
         return Err(DaemonError::Runtime(
             "the RT loop could not start (zero period)".into(),
@@ -440,7 +573,164 @@ pub fn run(
         report.rt_allocations.0,
         report.rt_allocations.1
     );
-    Ok(DaemonReport { report, stats })
+    Ok(DaemonReport {
+        report,
+        stats,
+        recording,
+        preflight: preflight_figures,
+    })
+}
+
+/// What the RT thread reports once it is set up.
+struct RtStart {
+    /// Refused RT set-up steps, one warning each.
+    warnings: Vec<String>,
+    /// The pre-flight figures, if the check ran (and did not refuse).
+    preflight: Option<PreflightFigures>,
+}
+
+/// The pre-flight check as configured.
+struct Preflight {
+    mode: PreflightMode,
+    seconds: f64,
+    limit_ns: u64,
+    /// The conditions, for the messages.
+    context: String,
+}
+
+impl Preflight {
+    fn excess(&self, f: &PreflightFigures) -> String {
+        format!(
+            "pre-flight: the worst wake-up latency, {:.1} µs, exceeds the stale window of {:.1} µs \
+             (supervisor.stale_cycles periods): a stall that long latches the STALE fault. \
+             Measured {:.1} s, {}: {f}",
+            f.max_ns as f64 * 1e-3,
+            f.limit_ns as f64 * 1e-3,
+            self.seconds,
+            self.context
+        )
+    }
+
+    fn refusal(&self, f: &PreflightFigures) -> String {
+        format!(
+            "{}. Refusing to start (rt.preflight = \"refuse\"): tune the machine \
+             (deploy/README.md, \"Tuning a lab PC for the 10 kHz loop\"), or lower \
+             control.rate_hz, or raise supervisor.stale_cycles, or set rt.preflight = \"warn\"",
+            self.excess(f)
+        )
+    }
+
+    fn warning(&self, f: &PreflightFigures) -> String {
+        format!(
+            "{}. Starting anyway (rt.preflight = \"warn\"); expect STALE faults; tuning: \
+             deploy/README.md, \"Tuning a lab PC for the 10 kHz loop\"",
+            self.excess(f)
+        )
+    }
+}
+
+/// The conditions the pre-flight check ran under, for its messages.
+fn preflight_context(cfg: &Config) -> String {
+    format!(
+        "{} Hz, SCHED_FIFO {}, CPU {}, /dev/cpu_dma_latency {}",
+        cfg.control.rate_hz,
+        cfg.rt.priority,
+        if cfg.rt.cpu < 0 {
+            "unpinned".to_string()
+        } else {
+            cfg.rt.cpu.to_string()
+        },
+        if cfg.rt.cpu_dma_latency_us < 0 {
+            "not held".to_string()
+        } else {
+            format!("held at {} µs", cfg.rt.cpu_dma_latency_us)
+        }
+    )
+}
+
+/// Fills the status fields that the operator thread knows: the recorder's
+/// counts and the pre-flight figures.
+fn annotate(s: &mut ControllerStatus, rec: Option<&Recorder>, pre: Option<&PreflightFigures>) {
+    if let Some(r) = rec {
+        s.recorded_cycles = r.written();
+        s.recorder_lost_cycles = r.missing();
+        s.recorder_errno = r.error_errno().unwrap_or(0);
+    }
+    match pre {
+        Some(f) => {
+            s.preflight_latency_ns = f.percentiles();
+            s.preflight_limit_ns = f.limit_ns;
+            s.preflight = if f.exceeded() {
+                preflight::EXCEEDED
+            } else {
+                preflight::PASSED
+            };
+        }
+        None => s.preflight = preflight::SKIPPED,
+    }
+}
+
+/// Takes the `/dev/cpu_dma_latency` hold for `value_us` (negative: none)
+/// and says so; a refused hold is a warning, not a failure.
+fn hold_cpu_dma_latency(value_us: i32) -> Option<CpuDmaLatency> {
+    if value_us < 0 {
+        tracing::info!("rt.cpu_dma_latency_us = {value_us}: no /dev/cpu_dma_latency hold");
+        return None;
+    }
+    match CpuDmaLatency::hold(value_us) {
+        Ok(h) => {
+            tracing::info!(
+                "holding /dev/cpu_dma_latency at {value_us} µs while flexlinkd runs (no CPU idle \
+                 state with a longer exit latency)"
+            );
+            Some(h)
+        }
+        Err(e) => {
+            tracing::warn!("{e}; running without it");
+            None
+        }
+    }
+}
+
+/// The calling thread moved to `rt.housekeeping_cpus` for the daemon's
+/// run (the non-RT threads inherit it), and back to the process's CPUs
+/// when dropped.
+struct Housekeeping {
+    restore: Option<Vec<usize>>,
+}
+
+impl Housekeeping {
+    fn apply(cpus: &[usize], process: &[usize], opts: &DaemonOptions) -> Result<Self, DaemonError> {
+        if cpus.is_empty() {
+            return Ok(Self { restore: None });
+        }
+        match crate::rt::affinity::set_current(cpus) {
+            Ok(()) => {
+                tracing::info!(
+                    "non-RT threads (logger, recorder, status, operator) on CPUs {cpus:?} \
+                     (rt.housekeeping_cpus)"
+                );
+                Ok(Self {
+                    restore: Some(process.to_vec()),
+                })
+            }
+            Err(e) if opts.require_rt => Err(DaemonError::Runtime(format!(
+                "--require-rt: rt.housekeeping_cpus: {e}"
+            ))),
+            Err(e) => {
+                tracing::warn!("rt.housekeeping_cpus: {e}; the non-RT threads stay where they are");
+                Ok(Self { restore: None })
+            }
+        }
+    }
+}
+
+impl Drop for Housekeeping {
+    fn drop(&mut self) {
+        if let Some(cpus) = &self.restore {
+            let _ = crate::rt::affinity::set_current(cpus);
+        }
+    }
 }
 
 /// The logger thread's sink: loop events decoded into words.

@@ -39,7 +39,7 @@ macro_rules! layout {
 fn doc_type_size(ty: &str) -> usize {
     match ty {
         "u8" => 1,
-        "u32" => 4,
+        "u32" | "i32" => 4,
         "u64" | "f64" => 8,
         "PlantTruth" => size_of::<PlantTruth>(),
         _ => {
@@ -192,6 +192,12 @@ fn status_table_matches() {
             faults: "u32",
             first_fault: "u32",
             structural_enabled: "u32",
+            recorded_cycles: "u64",
+            recorder_lost_cycles: "u64",
+            preflight_latency_ns: "[u64; 4]",
+            preflight_limit_ns: "u64",
+            recorder_errno: "i32",
+            preflight: "u32",
         }),
     );
 }

@@ -7,7 +7,9 @@
 //! [`flexlink::daemon::run`] do the start-up, the run and the exit summary.
 //!
 //! Exit codes: 0 clean stop, 1 runtime failure (e.g. another controller on
-//! the same prefix), 2 bad input (arguments, config, unstable gains).
+//! the same prefix), 2 bad input (arguments, config, unstable gains) or a
+//! refused pre-flight check (the machine cannot hold the deadline), 3 the
+//! run finished but its recording lost cycles (e.g. a full disk).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -95,7 +97,7 @@ fn main() -> ExitCode {
     match result {
         Ok(done) => {
             eprintln!("{}", done.stats.summary());
-            ExitCode::SUCCESS
+            ExitCode::from(done.exit_code())
         }
         Err(e) => fail(e.exit_code(), e),
     }

@@ -15,6 +15,9 @@
 //!   [`crate::protocol::ControllerStatus`] and an exit summary.
 //! - [`alloc`]: a counting global allocator with a per-thread "RT section"
 //!   flag that can make any allocation inside the cycle fatal (STYLE.md §5).
+//! - [`pm_qos`]: the `/dev/cpu_dma_latency` hold (no deep C-states while
+//!   the daemon runs); [`affinity`]: the non-RT threads' CPUs;
+//!   [`preflight`]: the wake-up latency check before any output.
 //! - [`events`]: fixed-size event records pushed through a lock-free SPSC
 //!   queue to a logger thread, which throttles repeated warnings (STYLE.md §8).
 //!
@@ -75,9 +78,12 @@
 //! logger.stop();
 //! ```
 
+pub mod affinity;
 pub mod alloc;
 pub mod clock;
 pub mod events;
+pub mod pm_qos;
+pub mod preflight;
 pub mod setup;
 pub mod stats;
 

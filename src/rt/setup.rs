@@ -538,10 +538,14 @@ mod tests {
             priority: 80,
             cpu: -1,
             lock_memory: true,
+            cpu_dma_latency_us: 0,
+            housekeeping_cpus: Vec::new(),
+            preflight: crate::config::PreflightMode::Refuse,
+            preflight_seconds: 1.0,
         };
         let s = RtSetup::from_config(&rt, false);
         assert_eq!((s.priority, s.cpu, s.lock_memory), (80, None, true));
-        let rt = RtConfig { cpu: 1, ..rt };
+        let rt = RtConfig { cpu: 1, ..rt.clone() };
         assert_eq!(RtSetup::from_config(&rt, true).cpu, Some(1));
     }
 }

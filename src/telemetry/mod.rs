@@ -62,16 +62,19 @@ pub use recorder::{
 /// [`Recorder::finish`] can return the same outcome every time it is called.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum TelemetryError {
-    /// A file operation failed.
+    /// A file operation failed (also an I/O error inside the MCAP layer,
+    /// e.g. `ENOSPC` while a chunk is written: the OS error is named).
     Io {
         /// The file.
         path: PathBuf,
-        /// What was being done (`"create"`, `"read"`, `"sync"`…).
+        /// What was being done (`"create"`, `"read"`, `"write chunk"`…).
         op: &'static str,
-        /// The OS error text.
+        /// The OS error text, e.g. "No space left on device (os error 28)".
         error: String,
+        /// The OS error number, when there is one (`libc::ENOSPC`…).
+        errno: Option<i32>,
     },
-    /// The MCAP layer failed (includes I/O errors while writing).
+    /// The MCAP layer failed for a reason other than I/O.
     Mcap {
         /// The file.
         path: PathBuf,
@@ -80,16 +83,14 @@ pub enum TelemetryError {
         /// The `mcap` crate's error text.
         error: String,
     },
-    /// A message could not be encoded or decoded as JSON.
-    Json {
+    /// A message did not decode as its channel's CDR layout.
+    Decode {
         /// The topic.
         topic: &'static str,
-        /// The cycle, when known.
-        cycle: Option<u64>,
-        /// serde_json's error text.
-        error: String,
+        /// What was expected and what came.
+        error: schema::DecodeError,
     },
-    /// A channel uses a message encoding other than `json`.
+    /// A channel uses a message encoding other than `cdr`.
     Encoding {
         /// The topic.
         topic: &'static str,
@@ -150,15 +151,30 @@ impl TelemetryError {
             path: path.to_path_buf(),
             op,
             error: e.to_string(),
+            errno: e.raw_os_error(),
         }
     }
 
-    /// A [`TelemetryError::Mcap`] for `op` on `path`.
+    /// A [`TelemetryError::Mcap`] for `op` on `path`, or a
+    /// [`TelemetryError::Io`] when the MCAP layer failed on I/O: the mcap
+    /// crate's own text for that ("I/O error from writing, or reading a
+    /// compression stream") hides the cause, so the OS error is named.
     pub fn mcap(path: &Path, op: &'static str, e: &mcap::McapError) -> Self {
-        Self::Mcap {
-            path: path.to_path_buf(),
-            op,
-            error: e.to_string(),
+        match e {
+            mcap::McapError::Io(io) => Self::io(path, op, io),
+            other => Self::Mcap {
+                path: path.to_path_buf(),
+                op,
+                error: other.to_string(),
+            },
+        }
+    }
+
+    /// The OS error number of an I/O failure, if any.
+    pub fn errno(&self) -> Option<i32> {
+        match self {
+            Self::Io { errno, .. } => *errno,
+            _ => None,
         }
     }
 }
@@ -166,28 +182,21 @@ impl TelemetryError {
 impl core::fmt::Display for TelemetryError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            Self::Io { path, op, error } => {
+            Self::Io {
+                path, op, error, ..
+            } => {
                 write!(f, "recording {}: {op} failed: {error}", path.display())
             }
             Self::Mcap { path, op, error } => {
                 write!(f, "recording {}: MCAP {op} failed: {error}", path.display())
             }
-            Self::Json {
-                topic,
-                cycle: Some(c),
-                error,
-            } => write!(f, "{topic} message of cycle {c}: invalid JSON: {error}"),
-            Self::Json {
-                topic,
-                cycle: None,
-                error,
-            } => write!(
-                f,
-                "{topic} message: expected a flexlink JSON message: {error}"
-            ),
+            Self::Decode { topic, error } => {
+                write!(f, "{topic} message: {error}")
+            }
             Self::Encoding { topic, found } => write!(
                 f,
-                "{topic} channel has message encoding {found:?}: expected \"json\""
+                "{topic} channel has message encoding {found:?}: expected \"cdr\" \
+                 (a recording of format version 2)"
             ),
             Self::NotARecording { path } => write!(
                 f,

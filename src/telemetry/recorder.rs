@@ -6,20 +6,20 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::TelemetryError;
 use super::record::CycleRecord;
-use super::schema::{self, ModeOut, TOPICS};
+use super::schema::{self, MESSAGE_ENCODING, SCHEMA_ENCODING, TOPICS};
 
 /// Name of the metadata record written at creation.
 pub const METADATA_NAME: &str = "flexlink";
 /// Name of the metadata record written by a clean finish.
 pub const SUMMARY_METADATA_NAME: &str = "flexlink-summary";
 /// Version of the recording layout (channels, fields, metadata keys).
-pub const FORMAT_VERSION: &str = "1";
+pub const FORMAT_VERSION: &str = "2";
 
 /// What a recording says about itself, stored in its `flexlink` metadata
 /// record at creation.
@@ -44,6 +44,8 @@ pub struct RecordingSummary {
     pub cycles_written: u64,
     /// Records the sink dropped because the ring was full.
     pub dropped: u64,
+    /// Records a write error kept from the file (0 in a finished file).
+    pub lost: u64,
     /// Cycle number of the first record written.
     pub first_cycle: Option<u64>,
     /// Cycle number of the last record written.
@@ -52,16 +54,46 @@ pub struct RecordingSummary {
 
 type McapWriter = mcap::Writer<BufWriter<File>>;
 
+/// zstd level of the chunks. Level 3 (zstd's default) costs the writer
+/// thread about 1 µs per cycle; higher levels gain a few percent for
+/// several times the CPU.
+pub const ZSTD_LEVEL: u32 = 3;
+
+/// Uncompressed bytes after which the writer ends a chunk (≈ 1000 cycles of
+/// the default run). A chunk is the unit that survives a cut file (a full
+/// disk, a kill): every complete chunk reads back, the last incomplete one
+/// is lost.
+pub const DEFAULT_CHUNK_BYTES: usize = 1 << 20;
+
 /// A synchronous MCAP writer for [`CycleRecord`]s, for non-RT use: the
 /// [`Recorder`] thread runs one, and offline tools (a lockstep simulation
 /// recording in-process) may use it directly.
+///
+/// Chunks are zstd-compressed by the `mcap` crate, built in memory
+/// (`disable_seeking`) and written whole when [`RecordingWriter::flush`]
+/// ends them, so the file never holds a chunk header without its data and
+/// a write error can only happen in `create`, `flush` or `finish`. Cutting
+/// chunks is left to the caller ([`RecordingWriter::chunk_full`]), so that
+/// it always knows which records a failed write lost: the ones of the open
+/// chunk ([`RecordingWriter::pending`]). After a write error the writer is
+/// failed: later calls return the same error, and [`RecordingWriter::lost`]
+/// counts every record that did not reach the file.
 pub struct RecordingWriter {
     path: PathBuf,
     writer: Option<McapWriter>,
     channels: [u16; 5],
     buf: Vec<u8>,
     last_mode: Option<u32>,
+    /// Records in complete chunks on the file.
     written: u64,
+    /// Records in the open chunk.
+    pending: u64,
+    pending_first: Option<u64>,
+    pending_last: Option<u64>,
+    chunk_bytes: usize,
+    chunk_limit: usize,
+    lost: u64,
+    failure: Option<TelemetryError>,
     first_cycle: Option<u64>,
     last_cycle: Option<u64>,
     summary: Option<RecordingSummary>,
@@ -72,18 +104,41 @@ impl core::fmt::Debug for RecordingWriter {
         f.debug_struct("RecordingWriter")
             .field("path", &self.path)
             .field("written", &self.written)
+            .field("pending", &self.pending)
+            .field("lost", &self.lost)
             .finish_non_exhaustive()
     }
 }
 
 impl RecordingWriter {
     /// Creates (truncates) the file and writes the header, the five
-    /// schemas and channels, and the `flexlink` metadata record.
+    /// schemas and channels, and the `flexlink` metadata record, with
+    /// chunks of [`DEFAULT_CHUNK_BYTES`].
     pub fn create(path: impl AsRef<Path>, info: &RecordingInfo) -> Result<Self, TelemetryError> {
+        Self::create_with(path, info, DEFAULT_CHUNK_BYTES)
+    }
+
+    /// Like [`RecordingWriter::create`], with chunks of `chunk_bytes`
+    /// uncompressed bytes (at least one record per chunk).
+    pub fn create_with(
+        path: impl AsRef<Path>,
+        info: &RecordingInfo,
+        chunk_bytes: usize,
+    ) -> Result<Self, TelemetryError> {
         let path = path.as_ref().to_path_buf();
         let file = File::create(&path).map_err(|e| TelemetryError::io(&path, "create", &e))?;
         let opts = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(ZSTD_LEVEL)
+            // Compress on this thread: no zstd worker threads beside the
+            // RT loop on a small machine.
+            .compression_threads(0)
+            // Chunks are cut by `flush` alone, and built in memory.
+            .chunk_size(None)
+            .disable_seeking(true)
+            // Message indexes (16 uncompressed bytes per message) would
+            // cost 64 bytes a cycle; readers scan a chunk without them.
+            .emit_message_indexes(false)
             .profile("")
             .library(format!("flexlink {}", env!("CARGO_PKG_VERSION")));
         let mcap_err = |op, e: mcap::McapError| TelemetryError::mcap(&path, op, &e);
@@ -91,17 +146,12 @@ impl RecordingWriter {
             .create(BufWriter::with_capacity(1 << 16, file))
             .map_err(|e| mcap_err("write header", e))?;
         let mut channels = [0u16; 5];
-        for (i, (topic, (name, schema))) in TOPICS.iter().zip(schema::schemas()).enumerate() {
-            let data = serde_json::to_vec(&schema).map_err(|e| TelemetryError::Json {
-                topic,
-                cycle: None,
-                error: e.to_string(),
-            })?;
+        for (i, (topic, (name, definition))) in TOPICS.iter().zip(schema::schemas()).enumerate() {
             let schema_id = writer
-                .add_schema(name, "jsonschema", &data)
+                .add_schema(name, SCHEMA_ENCODING, definition.as_bytes())
                 .map_err(|e| mcap_err("add schema", e))?;
             channels[i] = writer
-                .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                .add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new())
                 .map_err(|e| mcap_err("add channel", e))?;
         }
         let mut meta = info.extra.clone();
@@ -118,6 +168,7 @@ impl RecordingWriter {
                 metadata: meta,
             })
             .map_err(|e| mcap_err("write metadata", e))?;
+        writer.flush().map_err(|e| mcap_err("write header", e))?;
         Ok(Self {
             path,
             writer: Some(writer),
@@ -125,6 +176,13 @@ impl RecordingWriter {
             buf: Vec::with_capacity(2048),
             last_mode: None,
             written: 0,
+            pending: 0,
+            pending_first: None,
+            pending_last: None,
+            chunk_bytes: 0,
+            chunk_limit: chunk_bytes.max(1),
+            lost: 0,
+            failure: None,
             first_cycle: None,
             last_cycle: None,
             summary: None,
@@ -136,12 +194,37 @@ impl RecordingWriter {
         &self.path
     }
 
-    /// Records written so far.
+    /// Records in complete chunks on the file so far.
     pub fn written(&self) -> u64 {
         self.written
     }
 
+    /// Records in the open chunk (in memory, not yet on the file).
+    pub fn pending(&self) -> u64 {
+        self.pending
+    }
+
+    /// Records that a write error kept from the file: those of the chunk
+    /// that failed and every record offered after it.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+
+    /// The write error that failed the writer, if one did.
+    pub fn failure(&self) -> Option<&TelemetryError> {
+        self.failure.as_ref()
+    }
+
+    /// Whether the open chunk has reached its size: time to
+    /// [`RecordingWriter::flush`].
+    pub fn chunk_full(&self) -> bool {
+        self.chunk_bytes >= self.chunk_limit
+    }
+
     fn writer(&mut self) -> Result<&mut McapWriter, TelemetryError> {
+        if let Some(e) = &self.failure {
+            return Err(e.clone());
+        }
         match self.writer.as_mut() {
             Some(w) => Ok(w),
             None => Err(TelemetryError::Finished {
@@ -150,20 +233,26 @@ impl RecordingWriter {
         }
     }
 
-    fn put<T: serde::Serialize>(
+    /// Marks the writer failed by `e`: the open chunk is lost.
+    fn fail(&mut self, e: TelemetryError) -> TelemetryError {
+        self.lost += self.pending;
+        self.pending = 0;
+        self.pending_last = None;
+        self.chunk_bytes = 0;
+        // A failed mcap writer writes nothing more, not even on drop.
+        self.writer = None;
+        self.failure = Some(e.clone());
+        e
+    }
+
+    /// Writes the message in `self.buf` on channel `idx`.
+    fn put(
         &mut self,
         idx: usize,
         cycle: u64,
         log_time: u64,
         publish_time: u64,
-        msg: &T,
     ) -> Result<(), TelemetryError> {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, msg).map_err(|e| TelemetryError::Json {
-            topic: TOPICS[idx],
-            cycle: Some(cycle),
-            error: e.to_string(),
-        })?;
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[idx],
             // MCAP sequences are u32: the cycle number, wrapping.
@@ -171,6 +260,8 @@ impl RecordingWriter {
             log_time,
             publish_time,
         };
+        // Record framing: opcode, length, channel, sequence, two times.
+        self.chunk_bytes += self.buf.len() + 31;
         let path = self.path.clone();
         let buf = core::mem::take(&mut self.buf);
         let r = self.writer()?.write_to_known_channel(&header, &buf);
@@ -178,12 +269,18 @@ impl RecordingWriter {
         r.map_err(|e| TelemetryError::mcap(&path, "write message", &e))
     }
 
-    /// Writes one record: a message on `/measurement`, `/command`, `/truth`
-    /// and `/timing`, and on `/mode` if the mode changed (or this is the
-    /// first record). Every message's `log_time` is the record's `time_ns`;
-    /// `publish_time` is the stamp of the message's source.
+    /// Writes one record into the open chunk (memory only): a message on
+    /// `/measurement`, `/command`, `/truth` and `/timing`, and on `/mode` if
+    /// the mode changed (or this is the first record). Every message's
+    /// `log_time` is the record's `time_ns`; `publish_time` is the stamp of
+    /// the message's source. A failed writer counts the record as lost and
+    /// returns its error.
     pub fn write(&mut self, r: &CycleRecord) -> Result<(), TelemetryError> {
-        if let Some(last) = self.last_cycle
+        if let Some(e) = &self.failure {
+            self.lost += 1;
+            return Err(e.clone());
+        }
+        if let Some(last) = self.pending_last.or(self.last_cycle)
             && r.cycle <= last
         {
             return Err(TelemetryError::CycleOrder {
@@ -192,53 +289,69 @@ impl RecordingWriter {
             });
         }
         let t = r.time_ns;
-        self.put(
-            0,
-            r.cycle,
-            t,
-            r.measurement.stamp_ns,
-            &schema::measurement_msg(r),
-        )?;
-        self.put(1, r.cycle, t, r.command.stamp_ns, &schema::command_msg(r))?;
-        self.put(2, r.cycle, t, r.measurement.stamp_ns, &schema::truth_msg(r))?;
-        self.put(3, r.cycle, t, t, &schema::timing_msg(r))?;
-        if self.last_mode != Some(r.mode) {
-            self.put(
-                4,
-                r.cycle,
-                t,
-                t,
-                &ModeOut {
-                    cycle: r.cycle,
-                    mode: r.mode,
-                    name: schema::mode_name(r.mode),
-                },
-            )?;
-            self.last_mode = Some(r.mode);
+        let result = (|| {
+            schema::encode_measurement(r, &mut self.buf);
+            self.put(0, r.cycle, t, r.measurement.stamp_ns)?;
+            schema::encode_command(r, &mut self.buf);
+            self.put(1, r.cycle, t, r.command.stamp_ns)?;
+            schema::encode_truth(r, &mut self.buf);
+            self.put(2, r.cycle, t, r.measurement.stamp_ns)?;
+            schema::encode_timing(r, &mut self.buf);
+            self.put(3, r.cycle, t, t)?;
+            if self.last_mode != Some(r.mode) {
+                schema::encode_mode(r.cycle, r.mode, &mut self.buf);
+                self.put(4, r.cycle, t, t)?;
+                self.last_mode = Some(r.mode);
+            }
+            Ok(())
+        })();
+        if self.pending == 0 {
+            self.pending_first = Some(r.cycle);
         }
-        self.written += 1;
-        self.first_cycle.get_or_insert(r.cycle);
-        self.last_cycle = Some(r.cycle);
-        Ok(())
+        self.pending += 1;
+        self.pending_last = Some(r.cycle);
+        result.map_err(|e| self.fail(e))
     }
 
-    /// Ends the current chunk and flushes it to the file, so that a crash
-    /// after this loses nothing written so far (the file then lacks only
-    /// its summary section, which `mcap recover` rebuilds).
+    /// Ends the open chunk and writes it to the file, so that a crash after
+    /// this loses nothing written so far (the file then lacks only its
+    /// summary section, which `mcap recover` rebuilds and flexlink's reader
+    /// does without). On an I/O error (a full disk: `ENOSPC`) the chunk's
+    /// records are lost and the writer is failed.
     pub fn flush(&mut self) -> Result<(), TelemetryError> {
+        if self.pending == 0 && self.failure.is_none() && self.writer.is_some() {
+            return Ok(());
+        }
         let path = self.path.clone();
-        self.writer()?
+        let r = self
+            .writer()?
             .flush()
-            .map_err(|e| TelemetryError::mcap(&path, "flush", &e))
+            .map_err(|e| TelemetryError::mcap(&path, "write chunk", &e));
+        match r {
+            Ok(()) => {
+                self.written += self.pending;
+                if self.pending > 0 {
+                    self.last_cycle = self.pending_last;
+                    self.first_cycle = self.first_cycle.or(self.pending_first);
+                }
+                self.pending = 0;
+                self.pending_last = None;
+                self.chunk_bytes = 0;
+                Ok(())
+            }
+            Err(e) => Err(self.fail(e)),
+        }
     }
 
-    /// Writes the `flexlink-summary` metadata (`cycles_written`, `dropped`,
-    /// `first_cycle`, `last_cycle`), the MCAP summary section and footer,
-    /// and syncs the file. Idempotent: later calls return the same summary.
+    /// Writes the open chunk, the `flexlink-summary` metadata
+    /// (`cycles_written`, `dropped`, `first_cycle`, `last_cycle`), the MCAP
+    /// summary section and footer, and syncs the file. Idempotent: later
+    /// calls return the same summary.
     pub fn finish(&mut self, dropped: u64) -> Result<RecordingSummary, TelemetryError> {
         if let Some(s) = &self.summary {
             return Ok(s.clone());
         }
+        self.flush()?;
         let path = self.path.clone();
         let mut meta = BTreeMap::new();
         meta.insert("cycles_written".to_string(), self.written.to_string());
@@ -251,13 +364,18 @@ impl RecordingWriter {
             None => return Err(TelemetryError::Finished { path }),
         };
         let mcap_err = |op, e: mcap::McapError| TelemetryError::mcap(&path, op, &e);
-        writer
+        let done = writer
             .write_metadata(&mcap::records::Metadata {
                 name: SUMMARY_METADATA_NAME.into(),
                 metadata: meta,
             })
-            .map_err(|e| mcap_err("write summary metadata", e))?;
-        writer.finish().map_err(|e| mcap_err("finish", e))?;
+            .map_err(|e| mcap_err("write summary metadata", e))
+            .and_then(|()| writer.finish().map_err(|e| mcap_err("finish", e)).map(drop));
+        if let Err(e) = done {
+            // The chunks on the file stay readable; only the summary is lost.
+            self.failure = Some(e.clone());
+            return Err(e);
+        }
         let mut file = writer.into_inner();
         file.flush()
             .map_err(|e| TelemetryError::io(&path, "flush", &e))?;
@@ -268,6 +386,7 @@ impl RecordingWriter {
             path,
             cycles_written: self.written,
             dropped,
+            lost: 0,
             first_cycle: self.first_cycle,
             last_cycle: self.last_cycle,
         };
@@ -284,20 +403,30 @@ pub struct RecorderOptions {
     pub capacity: usize,
     /// How long the writer sleeps when the ring is empty.
     pub poll_interval: Duration,
-    /// How often the writer ends a chunk and flushes it to the file.
+    /// How often the writer ends a chunk and writes it to the file, at the
+    /// latest.
     pub flush_interval: Duration,
+    /// Uncompressed bytes after which the writer ends a chunk.
+    pub chunk_bytes: usize,
 }
 
 impl RecorderOptions {
-    /// Defaults (5 ms poll, 1 s flush) for a ring of `capacity` records.
+    /// Defaults (5 ms poll, 1 s flush, [`DEFAULT_CHUNK_BYTES`]) for a ring
+    /// of `capacity` records.
     pub fn with_capacity(capacity: usize) -> Self {
         Self {
             capacity,
             poll_interval: Duration::from_millis(5),
             flush_interval: Duration::from_secs(1),
+            chunk_bytes: DEFAULT_CHUNK_BYTES,
         }
     }
 }
+
+/// `Shared::errno` while the writer is healthy.
+const NO_ERROR: i32 = 0;
+/// `Shared::errno` after a failure without an OS error number.
+const ERROR_WITHOUT_ERRNO: i32 = -1;
 
 #[derive(Debug, Default)]
 struct Shared {
@@ -305,6 +434,8 @@ struct Shared {
     pushed: AtomicU64,
     dropped: AtomicU64,
     written: AtomicU64,
+    lost: AtomicU64,
+    errno: AtomicI32,
 }
 
 /// The RT side of a [`Recorder`]: `push` never blocks and never allocates.
@@ -389,7 +520,7 @@ impl Recorder {
             return Err(TelemetryError::ZeroCapacity);
         }
         let path = path.as_ref().to_path_buf();
-        let mut out = RecordingWriter::create(&path, info)?;
+        let mut out = RecordingWriter::create_with(&path, info, options.chunk_bytes)?;
         let (producer, mut consumer) = rtrb::RingBuffer::<CycleRecord>::new(options.capacity);
         let shared = Arc::new(Shared::default());
         let sh = Arc::clone(&shared);
@@ -397,28 +528,61 @@ impl Recorder {
             .name("flexlink-recorder".into())
             .spawn(move || {
                 let mut last_flush = Instant::now();
+                // A write error is reported once, when it happens; after it
+                // every record is drained and counted as lost, so the ring
+                // never backs up into the RT loop.
+                let report = |out: &RecordingWriter, e: &TelemetryError| {
+                    if sh.errno.load(Ordering::Relaxed) == NO_ERROR {
+                        sh.errno
+                            .store(e.errno().unwrap_or(ERROR_WITHOUT_ERRNO), Ordering::Relaxed);
+                        tracing::error!(
+                            "{e}; recording stopped after {} cycles, {} cycles of the failed chunk lost, \
+                             every later cycle is counted as lost (the control loop keeps running)",
+                            out.written(),
+                            out.lost()
+                        );
+                    }
+                };
                 loop {
                     // Read the flag before draining: everything pushed
                     // before the stop request is then written.
                     let stopping = sh.stop.load(Ordering::Acquire);
                     let mut n = 0u64;
                     while let Ok(rec) = consumer.pop() {
-                        out.write(&rec)?;
                         n += 1;
+                        match out.write(&rec) {
+                            Ok(()) if out.chunk_full() => {
+                                if let Err(e) = out.flush() {
+                                    report(&out, &e);
+                                }
+                                last_flush = Instant::now();
+                            }
+                            Ok(()) => {}
+                            Err(e) => report(&out, &e),
+                        }
+                    }
+                    if !stopping && last_flush.elapsed() >= options.flush_interval {
+                        if let Err(e) = out.flush() {
+                            report(&out, &e);
+                        }
+                        last_flush = Instant::now();
                     }
                     sh.written.store(out.written(), Ordering::Relaxed);
+                    sh.lost.store(out.lost(), Ordering::Relaxed);
                     if stopping {
                         break;
-                    }
-                    if last_flush.elapsed() >= options.flush_interval {
-                        out.flush()?;
-                        last_flush = Instant::now();
                     }
                     if n == 0 {
                         std::thread::park_timeout(options.poll_interval);
                     }
                 }
-                out.finish(sh.dropped.load(Ordering::Relaxed))
+                let r = out.finish(sh.dropped.load(Ordering::Relaxed));
+                if let Err(e) = &r {
+                    report(&out, e);
+                }
+                sh.written.store(out.written(), Ordering::Relaxed);
+                sh.lost.store(out.lost(), Ordering::Relaxed);
+                r
             })
             .map_err(|e| TelemetryError::io(&path, "spawn writer thread", &e))?;
         Ok((
@@ -446,10 +610,30 @@ impl Recorder {
         self.shared.dropped.load(Ordering::Relaxed)
     }
 
-    /// Whether the writer thread is still running. It stops early only on
-    /// an error (disk full, I/O error), which [`Recorder::finish`] then
-    /// returns; meanwhile pushed records are dropped and counted. The daemon
-    /// can poll this at a low rate to report a dead recorder early.
+    /// Records a write error kept from the file so far (the failed chunk's
+    /// and every one after it).
+    pub fn lost(&self) -> u64 {
+        self.shared.lost.load(Ordering::Relaxed)
+    }
+
+    /// Cycles offered to the recorder that are not (and will not be) in the
+    /// file: dropped by a full ring plus lost to a write error.
+    pub fn missing(&self) -> u64 {
+        self.dropped() + self.lost()
+    }
+
+    /// The OS error number of the write error that stopped the recording
+    /// (`Some(-1)` for a failure without one), `None` while healthy.
+    pub fn error_errno(&self) -> Option<i32> {
+        match self.shared.errno.load(Ordering::Relaxed) {
+            NO_ERROR => None,
+            e => Some(e),
+        }
+    }
+
+    /// Whether the writer thread is still running. After a write error
+    /// (disk full) it keeps running, draining the ring and counting every
+    /// record as [`Recorder::lost`], until [`Recorder::finish`].
     pub fn writer_running(&self) -> bool {
         matches!(&self.state, State::Running(t) if !t.is_finished())
     }

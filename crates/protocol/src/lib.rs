@@ -354,6 +354,34 @@ pub struct ControllerStatus {
     pub first_fault: u32,
     /// 1 while the piezo damping loop (Eq. 10) is enabled.
     pub structural_enabled: u32,
+    /// Cycles in the recording file so far (complete chunks; 0 when not
+    /// recording).
+    pub recorded_cycles: u64,
+    /// Cycles that will not be in the recording: dropped by a full ring or
+    /// lost to a write error (e.g. a full disk).
+    pub recorder_lost_cycles: u64,
+    /// Pre-flight wake-up latency p50, p99, p99.9 and max [ns], measured
+    /// before any output was enabled (all 0 when skipped).
+    pub preflight_latency_ns: [u64; STATUS_PERCENTILES],
+    /// The pre-flight limit, the stale window `stale_cycles` × period [ns].
+    pub preflight_limit_ns: u64,
+    /// The OS error number of the write error that stopped the recording
+    /// (e.g. 28, `ENOSPC`); 0 while healthy, -1 for a failure without one.
+    pub recorder_errno: i32,
+    /// The pre-flight outcome, a [`preflight`] value.
+    pub preflight: u32,
+}
+
+/// [`ControllerStatus::preflight`] values: how the pre-flight latency check
+/// before the first output went.
+pub mod preflight {
+    /// Not run: lockstep pacing, or `rt.preflight = "off"`.
+    pub const SKIPPED: u32 = 0;
+    /// The worst wake-up latency stayed within the stale window.
+    pub const PASSED: u32 = 1;
+    /// The worst wake-up latency exceeded the stale window, and
+    /// `rt.preflight = "warn"` let the controller start anyway.
+    pub const EXCEEDED: u32 = 2;
 }
 
 /// What an operator asks of the controller ([`ControlRequest::kind`]).

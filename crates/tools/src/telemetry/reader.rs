@@ -6,7 +6,10 @@ use std::path::Path;
 use super::TelemetryError;
 use super::record::CycleRecord;
 use super::recorder::{METADATA_NAME, SUMMARY_METADATA_NAME};
-use super::schema::{self, CommandMsg, MeasurementMsg, ModeIn, TOPICS, TimingMsg, TruthMsg};
+use super::schema::{
+    self, CommandMsg, DecodeError, MESSAGE_ENCODING, MeasurementMsg, ModeMsg, TOPICS, TimingMsg,
+    TruthMsg,
+};
 
 /// A recording read back from an MCAP file.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -25,6 +28,28 @@ pub struct Recording {
     pub dropped: Option<u64>,
     /// Cycles written, from the `flexlink-summary` record.
     pub cycles_written: Option<u64>,
+    /// Where the file was cut, if it ends in the middle of a record (a full
+    /// disk, a kill): everything before is read, the rest is lost.
+    pub truncation: Option<Truncation>,
+}
+
+/// Where a cut recording stops being readable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Truncation {
+    /// Bytes of the file that hold complete records (chunks).
+    pub valid_bytes: u64,
+    /// Size of the file [bytes].
+    pub file_bytes: u64,
+    /// Complete chunks read.
+    pub chunks: u64,
+}
+
+impl Truncation {
+    /// Bytes after the last complete record: the incomplete chunk that the
+    /// cut left behind.
+    pub fn lost_bytes(&self) -> u64 {
+        self.file_bytes - self.valid_bytes
+    }
 }
 
 impl Recording {
@@ -32,6 +57,58 @@ impl Recording {
     /// present).
     pub fn complete(&self) -> bool {
         self.dropped.is_some()
+    }
+
+    /// Cycle numbers missing between the first and the last record read
+    /// (records the daemon dropped, e.g. with a full ring).
+    pub fn gaps(&self) -> u64 {
+        match (self.records.first(), self.records.last()) {
+            (Some(a), Some(b)) => (b.cycle - a.cycle + 1).saturating_sub(self.records.len() as u64),
+            _ => 0,
+        }
+    }
+
+    /// What an incomplete recording lacks, in words, for `flexlink export`
+    /// and `flexlink report` to print; `None` for a complete recording
+    /// with nothing dropped.
+    pub fn loss_note(&self) -> Option<String> {
+        let span = |r: &Self| match (r.records.first(), r.records.last()) {
+            (Some(a), Some(b)) => format!(
+                "cycles {}..={} ({:.3} s)",
+                a.cycle,
+                b.cycle,
+                b.time_ns.wrapping_sub(a.time_ns) as f64 * 1e-9
+            ),
+            _ => "no cycle".to_string(),
+        };
+        match (self.truncation, self.dropped) {
+            (Some(t), _) => Some(format!(
+                "the recording is cut: {} cycles read from {} complete chunks ({}), {} cycles \
+                 missing among them; the last {} of {} bytes (an incomplete chunk) are lost, with \
+                 every cycle recorded after cycle {} (the file has no summary, so their number is \
+                 unknown: the daemon's log and `flexlink status` count them)",
+                self.records.len(),
+                t.chunks,
+                span(self),
+                self.gaps(),
+                t.lost_bytes(),
+                t.file_bytes,
+                self.records.last().map_or(0, |r| r.cycle)
+            )),
+            (None, None) => Some(format!(
+                "the recording was not finished (no summary): {} cycles read ({}), {} cycles \
+                 missing among them; anything recorded after its last chunk is lost",
+                self.records.len(),
+                span(self),
+                self.gaps()
+            )),
+            (None, Some(0)) => None,
+            (None, Some(d)) => Some(format!(
+                "{d} cycles were dropped while recording (the writer fell behind); {} cycles read ({})",
+                self.records.len(),
+                span(self)
+            )),
+        }
     }
 }
 
@@ -56,21 +133,105 @@ fn set<T>(
     Ok(())
 }
 
-fn parse<'a, T: serde::Deserialize<'a>>(
-    data: &'a [u8],
+fn parse<T>(
+    data: &[u8],
     topic: &'static str,
+    decode: fn(&[u8]) -> Result<T, DecodeError>,
 ) -> Result<T, TelemetryError> {
-    serde_json::from_slice(data).map_err(|e| TelemetryError::Json {
-        topic,
-        cycle: None,
-        error: e.to_string(),
-    })
+    decode(data).map_err(|error| TelemetryError::Decode { topic, error })
 }
+
+/// What the walk over a file's records collects.
+#[derive(Default)]
+struct Collect {
+    /// Channel id → index into TOPICS.
+    channels: HashMap<u16, usize>,
+    cycles: BTreeMap<u64, Partial>,
+    modes: BTreeMap<u64, u32>,
+    info: Option<BTreeMap<String, String>>,
+    summary: Option<BTreeMap<String, String>>,
+}
+
+impl Collect {
+    fn take(&mut self, record: mcap::records::Record<'_>) -> Result<(), TelemetryError> {
+        let Self {
+            channels,
+            cycles,
+            modes,
+            info,
+            summary,
+        } = self;
+        match record {
+        mcap::records::Record::Channel(ch) => {
+            if let Some(i) = TOPICS.iter().position(|t| *t == ch.topic) {
+                if ch.message_encoding != MESSAGE_ENCODING {
+                    return Err(TelemetryError::Encoding {
+                        topic: TOPICS[i],
+                        found: ch.message_encoding,
+                    });
+                }
+                channels.insert(ch.id, i);
+            }
+        }
+        mcap::records::Record::Message { header, data } => {
+            let Some(&i) = channels.get(&header.channel_id) else {
+                return Ok(());
+            };
+            let topic = TOPICS[i];
+            match i {
+                0 => {
+                    let m = parse(&data, topic, MeasurementMsg::decode)?;
+                    let p = cycles.entry(m.cycle).or_default();
+                    set(&mut p.m, m, m.cycle, topic)?;
+                }
+                1 => {
+                    let c = parse(&data, topic, CommandMsg::decode)?;
+                    let p = cycles.entry(c.cycle).or_default();
+                    set(&mut p.c, c, c.cycle, topic)?;
+                }
+                2 => {
+                    let t = parse(&data, topic, TruthMsg::decode)?;
+                    let p = cycles.entry(t.cycle).or_default();
+                    set(&mut p.t, t, t.cycle, topic)?;
+                }
+                3 => {
+                    let t = parse(&data, topic, TimingMsg::decode)?;
+                    let p = cycles.entry(t.cycle).or_default();
+                    set(&mut p.timing, t, t.cycle, topic)?;
+                }
+                _ => {
+                    let m = parse(&data, topic, ModeMsg::decode)?;
+                    if modes.insert(m.cycle, m.mode).is_some() {
+                        return Err(TelemetryError::DuplicateMessage {
+                            cycle: m.cycle,
+                            topic,
+                        });
+                    }
+                }
+            }
+        }
+        mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
+            *info = Some(m.metadata.clone());
+        }
+        mcap::records::Record::Metadata(m) if m.name == SUMMARY_METADATA_NAME => {
+            *summary = Some(m.metadata.clone());
+        }
+        _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// The MCAP magic that opens (and closes) a file.
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 /// Reads a recording written by [`super::Recorder`] or
 /// [`super::RecordingWriter`].
 ///
-/// The file is read whole into memory (≈ 1.1 kB per cycle). Messages are
+/// The file is read whole into memory (compressed, ≈ 0.1 kB per cycle).
+/// Its records are walked one by one, so that a file cut by a full disk or
+/// a kill reads up to its last complete record (chunk): the cut is
+/// reported in [`Recording::truncation`], not as an error. Messages are
 /// matched by their `cycle` field; every cycle must have exactly one
 /// message on each of `/measurement`, `/command`, `/truth` and `/timing`,
 /// and the mode is carried forward from the last `/mode` message at or
@@ -81,73 +242,56 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryErro
     let buf = std::fs::read(path).map_err(|e| TelemetryError::io(path, "read", &e))?;
     let mcap_err = |e: mcap::McapError| TelemetryError::mcap(path, "read", &e);
 
-    // Channel id → index into TOPICS.
-    let mut channels: HashMap<u16, usize> = HashMap::new();
-    let mut cycles: BTreeMap<u64, Partial> = BTreeMap::new();
-    let mut modes: BTreeMap<u64, u32> = BTreeMap::new();
-    let mut info: Option<BTreeMap<String, String>> = None;
-    let mut summary: Option<BTreeMap<String, String>> = None;
-
-    for record in mcap::read::ChunkFlattener::new(&buf).map_err(mcap_err)? {
-        match record.map_err(mcap_err)? {
-            mcap::records::Record::Channel(ch) => {
-                if let Some(i) = TOPICS.iter().position(|t| *t == ch.topic) {
-                    if ch.message_encoding != "json" {
-                        return Err(TelemetryError::Encoding {
-                            topic: TOPICS[i],
-                            found: ch.message_encoding,
-                        });
-                    }
-                    channels.insert(ch.id, i);
+    if buf.len() < MAGIC.len() || &buf[..MAGIC.len()] != MAGIC {
+        return Err(mcap_err(mcap::McapError::BadMagic));
+    }
+    // The top-level records: opcode (1 byte), length (u64 LE), body. The
+    // footer's closing magic ends a finished file; a record that runs past
+    // the end of the buffer is where a cut file stops.
+    let mut at = MAGIC.len();
+    let mut chunks = 0u64;
+    let mut truncation = None;
+    let mut c = Collect::default();
+    let mut finished = false;
+    while at < buf.len() && !finished {
+        let rest = &buf[at..];
+        let cut = rest.len() < 9 || {
+            let len = u64::from_le_bytes(rest[1..9].try_into().unwrap_or([0xff; 8]));
+            len > (rest.len() - 9) as u64
+        };
+        if cut {
+            if rest == MAGIC {
+                break;
+            }
+            truncation = Some(Truncation {
+                valid_bytes: at as u64,
+                file_bytes: buf.len() as u64,
+                chunks,
+            });
+            break;
+        }
+        let op = rest[0];
+        let len = u64::from_le_bytes(rest[1..9].try_into().unwrap_or_default()) as usize;
+        let body = &rest[9..9 + len];
+        at += 9 + len;
+        match mcap::read::parse_record(op, body).map_err(mcap_err)? {
+            mcap::records::Record::Chunk { header, data } => {
+                chunks += 1;
+                for r in mcap::read::ChunkReader::new(header, &data).map_err(mcap_err)? {
+                    c.take(r.map_err(mcap_err)?)?;
                 }
             }
-            mcap::records::Record::Message { header, data } => {
-                let Some(&i) = channels.get(&header.channel_id) else {
-                    continue;
-                };
-                let topic = TOPICS[i];
-                match i {
-                    0 => {
-                        let m: MeasurementMsg = parse(&data, topic)?;
-                        let p = cycles.entry(m.cycle).or_default();
-                        set(&mut p.m, m, m.cycle, topic)?;
-                    }
-                    1 => {
-                        let c: CommandMsg = parse(&data, topic)?;
-                        let p = cycles.entry(c.cycle).or_default();
-                        set(&mut p.c, c, c.cycle, topic)?;
-                    }
-                    2 => {
-                        let t: TruthMsg = parse(&data, topic)?;
-                        let p = cycles.entry(t.cycle).or_default();
-                        set(&mut p.t, t, t.cycle, topic)?;
-                    }
-                    3 => {
-                        let t: TimingMsg = parse(&data, topic)?;
-                        let p = cycles.entry(t.cycle).or_default();
-                        set(&mut p.timing, t, t.cycle, topic)?;
-                    }
-                    _ => {
-                        let m: ModeIn = parse(&data, topic)?;
-                        if modes.insert(m.cycle, m.mode).is_some() {
-                            return Err(TelemetryError::DuplicateMessage {
-                                cycle: m.cycle,
-                                topic,
-                            });
-                        }
-                    }
-                }
-            }
-            mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
-                info = Some(m.metadata);
-            }
-            mcap::records::Record::Metadata(m) if m.name == SUMMARY_METADATA_NAME => {
-                summary = Some(m.metadata);
-            }
-            _ => {}
+            mcap::records::Record::Footer(_) => finished = true,
+            r => c.take(r)?,
         }
     }
-
+    let Collect {
+        cycles,
+        modes,
+        info,
+        summary,
+        ..
+    } = c;
     let metadata = info.ok_or_else(|| TelemetryError::NotARecording {
         path: path.to_path_buf(),
     })?;
@@ -195,5 +339,6 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryErro
         metadata,
         dropped,
         cycles_written,
+        truncation,
     })
 }

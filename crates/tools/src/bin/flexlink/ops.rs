@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use flexlink::io::ipc::{ControlClient, IpcOptions, StatusSubscriber};
-use flexlink::protocol::{ControlRequest, ControlResponse, ControllerStatus, param, request_kind};
+use flexlink::protocol::{
+    ControlRequest, ControlResponse, ControllerStatus, param, preflight, request_kind,
+};
 use flexlink::runtime::{fault_name, mode_name};
 use flexlink_tools::analysis;
 use flexlink_tools::metrics::MetricParams;
@@ -66,6 +68,26 @@ fn faults_text(bits: u32) -> String {
         .join(", ")
 }
 
+/// The recorder's write error in words (`None` while healthy).
+fn recorder_error(errno: i32) -> Option<String> {
+    match errno {
+        0 => None,
+        -1 => Some("write error".into()),
+        e => Some(format!(
+            "stopped by a write error: {}",
+            std::io::Error::from_raw_os_error(e)
+        )),
+    }
+}
+
+fn preflight_text(p: u32) -> &'static str {
+    match p {
+        preflight::PASSED => "passed",
+        preflight::EXCEEDED => "exceeded the stale window (started with rt.preflight = \"warn\")",
+        _ => "skipped",
+    }
+}
+
 fn print_status(s: &ControllerStatus, json: bool) {
     if json {
         println!(
@@ -77,6 +99,12 @@ fn print_status(s: &ControllerStatus, json: bool) {
                 "faults": faults_text(s.faults), "first_fault": faults_text(s.first_fault),
                 "rejected_measurements": s.rejected_measurements, "f_d": s.f_d, "kpf": s.kpf,
                 "structural": s.structural_enabled == 1,
+                "recording": {"cycles": s.recorded_cycles, "lost_cycles": s.recorder_lost_cycles,
+                              "error": recorder_error(s.recorder_errno)},
+                "preflight": {"result": preflight_text(s.preflight),
+                              "latency_ns": {"p50": s.preflight_latency_ns[0], "p99": s.preflight_latency_ns[1],
+                                             "p999": s.preflight_latency_ns[2], "max": s.preflight_latency_ns[3]},
+                              "limit_ns": s.preflight_limit_ns},
             })
         );
         return;
@@ -97,6 +125,26 @@ fn print_status(s: &ControllerStatus, json: bool) {
     println!("faults       {}", faults_text(s.faults));
     println!("first fault  {}", faults_text(s.first_fault));
     println!("rejected     {} measurements", s.rejected_measurements);
+    println!(
+        "recording    {} cycles written, {} lost{}",
+        s.recorded_cycles,
+        s.recorder_lost_cycles,
+        recorder_error(s.recorder_errno).map_or(String::new(), |e| format!(" ({e})"))
+    );
+    if s.preflight == preflight::SKIPPED {
+        println!("pre-flight   skipped (lockstep, or rt.preflight = \"off\")");
+    } else {
+        let us = |ns: u64| ns as f64 / 1e3;
+        println!(
+            "pre-flight   {}: p50 {:.1} µs  p99 {:.1} µs  p99.9 {:.1} µs  max {:.1} µs (stale window {:.1} µs)",
+            preflight_text(s.preflight),
+            us(s.preflight_latency_ns[0]),
+            us(s.preflight_latency_ns[1]),
+            us(s.preflight_latency_ns[2]),
+            us(s.preflight_latency_ns[3]),
+            us(s.preflight_limit_ns)
+        );
+    }
     println!(
         "parameters   f_d = {} N, K_pf = {}, structural {}",
         s.f_d,
@@ -250,8 +298,15 @@ pub struct ExportArgs {
     out: Option<PathBuf>,
 }
 
+/// Reads a recording; a cut or unfinished one is read up to its last
+/// complete chunk, with a warning that says how much is lost.
 fn read(path: &PathBuf) -> Result<Recording, Failure> {
-    read_recording(path).map_err(|e| Failure::input(format!("{}: {e}", path.display())))
+    let rec =
+        read_recording(path).map_err(|e| Failure::input(format!("{}: {e}", path.display())))?;
+    if let Some(note) = rec.loss_note() {
+        eprintln!("warning: {}: {note}", path.display());
+    }
+    Ok(rec)
 }
 
 pub fn export(a: &ExportArgs) -> Result<(), Failure> {

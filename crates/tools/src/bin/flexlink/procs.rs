@@ -111,6 +111,19 @@ impl Guarded {
         })
     }
 
+    /// The child's pid, while it is not reaped.
+    pub fn id(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// Whether the child has exited (it is reaped then).
+    pub fn exited(&mut self) -> bool {
+        match self.child.as_mut().map(Child::try_wait) {
+            Some(Ok(Some(_))) | None => true,
+            Some(_) => false,
+        }
+    }
+
     /// Waits for exit, polling `stop` and giving up after `timeout`.
     pub fn wait(&mut self, stop: &AtomicBool, timeout: Duration) -> Result<ExitStatus, Failure> {
         let start = Instant::now();

@@ -12,12 +12,16 @@
 //!   overhead over the transport.
 //! - `laws`: the cost of one `Controller::step` with a fresh measurement, for
 //!   4 and 8 piezo channels.
+//! - `soak`: both processes in real time for minutes, sampled every 10 s
+//!   (RSS, CPU, overruns, latency, recorder losses), with the RSS slope and
+//!   the worst window.
 //!
 //! These are benchmarks: they print figures and never pass or fail on them.
 
 mod ipc;
 mod laws;
 mod rt;
+mod soak;
 
 use clap::{Args, Subcommand};
 
@@ -38,6 +42,8 @@ enum BenchKind {
     Ipc(ipc::IpcArgs),
     /// Cost of one controller step (the laws) for 4 and 8 channels.
     Laws(laws::LawsArgs),
+    /// Both processes in real time for minutes: RSS, CPU, overruns, latency every 10 s.
+    Soak(soak::SoakArgs),
 }
 
 /// Runs `flexlink bench …`.
@@ -46,5 +52,6 @@ pub fn run(a: &BenchArgs) -> Result<(), Failure> {
         BenchKind::Rt(r) => rt::rt(r),
         BenchKind::Ipc(i) => ipc::ipc(i),
         BenchKind::Laws(l) => laws::laws(l),
+        BenchKind::Soak(s) => soak::soak(s),
     }
 }

@@ -1,13 +1,19 @@
 //! `flexlink bench rt`: wake-up latency of flexlink's own periodic loop
 //! (`RtSetup`: `SCHED_FIFO` + `mlockall`; `PeriodicClock`: absolute
 //! deadlines) beside `cyclictest` (Debian `rt-tests`), the reference for
-//! what this kernel and machine can do, with the same priority and interval
-//! in the same run, so the ratio says how much flexlink's loop adds on top
-//! of the platform.
+//! what this kernel and machine can do, one after the other under the same
+//! conditions, so the ratio says how much flexlink's loop adds on top of
+//! the platform: the same priority, interval and CPU, memory locked, and
+//! the same `/dev/cpu_dma_latency` hold. cyclictest holds it at 0 by
+//! itself; flexlink's side holds it at `--cpu-dma-latency-us` (default 0,
+//! as `flexlinkd` does). If flexlink cannot hold it (not root, no udev
+//! rule), cyclictest runs with `--laptop` (no hold) instead, so that the
+//! two still match; the conditions are printed either way.
 
 use std::process::Command as Process;
 
 use clap::Args;
+use flexlink::rt::pm_qos::CpuDmaLatency;
 use flexlink::rt::{PeriodicClock, RtSetup};
 use hdrhistogram::Histogram;
 use serde_json::json;
@@ -29,6 +35,13 @@ pub(super) struct RtArgs {
     /// Largest latency bucket of cyclictest's histogram [µs] (`-h`).
     #[arg(long, default_value_t = 20_000)]
     hist_max_us: u64,
+    /// Pin both to this CPU (cyclictest `-a`); default: unpinned.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Hold /dev/cpu_dma_latency at this for both [µs]; negative: no hold
+    /// for either (cyclictest `--laptop`).
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    cpu_dma_latency_us: i32,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -89,31 +102,75 @@ pub(super) fn rt(a: &RtArgs) -> Result<(), Failure> {
     let interval_us = (1e6 / a.rate).round().max(1.0) as u64;
     let period_ns = interval_us * 1000;
     let cycles = a.seconds * 1_000_000 / interval_us;
-    eprintln!(
-        "bench rt: flexlink loop, {cycles} cycles at {interval_us} µs, SCHED_FIFO {} ...",
-        a.priority
+    // The latency hold, for flexlink's side; cyclictest takes its own.
+    let hold = if a.cpu_dma_latency_us >= 0 {
+        match CpuDmaLatency::hold(a.cpu_dma_latency_us) {
+            Ok(h) => Some(h),
+            Err(e) => {
+                eprintln!("warning: {e}; both sides run without the hold");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    // cyclictest always writes 0; a different value (or none) means
+    // --laptop for it, which then runs under the hold of ours, if any.
+    let hold_us = hold.as_ref().map(CpuDmaLatency::value_us);
+    let ct_laptop = hold_us != Some(0);
+    let cpu_text = a.cpu.map_or("unpinned".to_string(), |c| format!("CPU {c}"));
+    let hold_text = match hold_us {
+        Some(v) => format!("/dev/cpu_dma_latency held at {v} µs"),
+        None => "no /dev/cpu_dma_latency hold".to_string(),
+    };
+    let conditions = format!(
+        "SCHED_FIFO {}, interval {interval_us} µs, {cpu_text}, memory locked, {hold_text}, {} s each",
+        a.priority, a.seconds
     );
-    let (looped, warnings) = loop_latency(period_ns, cycles, a.priority)?;
+    eprintln!("bench rt: conditions for both: {conditions}");
+    eprintln!("bench rt: flexlink loop, {cycles} cycles ...");
+    let (looped, warnings) = loop_latency(period_ns, cycles, a.priority, a.cpu)?;
     for w in &warnings {
         eprintln!("warning: RT set-up: {w}");
     }
-    eprintln!(
-        "bench rt: cyclictest -m -p {} -i {interval_us} -D {} -q -h {} ...",
-        a.priority, a.seconds, a.hist_max_us
-    );
-    let ct = cyclictest(a.priority, interval_us, a.seconds, a.hist_max_us)?;
+    let mut ct_args: Vec<String> = vec![
+        "-m".into(),
+        "-q".into(),
+        "-p".into(),
+        a.priority.to_string(),
+        "-i".into(),
+        interval_us.to_string(),
+        "-D".into(),
+        a.seconds.to_string(),
+        "-h".into(),
+        a.hist_max_us.to_string(),
+    ];
+    if let Some(c) = a.cpu {
+        ct_args.push("-a".into());
+        ct_args.push(c.to_string());
+    }
+    if ct_laptop {
+        ct_args.push("--laptop".into());
+    }
+    eprintln!("bench rt: cyclictest {} ...", ct_args.join(" "));
+    let ct = cyclictest(&ct_args)?;
+    drop(hold);
     let ratio = looped.ratio(ct);
     if a.json {
         println!(
             "{}",
-            json!({"loop": looped.to_json(), "cyclictest": ct.to_json(), "ratio": ratio.to_json()})
+            json!({
+                "loop": looped.to_json(), "cyclictest": ct.to_json(), "ratio": ratio.to_json(),
+                "conditions": {
+                    "priority": a.priority, "interval_us": interval_us, "seconds": a.seconds,
+                    "cpu": a.cpu, "memory_locked": true, "cpu_dma_latency_us": hold_us,
+                    "cyclictest_args": ct_args, "rt_setup_warnings": warnings,
+                }
+            })
         );
         return Ok(());
     }
-    println!(
-        "wake-up latency, {interval_us} µs period, {} s each, SCHED_FIFO {}",
-        a.seconds, a.priority
-    );
+    println!("wake-up latency; both under: {conditions}");
     println!(
         "{:>10} {:>12} {:>12} {:>8}",
         "[µs]", "flexlink", "cyclictest", "ratio"
@@ -135,6 +192,7 @@ fn loop_latency(
     period_ns: u64,
     cycles: u64,
     priority: i32,
+    cpu: Option<usize>,
 ) -> Result<(Figures, Vec<String>), Failure> {
     let worker = std::thread::Builder::new()
         .name("flexlink-bench-rt".into())
@@ -145,6 +203,7 @@ fn loop_latency(
             let report = RtSetup {
                 lock_memory: true,
                 priority,
+                cpu,
                 ..RtSetup::default()
             }
             .apply()
@@ -174,22 +233,11 @@ fn loop_latency(
     ))
 }
 
-/// Runs cyclictest and computes the figures from its `-h` histogram.
-fn cyclictest(
-    priority: i32,
-    interval_us: u64,
-    seconds: u64,
-    hist_max_us: u64,
-) -> Result<Figures, Failure> {
+/// Runs cyclictest with `args` and computes the figures from its `-h`
+/// histogram.
+fn cyclictest(args: &[String]) -> Result<Figures, Failure> {
     let out = Process::new("cyclictest")
-        .args(["-m", "-q", "-p"])
-        .arg(priority.to_string())
-        .arg("-i")
-        .arg(interval_us.to_string())
-        .arg("-D")
-        .arg(seconds.to_string())
-        .arg("-h")
-        .arg(hist_max_us.to_string())
+        .args(args)
         .output()
         .map_err(|e| Failure::runtime(format!("cannot run cyclictest: {e}")))?;
     let stdout = String::from_utf8_lossy(&out.stdout);
