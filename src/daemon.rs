@@ -320,6 +320,8 @@ pub fn run(
             mode: cfg.rt.preflight,
             seconds: cfg.rt.preflight_seconds,
             limit_ns: period_ns.saturating_mul(cfg.supervisor.stale_cycles as u64),
+            stale_cycles: cfg.supervisor.stale_cycles,
+            period_ns,
             context: preflight_context(cfg),
         }
     });
@@ -327,6 +329,8 @@ pub fn run(
         mode: p.mode,
         seconds: p.seconds,
         limit_ns: p.limit_ns,
+        stale_cycles: p.stale_cycles,
+        period_ns: p.period_ns,
         context: p.context.clone(),
     });
     let rt_unpin = (setup.cpu.is_none() && !cfg.rt.housekeeping_cpus.is_empty())
@@ -594,6 +598,8 @@ struct Preflight {
     mode: PreflightMode,
     seconds: f64,
     limit_ns: u64,
+    stale_cycles: u32,
+    period_ns: u64,
     /// The conditions, for the messages.
     context: String,
 }
@@ -602,10 +608,12 @@ impl Preflight {
     fn excess(&self, f: &PreflightFigures) -> String {
         format!(
             "pre-flight: the worst wake-up latency, {:.1} µs, exceeds the stale window of {:.1} µs \
-             (supervisor.stale_cycles periods): a stall that long latches the STALE fault. \
-             Measured {:.1} s, {}: {f}",
+             (supervisor.stale_cycles = {} periods of {:.1} µs): a stall that long latches the \
+             STALE fault. Measured {:.1} s, {}: {f}",
             f.max_ns as f64 * 1e-3,
             f.limit_ns as f64 * 1e-3,
+            self.stale_cycles,
+            self.period_ns as f64 * 1e-3,
             self.seconds,
             self.context
         )

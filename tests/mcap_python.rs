@@ -1,9 +1,13 @@
 //! A recording opens in the reference Python `mcap` reader (the library
-//! Foxglove's tooling is built on), with the channels, schemas, message
-//! counts and metadata that flexlink promises.
+//! Foxglove's tooling is built on), its zstd chunks decompressed, and its
+//! messages decode with the generic ROS 2 decoder of `mcap-ros2-support`
+//! from the `ros2msg` definitions in the file alone (as Foxglove and
+//! PlotJuggler decode them), with the channels, schemas, message counts
+//! and metadata that flexlink promises.
 //!
-//! Skips (with a note) only if `python3 -c 'import mcap'` fails; CI
-//! installs the package with `pip install mcap`.
+//! Skips (with a note) only if `python3 -c 'import mcap, mcap_ros2'`
+//! fails outside CI; CI installs both (`pip install mcap
+//! mcap-ros2-support`, in .ci/run).
 
 use std::process::Command;
 
@@ -11,25 +15,29 @@ use flexlink::protocol::mode;
 use flexlink::telemetry::{CycleRecord, Recorder, RecordingInfo};
 
 const SCRIPT: &str = r#"
-import json, sys
+import json, math, sys
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 counts, encodings, cycles, meta = {}, {}, {}, {}
 with open(sys.argv[1], "rb") as f:
-    reader = make_reader(f)
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
     summary = reader.get_summary()
     stats = {summary.channels[c].topic: n
              for c, n in summary.statistics.channel_message_counts.items()}
-    for schema, channel, message in reader.iter_messages(log_time_order=False):
+    meta["compression"] = sorted({i.compression for i in summary.chunk_indexes})
+    for schema, channel, message, body in reader.iter_decoded_messages(log_time_order=False):
         t = channel.topic
         counts[t] = counts.get(t, 0) + 1
         encodings[t] = [channel.message_encoding, schema.encoding, schema.name]
-        body = json.loads(message.data)
-        json.loads(schema.data)
-        cycles.setdefault(t, []).append(body["cycle"])
-        if t == "/measurement" and body["cycle"] == 5:
-            meta["theta_5"] = body["theta"]
+        cycles.setdefault(t, []).append(body.cycle)
+        if t == "/measurement" and body.cycle == 5:
+            meta["theta_5"] = body.theta
             meta["log_time_5"] = message.log_time
+        if t == "/measurement" and body.cycle == 7:
+            meta["force_7_is_nan"] = math.isnan(body.force)
+        if t == "/mode":
+            meta.setdefault("mode_names", []).append(body.name)
     for m in reader.iter_metadata():
         meta[m.name] = sorted(m.metadata.keys())
         if m.name == "flexlink-summary":
@@ -41,7 +49,7 @@ print(json.dumps({"counts": counts, "stats": stats, "encodings": encodings,
 
 fn python_has_mcap() -> bool {
     Command::new("python3")
-        .args(["-c", "import mcap"])
+        .args(["-c", "import mcap, mcap_ros2"])
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false)
@@ -50,7 +58,14 @@ fn python_has_mcap() -> bool {
 #[test]
 fn python_mcap_reads_the_recording() {
     if !python_has_mcap() {
-        println!("SKIPPED: python3 cannot import mcap (pip install mcap to run this test)");
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI is set but python3 cannot import mcap and mcap_ros2 (.ci/run installs them)"
+        );
+        println!(
+            "SKIPPED: python3 cannot import mcap and mcap_ros2 \
+             (pip install mcap mcap-ros2-support to run this test)"
+        );
         return;
     }
     let path = std::env::temp_dir().join(format!("flexlink-py-{}.mcap", std::process::id()));
@@ -95,12 +110,18 @@ fn python_mcap_reads_the_recording() {
         assert_eq!(v["counts"][t], n, "{t}");
         assert_eq!(v["stats"][t], n, "{t}");
         assert_eq!(v["first_cycles"][t], serde_json::json!([0, 1, 2]), "{t}");
-        assert_eq!(v["encodings"][t][0], "json");
-        assert_eq!(v["encodings"][t][1], "jsonschema");
+        assert_eq!(v["encodings"][t][0], "cdr");
+        assert_eq!(v["encodings"][t][1], "ros2msg");
     }
     assert_eq!(v["counts"]["/mode"], 4);
     assert_eq!(v["first_cycles"]["/mode"], serde_json::json!([0, 100, 200]));
-    assert_eq!(v["encodings"]["/truth"][2], "flexlink.PlantTruth");
+    assert_eq!(
+        v["meta"]["mode_names"],
+        serde_json::json!(["IDLE", "APPROACH", "CONTACT", "REGULATE"])
+    );
+    assert_eq!(v["encodings"]["/truth"][2], "flexlink/msg/PlantTruth");
+    assert_eq!(v["meta"]["compression"], serde_json::json!(["zstd"]));
+    assert_eq!(v["meta"]["force_7_is_nan"], true);
     assert_eq!(v["meta"]["theta_5"], 0.05);
     assert_eq!(v["meta"]["log_time_5"], 1_500_000);
     assert_eq!(v["meta"]["dropped"], "0");

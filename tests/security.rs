@@ -47,6 +47,7 @@ fn another_user_cannot_open_the_controller_services() {
         &[
             ("control.rate_hz", "500.0"),
             ("control.piezo.derivative_cutoff_hz", "200.0"),
+            ("rt.preflight", "\"warn\""),
         ],
     );
     let p = prefix("sec");

@@ -203,8 +203,11 @@ pub fn demo_json(
 
 /// Real-time runs on a loaded 2-core CI machine (debug builds): a slow
 /// rate, and stale/watchdog limits that jitter alone does not reach. The
-/// plant watchdog stays below the protocol's 10 ms.
-pub const REALTIME: [(&str, &str); 6] = [
+/// plant watchdog stays below the protocol's 10 ms. The pre-flight check
+/// only warns: a shared VM stalls for milliseconds now and then, and these
+/// tests are about behaviour, not about the machine.
+pub const REALTIME: [(&str, &str); 7] = [
+    ("rt.preflight", "\"warn\""),
     ("control.rate_hz", "500.0"),
     ("control.piezo.derivative_cutoff_hz", "200.0"),
     ("scenario.duration", "600.0"),

@@ -32,6 +32,8 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
             ("control.rate_hz", "1000.0"),
             ("control.piezo.derivative_cutoff_hz", "400.0"),
             ("supervisor.stale_cycles", "20"),
+            // The machine's stalls are not what this test is about.
+            ("rt.preflight", "\"warn\""),
         ],
     );
     let _plant = Kid::spawn(Command::new(plant()).arg("--config").arg(&cfg).args([
@@ -156,4 +158,143 @@ fn ctrl_c_on_the_demo_leaves_no_child_and_no_stale_node() {
     })
     .unwrap();
     assert!(stale.is_empty(), "stale iceoryx2 nodes of {stale:?}");
+}
+
+/// At the default 10 kHz, the pre-flight check either passes (a machine
+/// that holds the stale window) or refuses with exit code 2 and its
+/// figures, before any output (on this shared VM it refuses).
+/// With `rt.preflight = "warn"` the daemon starts either way and the status
+/// shows the figures.
+#[test]
+fn the_preflight_check_refuses_or_passes_and_the_status_shows_it() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &[("rt.preflight_seconds", "0.5")]);
+    let p = prefix("preflight");
+    let _plant = realtime_plant(&cfg, &p);
+    let out = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p, "--duration", "0.2", "--no-structural"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    match out.status.code() {
+        Some(2) => {
+            for needle in [
+                "pre-flight: the worst wake-up latency",
+                "exceeds the stale window of 300.0 µs",
+                "supervisor.stale_cycles = 3 periods of 100.0 µs",
+                "p99.9",
+                "deploy/README.md",
+                "Refusing to start",
+            ] {
+                assert!(stderr.contains(needle), "{needle:?} missing: {stderr}");
+            }
+            // Refused before the loop ran: no output, so no fault.
+            assert!(!stderr.contains("flexlinkd running"), "{stderr}");
+            assert!(!stderr.contains("fault:"), "{stderr}");
+        }
+        Some(0) => assert!(stderr.contains("pre-flight passed"), "{stderr}"),
+        other => panic!("exit {other:?}: {stderr}"),
+    }
+
+    // "warn": it starts, and the status carries the figures.
+    let mut edits = REALTIME.to_vec();
+    edits.push(("rt.preflight_seconds", "0.3"));
+    let cfg = config_with(dir.path(), &edits);
+    let p = prefix("preflight-warn");
+    let _plant = realtime_plant(&cfg, &p);
+    let _d = Kid::spawn(
+        Command::new(daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let t = std::time::Instant::now();
+    let v = loop {
+        let o = Command::new(cli())
+            .args(["status", "--json", "--prefix", &p, "--timeout-ms", "2000"])
+            .output()
+            .unwrap();
+        if o.status.success() {
+            break serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap();
+        }
+        assert!(t.elapsed() < Duration::from_secs(120), "no status");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let pre = &v["preflight"];
+    assert_ne!(pre["result"], "skipped", "{v}");
+    assert!(pre["latency_ns"]["max"].as_u64().unwrap() > 0, "{v}");
+    assert!(
+        pre["latency_ns"]["max"].as_u64() >= pre["latency_ns"]["p50"].as_u64(),
+        "{v}"
+    );
+    // 500 Hz, stale_cycles = 5: a 10 ms window.
+    assert_eq!(pre["limit_ns"], 10_000_000, "{v}");
+}
+
+/// `flexlink bench soak` runs both processes, samples them and writes JSON
+/// with the promised keys (a smoke test of a fraction of a minute; the
+/// figures are not checked).
+#[test]
+fn bench_soak_runs_and_writes_its_json() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &REALTIME);
+    plant();
+    daemon();
+    let out_dir = dir.path().join("soak");
+    let out = Kid::spawn(
+        Command::new(cli())
+            .args(["bench", "soak", "--seconds", "3", "--interval", "1"])
+            .args(["--no-build", "--json", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out_dir)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(300));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("soak.json")).unwrap())
+            .unwrap();
+    assert_eq!(v, file);
+    for key in [
+        "windows",
+        "rss_slope_kb_per_min",
+        "worst_window",
+        "totals",
+        "preflight",
+        "cpu_percent_mean",
+    ] {
+        assert!(!v[key].is_null(), "{key} missing: {v}");
+    }
+    let w = &v["windows"][0];
+    for key in [
+        "daemon",
+        "plant",
+        "overruns",
+        "rejected_measurements",
+        "recorder_lost_cycles",
+        "latency_us_since_start",
+    ] {
+        assert!(!w[key].is_null(), "window {key} missing: {v}");
+    }
+    assert!(w["daemon"]["rss_kb"].as_u64().unwrap() > 0, "{v}");
+    assert!(w["plant"]["rss_kb"].as_u64().unwrap() > 0, "{v}");
+    assert!(v["totals"]["cycles"].as_u64().unwrap() > 0, "{v}");
+    assert!(out_dir.join("soak.svg").exists());
+    assert!(
+        !out_dir.join("soak.mcap").exists(),
+        "the recording is removed"
+    );
 }

@@ -229,6 +229,7 @@ fn a_second_controller_on_the_same_prefix_refuses_to_start() {
         &[
             ("control.rate_hz", "2000.0"),
             ("control.piezo.derivative_cutoff_hz", "500.0"),
+            ("rt.preflight", "\"warn\""),
         ],
     );
     let p = prefix("single");

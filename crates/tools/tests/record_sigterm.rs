@@ -85,13 +85,15 @@ fn sigterm_leaves_a_complete_recording() {
 const COUNT_COMMANDS: &str = r#"
 import json, sys
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 n = 0
 seqs = []
 with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages():
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    for schema, channel, message, body in reader.iter_decoded_messages():
         if channel.topic == "/command":
             n += 1
-            seqs.append(json.loads(message.data)["cycle"])
+            seqs.append(body.cycle)
 print(json.dumps({"commands": n, "first": seqs[:1], "last": seqs[-1:]}))
 "#;
 
@@ -110,16 +112,19 @@ fn cycles_from_log(stderr: &str) -> u64 {
 #[test]
 fn python_mcap_counts_one_command_per_cycle() {
     let python_ok = Command::new("python3")
-        .args(["-c", "import mcap"])
+        .args(["-c", "import mcap, mcap_ros2"])
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !python_ok {
         assert!(
             std::env::var_os("CI").is_none(),
-            "CI is set but python3 cannot import mcap (.ci/run installs it)"
+            "CI is set but python3 cannot import mcap and mcap_ros2 (.ci/run installs them)"
         );
-        println!("SKIPPED: python3 cannot import mcap (pip install mcap to run this test)");
+        println!(
+            "SKIPPED: python3 cannot import mcap and mcap_ros2 \
+             (pip install mcap mcap-ros2-support to run this test)"
+        );
         return;
     }
     let dir = tempfile::tempdir().unwrap();

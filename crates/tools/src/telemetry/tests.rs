@@ -139,6 +139,7 @@ fn slow_writer_drops_and_counts() {
         capacity: 8,
         poll_interval: Duration::from_secs(3600),
         flush_interval: Duration::from_secs(3600),
+        chunk_bytes: recorder::DEFAULT_CHUNK_BYTES,
     };
     let (mut rec, mut sink) = Recorder::start_with(&path, &info(), opts).unwrap();
     let recs = records(1_000);
@@ -291,4 +292,60 @@ fn reading_errors_are_typed() {
         Recorder::start("/nonexistent-dir/x.mcap", &info(), 4),
         Err(TelemetryError::Io { op: "create", .. })
     ));
+}
+
+#[test]
+fn a_cut_file_reads_to_its_last_complete_chunk_and_says_what_is_lost() {
+    let path = temp_path("cut");
+    let recs = records(3_000);
+    // Small chunks: a dozen of them.
+    let mut w = RecordingWriter::create_with(&path, &info(), 64 * 1024).unwrap();
+    let mut complete_after = Vec::new();
+    for r in &recs {
+        w.write(r).unwrap();
+        if w.chunk_full() {
+            w.flush().unwrap();
+            complete_after.push((std::fs::metadata(&path).unwrap().len(), w.written()));
+        }
+    }
+    w.finish(0).unwrap();
+    assert!(complete_after.len() >= 4, "{complete_after:?}");
+    let whole = std::fs::read(&path).unwrap();
+    // Cut in the middle of chunk k+1: exactly the first k chunks' records.
+    for &(end, written) in &complete_after[..3] {
+        let cut = end as usize + 1000;
+        std::fs::write(&path, &whole[..cut]).unwrap();
+        let back = read_recording(&path).unwrap();
+        assert_eq!(back.records.len() as u64, written);
+        for (a, b) in recs.iter().zip(&back.records) {
+            assert!(a.bit_eq(b), "cycle {}", a.cycle);
+        }
+        assert!(!back.complete());
+        let t = back.truncation.expect("a cut file");
+        assert_eq!(t.valid_bytes, end);
+        assert_eq!(t.file_bytes, cut as u64);
+        assert_eq!(t.lost_bytes(), 1000);
+        let note = back.loss_note().unwrap();
+        assert!(note.contains("the recording is cut"), "{note}");
+        assert!(note.contains(&format!("{} cycles read", written)), "{note}");
+        assert!(note.contains("1000 of"), "{note}");
+    }
+    // Cut exactly at a chunk boundary: nothing incomplete, but no summary.
+    let (end, written) = complete_after[1];
+    std::fs::write(&path, &whole[..end as usize]).unwrap();
+    let back = read_recording(&path).unwrap();
+    assert_eq!(back.records.len() as u64, written);
+    assert_eq!(back.truncation, None);
+    assert!(back.loss_note().unwrap().contains("not finished"));
+    std::fs::remove_file(&path).unwrap();
+}
+
+#[test]
+fn a_write_error_names_the_os_error() {
+    // /dev/full fails every write with ENOSPC, like a full disk.
+    let e = RecordingWriter::create("/dev/full", &info()).unwrap_err();
+    assert_eq!(e.errno(), Some(libc::ENOSPC), "{e}");
+    let text = e.to_string();
+    assert!(text.contains("No space left on device"), "{text}");
+    assert!(!text.contains("compression stream"), "{text}");
 }
