@@ -536,8 +536,9 @@ impl Recorder {
                         sh.errno
                             .store(e.errno().unwrap_or(ERROR_WITHOUT_ERRNO), Ordering::Relaxed);
                         tracing::error!(
-                            "{e}; recording stopped after {} cycles, {} cycles of the failed chunk lost, \
-                             every later cycle is counted as lost (the control loop keeps running)",
+                            "{e}; the file keeps the {} cycles of its complete chunks, the {} cycles of \
+                             the failed chunk are lost, and so is every later cycle, counted (the control \
+                             loop keeps running)",
                             out.written(),
                             out.lost()
                         );
