@@ -9,24 +9,37 @@
 //! more than a complete log. A writer thread drains the ring into an MCAP
 //! file, one channel per concern:
 //!
-//! | topic          | schema                 | content                              |
-//! |----------------|------------------------|--------------------------------------|
-//! | `/measurement` | `flexlink.Measurement` | θ, θ̇, force, v_ps, seq, stamps, flags |
-//! | `/command`     | `flexlink.Command`     | τ, v_pa, enable, mode, faults, seq   |
-//! | `/truth`       | `flexlink.PlantTruth`  | simulator ground truth               |
-//! | `/timing`      | `flexlink.Timing`      | wake latency, read/compute/write     |
-//! | `/mode`        | `flexlink.Mode`        | the mode, at the first cycle and on each change |
+//! | topic          | schema (`ros2msg`)          | content                              |
+//! |----------------|-----------------------------|--------------------------------------|
+//! | `/measurement` | `flexlink/msg/Measurement`  | θ, θ̇, force, v_ps, seq, stamps, flags |
+//! | `/command`     | `flexlink/msg/Command`      | τ, v_pa, enable, mode, faults, seq   |
+//! | `/truth`       | `flexlink/msg/PlantTruth`   | simulator ground truth               |
+//! | `/timing`      | `flexlink/msg/Timing`       | wake latency, read/compute/write     |
+//! | `/mode`        | `flexlink/msg/Mode`         | the mode, at the first cycle and on each change |
 //!
-//! Messages are JSON with a JSON Schema per channel, which Foxglove and
-//! PlotJuggler open directly (see [`schema`] for the choice and for how
-//! NaN and infinities are kept exact). MCAP chunks are uncompressed (the
-//! `mcap` crate is built without its compression features). Each message's
-//! `log_time` is the record's controller time `time_ns`, so the five
-//! channels of one cycle line up in a plot. The file carries a `flexlink`
-//! metadata record (config and gains TOML text, given at creation) and, on
-//! a clean finish, a `flexlink-summary` record (cycles written, records
-//! dropped). The writer also flushes a chunk every second, so a crash loses
-//! at most a second and `mcap recover` restores the rest.
+//! Messages are CDR with a ROS 2 message definition per channel, which
+//! Foxglove and PlotJuggler decode from the file alone (see [`schema`] for
+//! the choice). MCAP chunks are zstd-compressed by the `mcap` crate (level
+//! 3, on the writer thread, no worker threads) and carry no message indexes
+//! (16 uncompressed bytes per message; readers scan a chunk without them).
+//! Each message's `log_time` is the record's controller time `time_ns`, so
+//! the five channels of one cycle line up in a plot. The file carries a
+//! `flexlink` metadata record (config and gains TOML text, given at
+//! creation) and, on a clean finish, a `flexlink-summary` record (cycles
+//! written, records dropped).
+//!
+//! # A cut file, a full disk
+//!
+//! The writer builds each chunk in memory and writes it whole, about every
+//! 1700 cycles (1 MiB uncompressed) and at least once a second, so a crash
+//! or a kill loses at most that, and the file never holds a chunk header
+//! without its data. flexlink's reader walks the file record by record and
+//! reads every complete chunk of a cut file, reporting where it was cut
+//! ([`RecordingWriter`], and `read_recording` in `flexlink-tools`). A write
+//! error (`ENOSPC`) is logged by the writer thread when it happens, naming
+//! the OS error; from then on the thread drains the ring and counts every
+//! record as lost ([`Recorder::lost`]), so the RT loop never notices; the
+//! daemon shows the count in its status and exit summary and exits 3.
 //!
 //! This is the writing side, which the daemon links. The reading side —
 //! `read_recording`, which turns a file back into `Vec<CycleRecord>`, bit
@@ -38,14 +51,17 @@
 //! # Size and throughput
 //!
 //! A [`CycleRecord`] is 424 bytes in memory, so a ring holding one second
-//! at 10 kHz takes 4.2 MB. In the file, one cycle with 4 channels costs
-//! about 1.1 kB (four JSON messages plus MCAP framing and message indexes;
-//! `/mode` only on change): ≈ 11 MB/s at 10 kHz, ≈ 33 MB for the 3 s
-//! reference run. Measured once on this 2-core VM (not a test): the writer
-//! needs ≈ 3 µs per cycle in a release build, so it keeps up with 10 kHz
-//! with a wide margin; a debug build needs ≈ 50 µs and falls behind at
-//! 10 kHz, which the drop count then shows. Reading back costs ≈ 6 µs per
-//! cycle (release).
+//! at 10 kHz takes 4.2 MB. In the file, one cycle costs 612 bytes before
+//! compression (four CDR messages and their MCAP record headers; `/mode`
+//! only on change) and, measured on the default 3 s run (lockstep, 10 kHz),
+//! 192 bytes after it with structural control and 125 without
+//! (`crates/tools/tests/recording_disk.rs` holds it to ≤ 200): ≈ 1.9 MB/s
+//! at 10 kHz, ≈ 7 GB per hour. The JSON encoding of format version 1 cost
+//! 1.2 kB per cycle uncompressed, and still ≈ 265 bytes with zstd: full
+//! 17-digit floats are close to incompressible as text, while the fixed
+//! binary layout lets zstd match the repeated high bytes and the zero
+//! channels of consecutive cycles. Encoding and compressing cost the writer
+//! thread ≈ 3 µs per cycle (release build, this 2-core VM).
 
 pub mod record;
 pub mod recorder;
