@@ -27,16 +27,16 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use crate::config::PreflightMode;
 use crate::config::{Config, Loaded};
 use crate::controller::{Controller, ControllerParams};
 use crate::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
 use crate::model::StructuralModel;
-use crate::config::PreflightMode;
 use crate::protocol::{ControlResponse, ControllerStatus, preflight, request_kind};
 use crate::rt::alloc;
+use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
 use crate::rt::pm_qos::CpuDmaLatency;
 use crate::rt::preflight::PreflightFigures;
-use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
 use crate::rt::{RtSetup, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
@@ -315,16 +315,15 @@ pub fn run(
     // channel, then runs the loop.
     let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<RtStart, DaemonError>>();
     let rt_shared = shared.clone();
-    let preflight_plan = (!opts.lockstep && cfg.rt.preflight != PreflightMode::Off).then(|| {
-        Preflight {
+    let preflight_plan =
+        (!opts.lockstep && cfg.rt.preflight != PreflightMode::Off).then(|| Preflight {
             mode: cfg.rt.preflight,
             seconds: cfg.rt.preflight_seconds,
             limit_ns: period_ns.saturating_mul(cfg.supervisor.stale_cycles as u64),
             stale_cycles: cfg.supervisor.stale_cycles,
             period_ns,
             context: preflight_context(cfg),
-        }
-    });
+        });
     let rt_preflight = preflight_plan.as_ref().map(|p| Preflight {
         mode: p.mode,
         seconds: p.seconds,
@@ -333,8 +332,8 @@ pub fn run(
         period_ns: p.period_ns,
         context: p.context.clone(),
     });
-    let rt_unpin = (setup.cpu.is_none() && !cfg.rt.housekeeping_cpus.is_empty())
-        .then(|| process_cpus.clone());
+    let rt_unpin =
+        (setup.cpu.is_none() && !cfg.rt.housekeeping_cpus.is_empty()).then(|| process_cpus.clone());
     let rt_ipc = ipc.clone();
     let mut stats = RtStats::new(period_ns);
     let rt_thread = std::thread::Builder::new()
@@ -367,7 +366,12 @@ pub fn run(
             // before any command leaves it.
             let figures = match &rt_preflight {
                 Some(p) => {
-                    match crate::rt::preflight::measure(period_ns, p.seconds, p.limit_ns, &rt_shared.stop) {
+                    match crate::rt::preflight::measure(
+                        period_ns,
+                        p.seconds,
+                        p.limit_ns,
+                        &rt_shared.stop,
+                    ) {
                         Ok(f) => {
                             if f.exceeded() && p.mode == PreflightMode::Refuse {
                                 let _ = start_tx.send(Err(DaemonError::Environment(p.refusal(&f))));
@@ -376,14 +380,18 @@ pub fn run(
                             Some(f)
                         }
                         Err(e) => {
-                            let _ = start_tx.send(Err(DaemonError::Input(format!("pre-flight: {e}"))));
+                            let _ =
+                                start_tx.send(Err(DaemonError::Input(format!("pre-flight: {e}"))));
                             return None;
                         }
                     }
                 }
                 None => None,
             };
-            let _ = start_tx.send(Ok(RtStart { warnings, preflight: figures }));
+            let _ = start_tx.send(Ok(RtStart {
+                warnings,
+                preflight: figures,
+            }));
             let mut ports = LoopPorts {
                 record: sink,
                 events,
@@ -712,7 +720,11 @@ impl Housekeeping {
         if cpus.is_empty() {
             return Ok(Self { restore: None });
         }
-        match crate::rt::affinity::set_current(cpus) {
+        // Every thread that exists now (this one, the signal handler's) is
+        // non-RT; the ones spawned later inherit the set.
+        match crate::rt::affinity::set_all_threads(cpus)
+            .and_then(|_| crate::rt::affinity::set_current(cpus))
+        {
             Ok(()) => {
                 tracing::info!(
                     "non-RT threads (logger, recorder, status, operator) on CPUs {cpus:?} \
@@ -736,7 +748,7 @@ impl Housekeeping {
 impl Drop for Housekeeping {
     fn drop(&mut self) {
         if let Some(cpus) = &self.restore {
-            let _ = crate::rt::affinity::set_current(cpus);
+            let _ = crate::rt::affinity::set_all_threads(cpus);
         }
     }
 }

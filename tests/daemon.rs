@@ -206,3 +206,85 @@ fn daemon_refuses_bad_input_with_exit_code_2() {
     assert_eq!(e.exit_code(), 2, "{e}");
     assert!(e.message().contains("--duration"), "{e}");
 }
+
+/// The CPUs a thread of `pid` may run on, by thread name.
+fn thread_cpus(pid: u32) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+        let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+        let cpus = status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .unwrap_or("")
+            .trim()
+            .to_string();
+        out.push((comm.trim().to_string(), cpus));
+    }
+    out
+}
+
+/// `rt.housekeeping_cpus` keeps the non-RT threads (logger, recorder, the
+/// operator/status thread) off the RT CPU, while the RT thread runs on
+/// `rt.cpu`.
+#[test]
+fn housekeeping_cpus_keep_the_non_rt_threads_off_the_rt_cpu() {
+    use std::process::{Command, Stdio};
+    let cpus = flexlink::rt::affinity::current();
+    if cpus.len() < 2 {
+        println!("SKIPPED: needs two CPUs, this process may use {cpus:?}");
+        return;
+    }
+    let (hk, rt) = (cpus[0], cpus[1]);
+    let dir = tempfile::tempdir().unwrap();
+    let hk_list = format!("[{hk}]");
+    let rt_cpu = rt.to_string();
+    let cfg = config_with(
+        dir.path(),
+        &[("rt.housekeeping_cpus", &hk_list), ("rt.cpu", &rt_cpu)],
+    );
+    let p = prefix("hk");
+    let _plant = common::Kid::spawn(
+        Command::new(common::plant())
+            .args(["--prefix", &p, "--lockstep"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let log = dir.path().join("d.log");
+    let d = common::Kid::spawn(
+        Command::new(common::daemon())
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--prefix", &p, "--lockstep", "--record"])
+            .arg(dir.path().join("r.mcap"))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap()),
+    );
+    let t = Instant::now();
+    while !std::fs::read_to_string(&log).is_ok_and(|s| s.contains("flexlinkd running")) {
+        assert!(t.elapsed() < Duration::from_secs(120), "no start-up");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let threads = thread_cpus(d.pid() as u32);
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.contains(&format!("on CPUs [{hk}] (rt.housekeeping_cpus)")),
+        "{text}"
+    );
+    let on = |name: &str| {
+        threads
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, c)| c.clone())
+            .unwrap_or_else(|| panic!("no thread {name}: {threads:?}"))
+    };
+    assert_eq!(on("flexlink-rt"), rt.to_string(), "{threads:?}");
+    // Thread names as /proc shows them (15 characters).
+    for name in ["flexlinkd", "flexlink-events", "flexlink-record", "ctrl-c"] {
+        assert_eq!(on(name), hk.to_string(), "{name}: {threads:?}");
+    }
+}

@@ -60,13 +60,42 @@ pub fn current() -> Vec<usize> {
         if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
             return Vec::new();
         }
-        (0..MAX_CPUS).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
+        (0..MAX_CPUS)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
     }
 }
 
 /// Moves the calling thread to `cpus` (threads it spawns later inherit
 /// them).
 pub fn set_current(cpus: &[usize]) -> Result<(), AffinityError> {
+    set_thread(0, cpus)
+}
+
+/// Moves every thread of this process that exists now to `cpus` (for the
+/// threads started before the daemon's set-up, e.g. the signal handler's);
+/// returns how many moved.
+pub fn set_all_threads(cpus: &[usize]) -> Result<usize, AffinityError> {
+    let mut n = 0;
+    for task in std::fs::read_dir("/proc/self/task")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        if let Some(tid) = task
+            .file_name()
+            .to_str()
+            .and_then(|t| t.parse::<i32>().ok())
+        {
+            set_thread(tid, cpus)?;
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+/// Moves thread `tid` of this process (0: the calling thread) to `cpus`.
+fn set_thread(tid: i32, cpus: &[usize]) -> Result<(), AffinityError> {
     if cpus.is_empty() {
         return Err(AffinityError::Empty);
     }
@@ -84,7 +113,7 @@ pub fn set_current(cpus: &[usize]) -> Result<(), AffinityError> {
             }
             libc::CPU_SET(c, &mut set);
         }
-        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
+        libc::sched_setaffinity(tid, core::mem::size_of::<libc::cpu_set_t>(), &set)
     };
     if rc == 0 {
         Ok(())

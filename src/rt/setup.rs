@@ -545,7 +545,10 @@ mod tests {
         };
         let s = RtSetup::from_config(&rt, false);
         assert_eq!((s.priority, s.cpu, s.lock_memory), (80, None, true));
-        let rt = RtConfig { cpu: 1, ..rt.clone() };
+        let rt = RtConfig {
+            cpu: 1,
+            ..rt.clone()
+        };
         assert_eq!(RtSetup::from_config(&rt, true).cpu, Some(1));
     }
 }

@@ -321,10 +321,7 @@ pub(crate) fn encode_timing(r: &CycleRecord, buf: &mut Vec<u8>) {
 
 /// Encodes `/mode` (the first cycle in `mode`) into `buf`.
 pub(crate) fn encode_mode(cycle: u64, mode: u32, buf: &mut Vec<u8>) {
-    Out::start(buf)
-        .u64(cycle)
-        .u32(mode)
-        .string(mode_name(mode));
+    Out::start(buf).u64(cycle).u32(mode).string(mode_name(mode));
 }
 
 impl MeasurementMsg {

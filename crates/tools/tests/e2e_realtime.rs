@@ -265,8 +265,7 @@ fn bench_soak_runs_and_writes_its_json() {
     assert!(out.status.success(), "{stderr}");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let file: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.join("soak.json")).unwrap())
-            .unwrap();
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("soak.json")).unwrap()).unwrap();
     assert_eq!(v, file);
     for key in [
         "windows",

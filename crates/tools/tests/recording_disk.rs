@@ -44,7 +44,11 @@ fn bytes_per_cycle(dir: &std::path::Path, structural: bool) -> (f64, u64, usize)
     let r = flexlink_tools::telemetry::read_recording(&rec).unwrap();
     assert!(r.complete());
     assert_eq!(r.dropped, Some(0));
-    (bytes as f64 / r.records.len() as f64, bytes, r.records.len())
+    (
+        bytes as f64 / r.records.len() as f64,
+        bytes,
+        r.records.len(),
+    )
 }
 
 #[test]
@@ -142,7 +146,11 @@ fn a_full_disk_is_reported_counted_and_the_file_reads_back() {
             "flexlinkd exited before reporting the full disk:\n{}",
             log()
         );
-        assert!(t.elapsed() < Duration::from_secs(300), "no error:\n{}", log());
+        assert!(
+            t.elapsed() < Duration::from_secs(300),
+            "no error:\n{}",
+            log()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let first_error = log();
@@ -187,7 +195,9 @@ fn a_full_disk_is_reported_counted_and_the_file_reads_back() {
     );
 
     d.signal(libc::SIGTERM);
-    let status = d.wait(Duration::from_secs(60)).expect("flexlinkd did not stop");
+    let status = d
+        .wait(Duration::from_secs(60))
+        .expect("flexlinkd did not stop");
     reader.join().unwrap();
     let all = log();
     assert_eq!(status.code(), Some(3), "exit status {status}:\n{all}");

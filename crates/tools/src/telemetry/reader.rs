@@ -162,61 +162,61 @@ impl Collect {
             summary,
         } = self;
         match record {
-        mcap::records::Record::Channel(ch) => {
-            if let Some(i) = TOPICS.iter().position(|t| *t == ch.topic) {
-                if ch.message_encoding != MESSAGE_ENCODING {
-                    return Err(TelemetryError::Encoding {
-                        topic: TOPICS[i],
-                        found: ch.message_encoding,
-                    });
-                }
-                channels.insert(ch.id, i);
-            }
-        }
-        mcap::records::Record::Message { header, data } => {
-            let Some(&i) = channels.get(&header.channel_id) else {
-                return Ok(());
-            };
-            let topic = TOPICS[i];
-            match i {
-                0 => {
-                    let m = parse(&data, topic, MeasurementMsg::decode)?;
-                    let p = cycles.entry(m.cycle).or_default();
-                    set(&mut p.m, m, m.cycle, topic)?;
-                }
-                1 => {
-                    let c = parse(&data, topic, CommandMsg::decode)?;
-                    let p = cycles.entry(c.cycle).or_default();
-                    set(&mut p.c, c, c.cycle, topic)?;
-                }
-                2 => {
-                    let t = parse(&data, topic, TruthMsg::decode)?;
-                    let p = cycles.entry(t.cycle).or_default();
-                    set(&mut p.t, t, t.cycle, topic)?;
-                }
-                3 => {
-                    let t = parse(&data, topic, TimingMsg::decode)?;
-                    let p = cycles.entry(t.cycle).or_default();
-                    set(&mut p.timing, t, t.cycle, topic)?;
-                }
-                _ => {
-                    let m = parse(&data, topic, ModeMsg::decode)?;
-                    if modes.insert(m.cycle, m.mode).is_some() {
-                        return Err(TelemetryError::DuplicateMessage {
-                            cycle: m.cycle,
-                            topic,
+            mcap::records::Record::Channel(ch) => {
+                if let Some(i) = TOPICS.iter().position(|t| *t == ch.topic) {
+                    if ch.message_encoding != MESSAGE_ENCODING {
+                        return Err(TelemetryError::Encoding {
+                            topic: TOPICS[i],
+                            found: ch.message_encoding,
                         });
+                    }
+                    channels.insert(ch.id, i);
+                }
+            }
+            mcap::records::Record::Message { header, data } => {
+                let Some(&i) = channels.get(&header.channel_id) else {
+                    return Ok(());
+                };
+                let topic = TOPICS[i];
+                match i {
+                    0 => {
+                        let m = parse(&data, topic, MeasurementMsg::decode)?;
+                        let p = cycles.entry(m.cycle).or_default();
+                        set(&mut p.m, m, m.cycle, topic)?;
+                    }
+                    1 => {
+                        let c = parse(&data, topic, CommandMsg::decode)?;
+                        let p = cycles.entry(c.cycle).or_default();
+                        set(&mut p.c, c, c.cycle, topic)?;
+                    }
+                    2 => {
+                        let t = parse(&data, topic, TruthMsg::decode)?;
+                        let p = cycles.entry(t.cycle).or_default();
+                        set(&mut p.t, t, t.cycle, topic)?;
+                    }
+                    3 => {
+                        let t = parse(&data, topic, TimingMsg::decode)?;
+                        let p = cycles.entry(t.cycle).or_default();
+                        set(&mut p.timing, t, t.cycle, topic)?;
+                    }
+                    _ => {
+                        let m = parse(&data, topic, ModeMsg::decode)?;
+                        if modes.insert(m.cycle, m.mode).is_some() {
+                            return Err(TelemetryError::DuplicateMessage {
+                                cycle: m.cycle,
+                                topic,
+                            });
+                        }
                     }
                 }
             }
-        }
-        mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
-            *info = Some(m.metadata.clone());
-        }
-        mcap::records::Record::Metadata(m) if m.name == SUMMARY_METADATA_NAME => {
-            *summary = Some(m.metadata.clone());
-        }
-        _ => {}
+            mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
+                *info = Some(m.metadata.clone());
+            }
+            mcap::records::Record::Metadata(m) if m.name == SUMMARY_METADATA_NAME => {
+                *summary = Some(m.metadata.clone());
+            }
+            _ => {}
         }
         Ok(())
     }

@@ -12,6 +12,11 @@
 //! (least squares over the samples after the first, kB/min) and the worst
 //! window (most periods missed, then the largest CPU time).
 //!
+//! With a recording, flexlinkd's RSS grows by the MCAP chunk index that the
+//! writer keeps for the file's summary section (one entry per chunk, about
+//! six chunks a second at 10 kHz, ≈ 0.1 MB a minute, in steps as the
+//! vector doubles); `--no-record` shows the loop without it.
+//!
 //! The run uses the given (or default) config with two changes, written to
 //! `--out/soak-config.toml`: the scenario lasts past the soak (the plant
 //! would otherwise finish), and `rt.preflight = "warn"` (a soak on a
@@ -54,6 +59,9 @@ pub(super) struct SoakArgs {
     /// Keep the recording (soak.mcap) instead of deleting it at the end.
     #[arg(long)]
     keep_recording: bool,
+    /// Do not record (to tell the recorder's memory from the loop's).
+    #[arg(long)]
+    no_record: bool,
     /// Do not build the spawned binaries; use the ones next to this one.
     #[arg(long)]
     no_build: bool,
@@ -127,7 +135,10 @@ fn soak_config(a: &SoakArgs, total_s: f64) -> Result<PathBuf, Failure> {
             let g = a.out.join("gains.toml");
             std::fs::write(&g, flexlink::config::DEFAULT_GAINS_TOML)
                 .map_err(|e| Failure::runtime(format!("{}: {e}", g.display())))?;
-            (flexlink::config::DEFAULT_TOML.to_string(), PathBuf::from("gains.toml"))
+            (
+                flexlink::config::DEFAULT_TOML.to_string(),
+                PathBuf::from("gains.toml"),
+            )
         }
     };
     let mut t: toml::Table = text
@@ -193,10 +204,10 @@ pub(super) fn soak(a: &SoakArgs) -> Result<(), Failure> {
         Some(&a.out.join("logs/soak-plant.log")),
     )?;
     let mut d = Command::new(&daemon);
-    d.arg("--config")
-        .arg(&cfg_path)
-        .args(["--prefix", &prefix, "--record"])
-        .arg(&rec);
+    d.arg("--config").arg(&cfg_path).args(["--prefix", &prefix]);
+    if !a.no_record {
+        d.arg("--record").arg(&rec);
+    }
     let daemon_log = a.out.join("logs/soak-flexlinkd.log");
     let mut daemon_child = Guarded::spawn("flexlinkd", d, Some(&daemon_log))?;
     let (Some(dpid), Some(ppid)) = (daemon_child.id(), plant_child.id()) else {
@@ -279,7 +290,13 @@ pub(super) fn soak(a: &SoakArgs) -> Result<(), Failure> {
         )));
     }
 
-    let result = summarise(&samples, total_s, rate, a.interval, daemon_exit.and_then(|s| s.code()));
+    let result = summarise(
+        &samples,
+        total_s,
+        rate,
+        a.interval,
+        daemon_exit.and_then(|s| s.code()),
+    );
     let json_path = a.out.join("soak.json");
     std::fs::write(&json_path, format!("{result:#}\n"))
         .map_err(|e| Failure::runtime(format!("{}: {e}", json_path.display())))?;
@@ -380,8 +397,17 @@ fn summarise(
 fn print_table(s: &[Sample], r: &serde_json::Value) {
     println!(
         "{:>7} {:>10} {:>7} {:>10} {:>7} {:>9} {:>9} {:>7} {:>9} {:>9} {:>9}  mode",
-        "t [s]", "d RSS kB", "d CPU%", "p RSS kB", "p CPU%", "overruns", "rejected", "lost",
-        "p99 µs", "p99.9 µs", "max µs"
+        "t [s]",
+        "d RSS kB",
+        "d CPU%",
+        "p RSS kB",
+        "p CPU%",
+        "overruns",
+        "rejected",
+        "lost",
+        "p99 µs",
+        "p99.9 µs",
+        "max µs"
     );
     for (w, x) in r["windows"].as_array().into_iter().flatten().zip(&s[1..]) {
         let st = x.status.unwrap_or_default();
@@ -392,9 +418,9 @@ fn print_table(s: &[Sample], r: &serde_json::Value) {
             w["daemon"]["cpu_percent"].as_f64().unwrap_or(0.0),
             x.plant.rss_kb,
             w["plant"]["cpu_percent"].as_f64().unwrap_or(0.0),
-            w["overruns"],
-            w["rejected_measurements"],
-            w["recorder_lost_cycles"],
+            w["overruns"].as_u64().unwrap_or(0),
+            w["rejected_measurements"].as_u64().unwrap_or(0),
+            w["recorder_lost_cycles"].as_u64().unwrap_or(0),
             st.latency_ns[1] as f64 * 1e-3,
             st.latency_ns[2] as f64 * 1e-3,
             st.latency_ns[3] as f64 * 1e-3,
@@ -422,7 +448,9 @@ fn print_table(s: &[Sample], r: &serde_json::Value) {
             w["daemon"]["cpu_percent"].as_f64().unwrap_or(0.0)
         );
     }
-    println!("latency percentiles are the controller's since its start; the plant publishes no status");
+    println!(
+        "latency percentiles are the controller's since its start; the plant publishes no status"
+    );
 }
 
 /// RSS of both processes [MB] and their CPU [%] over time, as SVG.
@@ -452,7 +480,10 @@ fn plot(s: &[Sample], path: &Path) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let colors = [RGBColor(31, 119, 180), RGBColor(255, 127, 14)];
     for (i, (name, get)) in [
-        ("flexlinkd", (|x: &Sample| x.daemon.rss_kb) as fn(&Sample) -> u64),
+        (
+            "flexlinkd",
+            (|x: &Sample| x.daemon.rss_kb) as fn(&Sample) -> u64,
+        ),
         ("flexlink-plant", |x: &Sample| x.plant.rss_kb),
     ]
     .into_iter()
