@@ -15,7 +15,7 @@
 //! With a recording, flexlinkd's RSS grows by the MCAP chunk index that the
 //! writer keeps for the file's summary section (one entry per chunk, about
 //! six chunks a second at 10 kHz, ≈ 0.1 MB a minute, in steps as the
-//! vector doubles); `--no-record` shows the loop without it.
+//! vector doubles; flat without a recording); `--no-record` shows the loop without it.
 //!
 //! The run uses the given (or default) config with two changes, written to
 //! `--out/soak-config.toml`: the scenario lasts past the soak (the plant
