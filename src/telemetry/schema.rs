@@ -72,7 +72,7 @@ impl Out<'_> {
         Out(buf)
     }
     fn align(&mut self, n: usize) {
-        while (self.0.len() - CDR_LE.len()) % n != 0 {
+        while !(self.0.len() - CDR_LE.len()).is_multiple_of(n) {
             self.0.push(0);
         }
     }
@@ -139,7 +139,7 @@ impl<'a> In<'a> {
         Ok(Self { buf, at: 4 })
     }
     fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], DecodeError> {
-        while (self.at - 4) % n.clamp(1, 8) != 0 {
+        while !(self.at - 4).is_multiple_of(n.clamp(1, 8)) {
             self.at += 1;
         }
         let end = self.at + n;

@@ -336,7 +336,7 @@ fn summarise(
                 "rejected_measurements": sb.rejected_measurements.saturating_sub(sa.rejected_measurements),
                 "recorder_lost_cycles": sb.recorder_lost_cycles.saturating_sub(sa.recorder_lost_cycles),
                 "cycles": sb.cycles.saturating_sub(sa.cycles),
-                "worst_latency_in_window_us": (sb.worst_latency_ns > sa.worst_latency_ns).then(|| sb.worst_latency_ns as f64 * 1e-3),
+                "worst_latency_in_window_us": (sb.worst_latency_ns > sa.worst_latency_ns).then_some(sb.worst_latency_ns as f64 * 1e-3),
                 "latency_us_since_start": {"p50": sb.latency_ns[0] as f64 * 1e-3, "p99": sb.latency_ns[1] as f64 * 1e-3,
                                            "p999": sb.latency_ns[2] as f64 * 1e-3, "max": sb.latency_ns[3] as f64 * 1e-3},
                 "mode": mode_name(sb.mode),
