@@ -324,14 +324,7 @@ pub fn run(
             period_ns,
             context: preflight_context(cfg),
         });
-    let rt_preflight = preflight_plan.as_ref().map(|p| Preflight {
-        mode: p.mode,
-        seconds: p.seconds,
-        limit_ns: p.limit_ns,
-        stale_cycles: p.stale_cycles,
-        period_ns: p.period_ns,
-        context: p.context.clone(),
-    });
+    let rt_preflight = preflight_plan.clone();
     let rt_unpin =
         (setup.cpu.is_none() && !cfg.rt.housekeeping_cpus.is_empty()).then(|| process_cpus.clone());
     let rt_ipc = ipc.clone();
@@ -602,6 +595,7 @@ struct RtStart {
 }
 
 /// The pre-flight check as configured.
+#[derive(Debug, Clone)]
 struct Preflight {
     mode: PreflightMode,
     seconds: f64,
