@@ -9,24 +9,37 @@
 //! more than a complete log. A writer thread drains the ring into an MCAP
 //! file, one channel per concern:
 //!
-//! | topic          | schema                 | content                              |
-//! |----------------|------------------------|--------------------------------------|
-//! | `/measurement` | `flexlink.Measurement` | θ, θ̇, force, v_ps, seq, stamps, flags |
-//! | `/command`     | `flexlink.Command`     | τ, v_pa, enable, mode, faults, seq   |
-//! | `/truth`       | `flexlink.PlantTruth`  | simulator ground truth               |
-//! | `/timing`      | `flexlink.Timing`      | wake latency, read/compute/write     |
-//! | `/mode`        | `flexlink.Mode`        | the mode, at the first cycle and on each change |
+//! | topic          | schema (`ros2msg`)          | content                              |
+//! |----------------|-----------------------------|--------------------------------------|
+//! | `/measurement` | `flexlink/msg/Measurement`  | θ, θ̇, force, v_ps, seq, stamps, flags |
+//! | `/command`     | `flexlink/msg/Command`      | τ, v_pa, enable, mode, faults, seq   |
+//! | `/truth`       | `flexlink/msg/PlantTruth`   | simulator ground truth               |
+//! | `/timing`      | `flexlink/msg/Timing`       | wake latency, read/compute/write     |
+//! | `/mode`        | `flexlink/msg/Mode`         | the mode, at the first cycle and on each change |
 //!
-//! Messages are JSON with a JSON Schema per channel, which Foxglove and
-//! PlotJuggler open directly (see [`schema`] for the choice and for how
-//! NaN and infinities are kept exact). MCAP chunks are uncompressed (the
-//! `mcap` crate is built without its compression features). Each message's
-//! `log_time` is the record's controller time `time_ns`, so the five
-//! channels of one cycle line up in a plot. The file carries a `flexlink`
-//! metadata record (config and gains TOML text, given at creation) and, on
-//! a clean finish, a `flexlink-summary` record (cycles written, records
-//! dropped). The writer also flushes a chunk every second, so a crash loses
-//! at most a second and `mcap recover` restores the rest.
+//! Messages are CDR with a ROS 2 message definition per channel, which
+//! Foxglove and PlotJuggler decode from the file alone (see [`schema`] for
+//! the choice). MCAP chunks are zstd-compressed by the `mcap` crate (level
+//! 3, on the writer thread, no worker threads) and carry no message indexes
+//! (16 uncompressed bytes per message; readers scan a chunk without them).
+//! Each message's `log_time` is the record's controller time `time_ns`, so
+//! the five channels of one cycle line up in a plot. The file carries a
+//! `flexlink` metadata record (config and gains TOML text, given at
+//! creation) and, on a clean finish, a `flexlink-summary` record (cycles
+//! written, records dropped).
+//!
+//! # A cut file, a full disk
+//!
+//! The writer builds each chunk in memory and writes it whole, about every
+//! 1700 cycles (1 MiB uncompressed) and at least once a second, so a crash
+//! or a kill loses at most that, and the file never holds a chunk header
+//! without its data. flexlink's reader walks the file record by record and
+//! reads every complete chunk of a cut file, reporting where it was cut
+//! ([`RecordingWriter`], and `read_recording` in `flexlink-tools`). A write
+//! error (`ENOSPC`) is logged by the writer thread when it happens, naming
+//! the OS error; from then on the thread drains the ring and counts every
+//! record as lost ([`Recorder::lost`]), so the RT loop never notices; the
+//! daemon shows the count in its status and exit summary and exits 3.
 //!
 //! This is the writing side, which the daemon links. The reading side —
 //! `read_recording`, which turns a file back into `Vec<CycleRecord>`, bit
@@ -38,14 +51,17 @@
 //! # Size and throughput
 //!
 //! A [`CycleRecord`] is 424 bytes in memory, so a ring holding one second
-//! at 10 kHz takes 4.2 MB. In the file, one cycle with 4 channels costs
-//! about 1.1 kB (four JSON messages plus MCAP framing and message indexes;
-//! `/mode` only on change): ≈ 11 MB/s at 10 kHz, ≈ 33 MB for the 3 s
-//! reference run. Measured once on this 2-core VM (not a test): the writer
-//! needs ≈ 3 µs per cycle in a release build, so it keeps up with 10 kHz
-//! with a wide margin; a debug build needs ≈ 50 µs and falls behind at
-//! 10 kHz, which the drop count then shows. Reading back costs ≈ 6 µs per
-//! cycle (release).
+//! at 10 kHz takes 4.2 MB. In the file, one cycle costs 612 bytes before
+//! compression (four CDR messages and their MCAP record headers; `/mode`
+//! only on change) and, measured on the default 3 s run (lockstep, 10 kHz),
+//! 192 bytes after it with structural control and 125 without
+//! (`crates/tools/tests/recording_disk.rs` holds it to ≤ 200): ≈ 1.9 MB/s
+//! at 10 kHz, ≈ 7 GB per hour. The JSON encoding of format version 1 cost
+//! 1.2 kB per cycle uncompressed, and still ≈ 265 bytes with zstd: full
+//! 17-digit floats are close to incompressible as text, while the fixed
+//! binary layout lets zstd match the repeated high bytes and the zero
+//! channels of consecutive cycles. Encoding and compressing cost the writer
+//! thread ≈ 3 µs per cycle (release build, this 2-core VM).
 
 pub mod record;
 pub mod recorder;
@@ -62,16 +78,19 @@ pub use recorder::{
 /// [`Recorder::finish`] can return the same outcome every time it is called.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum TelemetryError {
-    /// A file operation failed.
+    /// A file operation failed (also an I/O error inside the MCAP layer,
+    /// e.g. `ENOSPC` while a chunk is written: the OS error is named).
     Io {
         /// The file.
         path: PathBuf,
-        /// What was being done (`"create"`, `"read"`, `"sync"`…).
+        /// What was being done (`"create"`, `"read"`, `"write chunk"`…).
         op: &'static str,
-        /// The OS error text.
+        /// The OS error text, e.g. "No space left on device (os error 28)".
         error: String,
+        /// The OS error number, when there is one (`libc::ENOSPC`…).
+        errno: Option<i32>,
     },
-    /// The MCAP layer failed (includes I/O errors while writing).
+    /// The MCAP layer failed for a reason other than I/O.
     Mcap {
         /// The file.
         path: PathBuf,
@@ -80,16 +99,14 @@ pub enum TelemetryError {
         /// The `mcap` crate's error text.
         error: String,
     },
-    /// A message could not be encoded or decoded as JSON.
-    Json {
+    /// A message did not decode as its channel's CDR layout.
+    Decode {
         /// The topic.
         topic: &'static str,
-        /// The cycle, when known.
-        cycle: Option<u64>,
-        /// serde_json's error text.
-        error: String,
+        /// What was expected and what came.
+        error: schema::DecodeError,
     },
-    /// A channel uses a message encoding other than `json`.
+    /// A channel uses a message encoding other than `cdr`.
     Encoding {
         /// The topic.
         topic: &'static str,
@@ -150,15 +167,30 @@ impl TelemetryError {
             path: path.to_path_buf(),
             op,
             error: e.to_string(),
+            errno: e.raw_os_error(),
         }
     }
 
-    /// A [`TelemetryError::Mcap`] for `op` on `path`.
+    /// A [`TelemetryError::Mcap`] for `op` on `path`, or a
+    /// [`TelemetryError::Io`] when the MCAP layer failed on I/O: the mcap
+    /// crate's own text for that ("I/O error from writing, or reading a
+    /// compression stream") hides the cause, so the OS error is named.
     pub fn mcap(path: &Path, op: &'static str, e: &mcap::McapError) -> Self {
-        Self::Mcap {
-            path: path.to_path_buf(),
-            op,
-            error: e.to_string(),
+        match e {
+            mcap::McapError::Io(io) => Self::io(path, op, io),
+            other => Self::Mcap {
+                path: path.to_path_buf(),
+                op,
+                error: other.to_string(),
+            },
+        }
+    }
+
+    /// The OS error number of an I/O failure, if any.
+    pub fn errno(&self) -> Option<i32> {
+        match self {
+            Self::Io { errno, .. } => *errno,
+            _ => None,
         }
     }
 }
@@ -166,28 +198,21 @@ impl TelemetryError {
 impl core::fmt::Display for TelemetryError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            Self::Io { path, op, error } => {
+            Self::Io {
+                path, op, error, ..
+            } => {
                 write!(f, "recording {}: {op} failed: {error}", path.display())
             }
             Self::Mcap { path, op, error } => {
                 write!(f, "recording {}: MCAP {op} failed: {error}", path.display())
             }
-            Self::Json {
-                topic,
-                cycle: Some(c),
-                error,
-            } => write!(f, "{topic} message of cycle {c}: invalid JSON: {error}"),
-            Self::Json {
-                topic,
-                cycle: None,
-                error,
-            } => write!(
-                f,
-                "{topic} message: expected a flexlink JSON message: {error}"
-            ),
+            Self::Decode { topic, error } => {
+                write!(f, "{topic} message: {error}")
+            }
             Self::Encoding { topic, found } => write!(
                 f,
-                "{topic} channel has message encoding {found:?}: expected \"json\""
+                "{topic} channel has message encoding {found:?}: expected \"cdr\" \
+                 (a recording of format version 2)"
             ),
             Self::NotARecording { path } => write!(
                 f,
