@@ -33,7 +33,7 @@ use crate::io::ipc::{ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
 use crate::model::StructuralModel;
 use crate::protocol::{ControlResponse, ControllerStatus, request_kind};
 use crate::rt::alloc;
-use crate::rt::events::{EventLogger, EventThrottle, LogEntry, event_queue};
+use crate::rt::events::{EventLogger, event_queue};
 use crate::rt::{RtSetup, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
@@ -183,7 +183,7 @@ pub fn run(
             // seconds (dead, or starved on a loaded machine) is stale.
             Pacing::Lockstep {
                 period_ns,
-                timeout_ns: 2_000_000_000,
+                timeout_ns: crate::protocol::LOCKSTEP_TIMEOUT_NS,
             }
         } else {
             Pacing::Periodic { period_ns }
@@ -195,16 +195,9 @@ pub fn run(
     };
 
     // Non-RT companions, all sized here.
-    let (events, event_rx) = event_queue(4096);
-    let mut logger = EventLogger::spawn_with(
-        event_rx,
-        EventThrottle::new(
-            runtime::EVENT_CATALOG,
-            crate::rt::events::DEFAULT_INTERVAL_NS,
-        ),
-        log_entry,
-    )
-    .map_err(|e| DaemonError::Runtime(format!("cannot start the event logger: {e}")))?;
+    let (events, event_rx) = event_queue::<runtime::LoopEvent>(4096);
+    let mut logger = EventLogger::spawn(event_rx)
+        .map_err(|e| DaemonError::Runtime(format!("cannot start the event logger: {e}")))?;
     let (mut recorder, sink) = match &opts.record {
         Some(path) => {
             // Lockstep runs are fast and short: hold the whole run so no
@@ -441,31 +434,4 @@ pub fn run(
         report.rt_allocations.1
     );
     Ok(DaemonReport { report, stats })
-}
-
-/// The logger thread's sink: loop events decoded into words.
-fn log_entry(entry: LogEntry) {
-    match entry {
-        LogEntry::Code {
-            spec,
-            count,
-            arg,
-            value,
-            ..
-        } if spec.code >= runtime::codes::MODE_CHANGED => {
-            let text = runtime::describe_event(spec.code, arg, value);
-            let suffix = if count > 1 {
-                format!(" ({count} times since the last report)")
-            } else {
-                String::new()
-            };
-            match spec.level {
-                crate::rt::EventLevel::Error => tracing::error!("{text}{suffix}"),
-                crate::rt::EventLevel::Warn => tracing::warn!("{text}{suffix}"),
-                crate::rt::EventLevel::Info => tracing::info!("{text}{suffix}"),
-                crate::rt::EventLevel::Debug => tracing::debug!("{text}{suffix}"),
-            }
-        }
-        other => crate::rt::events::log_with_tracing(other),
-    }
 }

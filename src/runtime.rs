@@ -30,7 +30,7 @@ use crate::io::PlantIo;
 use crate::protocol::{Command, ControlRequest, ControllerStatus, Measurement, request_kind};
 use crate::rt::alloc;
 use crate::rt::clock::{ClockError, PeriodicClock, Tick, now_ns};
-use crate::rt::events::{EventCode, EventLevel, EventQueue};
+use crate::rt::events::{EventLevel, EventQueue, Loggable};
 use crate::rt::stats::{PhaseTimes, RtStats};
 use crate::supervisor::Event;
 use crate::telemetry::{CycleRecord, CycleTiming, RecordSink};
@@ -111,7 +111,7 @@ pub struct LoopPorts {
     /// Cycle records for the recorder (optional).
     pub record: Option<RecordSink>,
     /// Events for the logger thread.
-    pub events: EventQueue,
+    pub events: EventQueue<LoopEvent>,
     /// Status snapshots for the status publisher.
     pub status: rtrb::Producer<ControllerStatus>,
     /// Operator requests from the control server.
@@ -140,63 +140,6 @@ pub struct LoopReport {
     pub time_s: f64,
 }
 
-/// Event codes the loop sends through the [`EventQueue`]; the logger
-/// decodes `arg` per code (see [`describe_event`]).
-pub mod codes {
-    /// A mode change; arg = from << 8 | to | cause << 16.
-    pub const MODE_CHANGED: u32 = 100;
-    /// A fault latched; arg = the fault bit.
-    pub const FAULT_LATCHED: u32 = 101;
-    /// A measurement was rejected; arg = the fault bit of the reason.
-    pub const REJECTED: u32 = 102;
-    /// An I/O error; arg = 0 read, 1 write.
-    pub const IO_ERROR: u32 = 103;
-    /// Lockstep: the plant did not answer in time.
-    pub const LOCKSTEP_TIMEOUT: u32 = 104;
-    /// The supervisor's event buffer overflowed; arg = events lost.
-    pub const EVENTS_LOST: u32 = 105;
-}
-
-/// The loop's event catalogue for [`crate::rt::events::EventLogger`].
-pub const EVENT_CATALOG: &[EventCode] = &[
-    EventCode {
-        code: codes::MODE_CHANGED,
-        name: "mode changed",
-        level: EventLevel::Info,
-        throttle: false,
-    },
-    EventCode {
-        code: codes::FAULT_LATCHED,
-        name: "fault latched",
-        level: EventLevel::Error,
-        throttle: false,
-    },
-    EventCode {
-        code: codes::REJECTED,
-        name: "measurement rejected",
-        level: EventLevel::Warn,
-        throttle: true,
-    },
-    EventCode {
-        code: codes::IO_ERROR,
-        name: "I/O error",
-        level: EventLevel::Warn,
-        throttle: true,
-    },
-    EventCode {
-        code: codes::LOCKSTEP_TIMEOUT,
-        name: "lockstep plant silent",
-        level: EventLevel::Warn,
-        throttle: true,
-    },
-    EventCode {
-        code: codes::EVENTS_LOST,
-        name: "supervisor events lost",
-        level: EventLevel::Warn,
-        throttle: true,
-    },
-];
-
 /// A mode's name for logs ("Idle", "Regulate"…; "unknown" for other
 /// values), from the protocol's one table ([`crate::protocol::mode::NAMES`]).
 pub use crate::protocol::mode::name as mode_name;
@@ -205,57 +148,144 @@ pub use crate::protocol::mode::name as mode_name;
 /// protocol's one table ([`crate::protocol::fault::NAMES`]).
 pub use crate::protocol::fault::name as fault_name;
 
-/// Formats one loop event for the log (non-RT side).
-pub fn describe_event(code: u32, arg: u64, value: f64) -> String {
-    match code {
-        codes::MODE_CHANGED => format!(
-            "mode {} -> {} (cause {})",
-            mode_name((arg >> 8 & 0xff) as u32),
-            mode_name((arg & 0xff) as u32),
-            arg >> 16
-        ),
-        codes::FAULT_LATCHED => format!(
-            "fault: {} (t = {value:.4} s); outputs safe until reset",
-            fault_name(arg as u32)
-        ),
-        codes::REJECTED => format!(
-            "measurement rejected: {} (t = {value:.4} s)",
-            fault_name(arg as u32)
-        ),
-        codes::IO_ERROR => format!("I/O {} error", if arg == 0 { "read" } else { "write" }),
-        codes::LOCKSTEP_TIMEOUT => "lockstep plant did not answer within the timeout".to_string(),
-        codes::EVENTS_LOST => format!("{arg} supervisor events lost"),
-        _ => format!("event {code} arg {arg} value {value}"),
-    }
+/// Which half of the cycle's I/O failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IoPhase {
+    /// [`PlantIo::read`].
+    Read,
+    /// [`PlantIo::write`].
+    Write,
 }
 
-fn forward_events(events: &[Event], q: &mut EventQueue, cycle: u64, t: f64) {
-    for e in events {
-        match *e {
-            Event::ModeChanged { from, to, cause } => {
-                let arg = (from.wire() as u64) << 8 | to.wire() as u64 | (cause_code(cause) << 16);
-                q.code(codes::MODE_CHANGED, cycle, arg, t);
-            }
-            Event::FaultLatched { bit } => {
-                q.code(codes::FAULT_LATCHED, cycle, bit as u64, t);
-            }
-            Event::Rejected { reason, .. } => {
-                q.code(codes::REJECTED, cycle, reason.fault_bit() as u64, t);
-            }
+/// What the loop tells the logger thread, through the [`EventQueue`]. The
+/// supervisor's events travel whole (the mode change with its cause, the
+/// fault bit, the rejected sample's `seq` and the typed reason), so the log
+/// says exactly what happened; the text is made on the logger thread
+/// ([`fmt::Display`](core::fmt::Display)), never on the RT thread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoopEvent {
+    /// A supervisor event at controller time `time_s` [s].
+    Supervisor {
+        /// The event as the supervisor reported it.
+        event: Event,
+        /// Controller time [s].
+        time_s: f64,
+    },
+    /// A read or write of the plant link failed at `time_s` [s].
+    Io {
+        /// Which one.
+        phase: IoPhase,
+        /// Controller time [s].
+        time_s: f64,
+    },
+    /// Lockstep: the plant did not answer within the timeout.
+    LockstepTimeout {
+        /// Controller time [s].
+        time_s: f64,
+        /// The timeout waited [ns, wall clock].
+        waited_ns: u64,
+    },
+    /// The supervisor's per-cycle event buffer overflowed.
+    EventsLost {
+        /// Events lost since start-up.
+        count: u64,
+    },
+}
+
+impl core::fmt::Display for LoopEvent {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::Supervisor { event, time_s } => match event {
+                Event::ModeChanged { from, to, cause } => write!(
+                    f,
+                    "mode {} -> {} ({}, t = {time_s:.4} s)",
+                    mode_name(from.wire()),
+                    mode_name(to.wire()),
+                    cause_text(cause)
+                ),
+                Event::FaultLatched { bit } => write!(
+                    f,
+                    "fault: {} (t = {time_s:.4} s); outputs safe until reset",
+                    fault_name(bit)
+                ),
+                Event::Rejected { seq, reason } => write!(
+                    f,
+                    "measurement rejected: seq {seq}: {reason} (t = {time_s:.4} s)"
+                ),
+            },
+            Self::Io { phase, time_s } => write!(
+                f,
+                "I/O {} error (t = {time_s:.4} s)",
+                match phase {
+                    IoPhase::Read => "read",
+                    IoPhase::Write => "write",
+                }
+            ),
+            Self::LockstepTimeout { time_s, waited_ns } => write!(
+                f,
+                "lockstep plant did not answer within {} ms (t = {time_s:.4} s)",
+                waited_ns / 1_000_000
+            ),
+            Self::EventsLost { count } => write!(f, "{count} supervisor events lost"),
         }
     }
 }
 
-fn cause_code(c: crate::supervisor::Cause) -> u64 {
-    use crate::supervisor::Cause::*;
+fn cause_text(c: crate::supervisor::Cause) -> &'static str {
+    use crate::supervisor::{Cause::*, Operator};
     match c {
-        Operator(_) => 1,
-        Autostart => 2,
-        ContactDetected => 3,
-        Settled => 4,
-        Fault => 5,
-        RunFinished => 6,
+        Operator(Operator::Start) => "operator start",
+        Operator(Operator::Stop) => "operator stop",
+        Operator(Operator::Reset) => "operator reset",
+        Autostart => "autostart",
+        ContactDetected => "contact detected",
+        Settled => "force settled",
+        Fault => "a fault latched",
+        RunFinished => "the plant finished its run",
     }
+}
+
+impl Loggable for LoopEvent {
+    /// Rejections, I/O errors, lockstep timeouts and lost events are
+    /// throttled, one class each; mode changes and faults always log.
+    const CLASSES: usize = 4;
+
+    fn level(&self) -> EventLevel {
+        match self {
+            Self::Supervisor {
+                event: Event::ModeChanged { .. },
+                ..
+            } => EventLevel::Info,
+            Self::Supervisor {
+                event: Event::FaultLatched { .. },
+                ..
+            } => EventLevel::Error,
+            _ => EventLevel::Warn,
+        }
+    }
+
+    fn class(&self) -> Option<usize> {
+        match self {
+            Self::Supervisor {
+                event: Event::Rejected { .. },
+                ..
+            } => Some(0),
+            Self::Supervisor { .. } => None,
+            Self::Io { .. } => Some(1),
+            Self::LockstepTimeout { .. } => Some(2),
+            Self::EventsLost { .. } => Some(3),
+        }
+    }
+}
+
+fn forward_events(events: &[Event], q: &mut EventQueue<LoopEvent>, cycle: u64, t: f64) {
+    for &event in events {
+        q.event(cycle, LoopEvent::Supervisor { event, time_s: t });
+    }
+}
+
+fn io_event(phase: IoPhase, time_s: f64) -> LoopEvent {
+    LoopEvent::Io { phase, time_s }
 }
 
 fn apply_request(ctrl: &mut Controller, r: &ControlRequest) -> Result<(), Refusal> {
@@ -317,7 +347,7 @@ pub fn run<P: PlantIo>(
                     Ok(m) => m,
                     Err(_) => {
                         report.io_errors += 1;
-                        ports.events.code(codes::IO_ERROR, cycle, 0, now_s);
+                        ports.events.event(cycle, io_event(IoPhase::Read, now_s));
                         None
                     }
                 };
@@ -332,14 +362,20 @@ pub fn run<P: PlantIo>(
                         Ok(None) => {}
                         Err(_) => {
                             report.io_errors += 1;
-                            ports.events.code(codes::IO_ERROR, cycle, 0, now_s);
+                            ports.events.event(cycle, io_event(IoPhase::Read, now_s));
                         }
                     }
                     if shared.stop.load(Ordering::Relaxed)
                         || now_ns().saturating_sub(t0) > timeout_ns
                     {
                         report.lockstep_timeouts += 1;
-                        ports.events.code(codes::LOCKSTEP_TIMEOUT, cycle, 0, now_s);
+                        ports.events.event(
+                            cycle,
+                            LoopEvent::LockstepTimeout {
+                                time_s: now_s,
+                                waited_ns: timeout_ns,
+                            },
+                        );
                         break None;
                     }
                     // Spin briefly (the plant usually answers within
@@ -386,7 +422,7 @@ pub fn run<P: PlantIo>(
         let t_write = now_ns();
         if io.write(&cmd).is_err() {
             report.io_errors += 1;
-            ports.events.code(codes::IO_ERROR, cycle, 1, now_s);
+            ports.events.event(cycle, io_event(IoPhase::Write, now_s));
         }
         let t_end = now_ns();
 
@@ -402,7 +438,9 @@ pub fn run<P: PlantIo>(
         forward_events(ctrl.events(), &mut ports.events, cycle, now_s);
         let dropped = ctrl.counters().dropped_events;
         if dropped > 0 && cycle.is_multiple_of(10_000) {
-            ports.events.code(codes::EVENTS_LOST, cycle, dropped, now_s);
+            ports
+                .events
+                .event(cycle, LoopEvent::EventsLost { count: dropped });
         }
         if let Some(sink) = ports.record.as_mut() {
             let time_ns = match &tick {

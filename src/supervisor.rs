@@ -65,9 +65,15 @@
 //! - [`fault::CHANNEL_MISMATCH`]: a measurement with a channel count other
 //!   than the configured one, also in Idle (the two sides disagree about the
 //!   hardware, so nothing may start);
-//! - [`fault::PLANT_WATCHDOG`]: the plant reports its watchdog tripped on a
-//!   measurement that acknowledges a command sent in this activation (so a
-//!   trip left over from before `start` does not count).
+//! - [`fault::PLANT_WATCHDOG`]: the plant's cumulative trip count
+//!   ([`Measurement::watchdog_trips`], protocol v2) rose, on any
+//!   measurement that acknowledges a command sent in this activation —
+//!   whatever sequence gap comes with it, and even if the sample is
+//!   rejected for that gap (a controller frozen for longer than the
+//!   watchdog timeout sees exactly that: a jump, and the trip already
+//!   cleared by its next command); or an accepted measurement of this
+//!   activation carries `WATCHDOG_TRIPPED`. A trip left over from before
+//!   `start` does not count.
 //!
 //! A fault moves to Fault and stays there; only `reset` leaves it.
 //! Several bits may latch in one cycle; the first is kept apart.
@@ -563,6 +569,9 @@ pub struct Supervisor {
     settle_since: Option<f64>,
     /// Seq of the first command sent in this activation, 0 if none yet.
     armed_seq: u64,
+    /// The plant's watchdog trip count as last seen, and the `seq` of the
+    /// sample that carried it (protocol v2).
+    trips_seen: Option<(u64, u64)>,
     desired_force: f64,
 }
 
@@ -584,6 +593,7 @@ impl Supervisor {
             rejections: 0,
             settle_since: None,
             armed_seq: 0,
+            trips_seen: None,
             desired_force: params.desired_force,
         }
     }
@@ -663,6 +673,25 @@ impl Supervisor {
             events.push(Event::FaultLatched { bit });
         }
         self.transition(Mode::Fault, Cause::Fault, events);
+    }
+
+    /// Notes the plant's cumulative watchdog trip count of `m` (any
+    /// measurement received, accepted or not) and says whether it rose. A
+    /// lower count comes from a restarted plant only if `seq` ran back too;
+    /// otherwise (a repeated or corrupted sample) it is ignored, so that it
+    /// cannot fake a rise on the next sample.
+    fn trips_rose(&mut self, m: &Measurement) -> bool {
+        match self.trips_seen {
+            Some((count, _)) if m.watchdog_trips > count => {
+                self.trips_seen = Some((m.watchdog_trips, m.seq));
+                true
+            }
+            Some((count, seq)) if m.watchdog_trips < count && m.seq >= seq => false,
+            _ => {
+                self.trips_seen = Some((m.watchdog_trips, m.seq));
+                false
+            }
+        }
     }
 
     /// Checks sequence, stamp and fields; updates the sequence anchor.
@@ -760,7 +789,13 @@ impl Supervisor {
     ) -> Observation {
         let mut accepted = None;
         let mut rejection = None;
+        // Protocol v2: a rise of the trip count counts whatever the sample's
+        // fate below (a frozen controller's first sample after the thaw
+        // jumps by more than stale_cycles and is rejected).
+        let mut tripped_since = false;
         if let Some(m) = fresh {
+            tripped_since =
+                self.trips_rose(m) && self.armed_seq != 0 && m.command_seq >= self.armed_seq;
             match self.screen(m) {
                 Ok(s) => {
                     self.last_good = Some(s);
@@ -789,6 +824,9 @@ impl Supervisor {
         }
         if self.mode.is_active() {
             let p = self.params;
+            if tripped_since {
+                self.latch(fault::PLANT_WATCHDOG, events);
+            }
             if let Some(r) = rejection {
                 if matches!(r, Rejection::ChannelMismatch { .. }) {
                     self.latch(fault::CHANNEL_MISMATCH, events);
@@ -1299,6 +1337,101 @@ mod tests {
         m.command_seq = 1;
         assert_eq!(s.observe(Some(&m), 2e-4, &mut ev).mode, Mode::Fault);
         assert_eq!(s.faults(), fault::PLANT_WATCHDOG);
+    }
+
+    #[test]
+    fn a_trip_count_rise_latches_even_behind_a_sequence_jump() {
+        // Approach after measurement 1, command 1 armed; measurements 2..4
+        // acknowledge commands of this activation.
+        let mut s = approaching();
+        for k in 2..5 {
+            assert_eq!(
+                cycle(&mut s, Some(&meas(k, 0.0)), k as f64 * 1e-4).0.mode,
+                Mode::Approach
+            );
+        }
+        // The controller was frozen for 50 periods: the next sample jumps
+        // by more than stale_cycles (rejected), its WATCHDOG_TRIPPED flag
+        // is already clear, but the count rose from 0 to 1.
+        let mut m = meas(55, 0.0);
+        m.command_seq = 3;
+        m.watchdog_trips = 1;
+        let (o, ev) = cycle(&mut s, Some(&m), 5e-4);
+        assert!(!o.fresh, "the jumped sample is rejected");
+        assert_eq!(o.mode, Mode::Fault);
+        assert_eq!(s.first_fault(), fault::PLANT_WATCHDOG);
+        assert!(ev.contains(&Event::FaultLatched {
+            bit: fault::PLANT_WATCHDOG
+        }));
+    }
+
+    #[test]
+    fn a_trip_count_from_before_the_activation_does_not_latch() {
+        let mut p = params();
+        p.autostart = false;
+        let mut s = Supervisor::new(p);
+        // Idle: the count rises (the plant tripped before anyone started).
+        let mut m = meas(1, 0.0);
+        m.watchdog_trips = 3;
+        cycle(&mut s, Some(&m), 0.0);
+        let mut m = meas(2, 0.0);
+        m.watchdog_trips = 4;
+        cycle(&mut s, Some(&m), 1e-4);
+        assert_eq!(s.mode(), Mode::Idle);
+        let mut ev = Events::new();
+        s.operator(Operator::Start, &mut ev).unwrap();
+        s.check_request(0.0, &ChannelVector::zeros(), 10, &mut ev);
+        // Still 4, and a sample that acknowledges only a pre-start command
+        // with a rise: neither latches.
+        let mut m = meas(3, 0.0);
+        m.watchdog_trips = 4;
+        m.command_seq = 9;
+        assert_eq!(s.observe(Some(&m), 2e-4, &mut ev).mode, Mode::Approach);
+        let mut m = meas(4, 0.0);
+        m.watchdog_trips = 5;
+        m.command_seq = 9;
+        assert_eq!(s.observe(Some(&m), 3e-4, &mut ev).mode, Mode::Approach);
+        // A repeated, stale sample with a lower count cannot fake a rise.
+        let mut m = meas(5, 0.0);
+        m.watchdog_trips = 2;
+        m.command_seq = 10;
+        assert_eq!(s.observe(Some(&m), 4e-4, &mut ev).mode, Mode::Approach);
+        let mut m = meas(6, 0.0);
+        m.watchdog_trips = 5;
+        m.command_seq = 10;
+        assert_eq!(s.observe(Some(&m), 5e-4, &mut ev).mode, Mode::Approach);
+        // A real rise on a sample of this activation latches.
+        let mut m = meas(7, 0.0);
+        m.watchdog_trips = 6;
+        m.command_seq = 11;
+        assert_eq!(s.observe(Some(&m), 6e-4, &mut ev).mode, Mode::Fault);
+        assert_eq!(s.faults(), fault::PLANT_WATCHDOG);
+    }
+
+    #[test]
+    fn a_restarted_plant_re_baselines_the_trip_count() {
+        let mut s = approaching();
+        let mut m = meas(2, 0.0);
+        m.watchdog_trips = 7;
+        // The first count seen is a baseline, not a rise.
+        cycle(&mut s, Some(&m), 1e-4);
+        assert_eq!(s.mode(), Mode::Approach);
+        let mut ev = Events::new();
+        s.operator(Operator::Stop, &mut ev).unwrap();
+        // The plant restarts: seq 1, count 0; then it counts from there.
+        let mut m = meas(1, 0.0);
+        m.watchdog_trips = 0;
+        cycle(&mut s, Some(&m), 2e-4);
+        s.operator(Operator::Reset, &mut ev).unwrap();
+        let mut m = meas(2, 0.0);
+        m.watchdog_trips = 0;
+        cycle(&mut s, Some(&m), 3e-4);
+        s.operator(Operator::Start, &mut ev).unwrap();
+        s.check_request(0.0, &ChannelVector::zeros(), 20, &mut ev);
+        let mut m = meas(3, 0.0);
+        m.watchdog_trips = 1;
+        m.command_seq = 20;
+        assert_eq!(s.observe(Some(&m), 4e-4, &mut ev).mode, Mode::Fault);
     }
 
     #[test]

@@ -62,7 +62,7 @@ fn rt_section_counts_allocations_of_this_thread_only() {
 fn rt_pieces_never_allocate() {
     let path = std::env::temp_dir().join(format!("flexlink-alloc-{}.mcap", std::process::id()));
     let (mut recorder, mut sink) = Recorder::start(&path, &RecordingInfo::default(), 256).unwrap();
-    let (mut events, _rx) = event_queue(16);
+    let (mut events, _rx) = event_queue::<flexlink::runtime::LoopEvent>(16);
     let mut stats = RtStats::new(100_000);
     let mut status = flexlink::protocol::ControllerStatus::default();
 
@@ -87,7 +87,11 @@ fn rt_pieces_never_allocate() {
         if tick.missed > 0 {
             events.overrun(cycle, tick.missed);
         }
-        events.code(1, cycle, 0, 0.0); // overflows the queue: drops, no alloc
+        // Overflows the queue: drops, no alloc.
+        events.event(
+            cycle,
+            flexlink::runtime::LoopEvent::EventsLost { count: cycle },
+        );
         let rec = CycleRecord {
             cycle,
             time_ns: tick.woke_ns,

@@ -13,7 +13,6 @@ use std::time::{Duration, Instant};
 
 use common::{config_with, prefix};
 use flexlink::daemon::{self, DaemonOptions};
-use flexlink::io::PlantEndpoint;
 use flexlink::io::ipc::{ControlClient, IpcOptions, IpcPlantEndpoint, StatusSubscriber};
 use flexlink::protocol::{ControlRequest, Measurement, mode, param, plant_status, request_kind};
 use flexlink::runtime::LoopShared;

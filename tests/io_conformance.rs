@@ -123,8 +123,12 @@ struct PlainDriver {
 }
 
 impl PlainDriver {
-    fn open(prefix: &str) -> Self {
+    /// Opens on `o.prefix` in the iceoryx2 domain of `o` (a driver must
+    /// load the same config as the controller, docs/protocol.md §1).
+    fn open(o: &IpcOptions) -> Self {
+        let prefix = &o.prefix;
         let node = NodeBuilder::new()
+            .config(&o.load_config().unwrap())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .unwrap();
@@ -161,6 +165,8 @@ impl PlainDriver {
 }
 
 impl PlantEndpoint for PlainDriver {
+    type Error = IoError;
+
     fn read_command(&mut self) -> Result<Option<Command>, IoError> {
         let mut newest = None;
         while let Some(sample) = self.commands.receive().unwrap() {
@@ -180,13 +186,13 @@ fn ipc_controller_conforms_against_a_plain_iceoryx2_driver() {
     conformance::run_all(|| {
         let o = opts("plain-driver");
         let c = IpcPlantIo::open(&o).unwrap();
-        let p = PlainDriver::open(&o.prefix);
+        let p = PlainDriver::open(&o);
         (c, p)
     });
     // And with the driver creating the services first.
     conformance::run_all(|| {
         let o = opts("plain-driver-first");
-        let p = PlainDriver::open(&o.prefix);
+        let p = PlainDriver::open(&o);
         let c = IpcPlantIo::open(&o).unwrap();
         (c, p)
     });
@@ -261,6 +267,7 @@ fn single_controller_holds_even_if_a_driver_created_a_laxer_service() {
     // explicit count still refuses a second controller.
     let o = opts("lax");
     let node = NodeBuilder::new()
+        .config(&o.load_config().unwrap())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .unwrap();

@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use flexlink::config::Config;
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
-use flexlink::io::{IoError, PlantEndpoint, PlantIo, inprocess};
+use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
 use flexlink::protocol::{Command, ControllerStatus, MAX_CHANNELS, Measurement, mode};
 use flexlink::rt::RtStats;
 use flexlink::rt::alloc::{self, CountingAlloc};
@@ -181,14 +181,16 @@ struct Leaky<P> {
 }
 
 impl<P: PlantIo> PlantIo for Leaky<P> {
-    fn read(&mut self) -> Result<Option<Measurement>, IoError> {
+    type Error = P::Error;
+
+    fn read(&mut self) -> Result<Option<Measurement>, P::Error> {
         self.reads += 1;
         if self.reads.is_multiple_of(1000) {
             std::hint::black_box(Box::new([0u8; 64]));
         }
         self.inner.read()
     }
-    fn write(&mut self, cmd: &Command) -> Result<(), IoError> {
+    fn write(&mut self, cmd: &Command) -> Result<(), P::Error> {
         self.inner.write(cmd)
     }
 }

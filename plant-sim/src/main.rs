@@ -2,10 +2,12 @@
 //!
 //! Start-up (may allocate, may fail with a clear message): load and check the
 //! config and the options, build the plant model (`plant.modes` modes), open
-//! the plant side of the iceoryx2 services, then run the plant loop on the
-//! main thread ([`plant_sim::pacing`]) until the duration is reached or
-//! SIGINT/SIGTERM. A small supervisor thread tells systemd READY=1 once the
-//! loop runs and WATCHDOG=1 while it keeps iterating.
+//! the plant side of the iceoryx2 services through the driver kit
+//! (`flexlink_driver::Driver`: dead-node clean-up, single instance), then run
+//! the kit's loop around the simulated hardware ([`plant_sim::SimHardware`])
+//! on the main thread until the duration is reached or SIGINT/SIGTERM. A
+//! small supervisor thread tells systemd READY=1 once the loop runs and
+//! WATCHDOG=1 while it keeps iterating.
 //!
 //! On SIGINT/SIGTERM the actuators are zeroed, a last measurement is
 //! published, the node is released and the process exits 0.
@@ -22,11 +24,11 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use flexlink::config::Config;
-use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint};
-use flexlink::io::{IoError, PlantEndpoint};
-use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
+use flexlink_driver::{Driver, DriverConfig, DriverError};
+use flexlink_protocol::MAX_CHANNELS;
+use flexlink_protocol::service::{IoError, IpcOptions};
 use plant_sim::inject::Injection;
-use plant_sim::{Endpoint, Pacing, Plant, PlantOptions, RunEnd, RunSignals};
+use plant_sim::{Pacing, Plant, PlantOptions, RunEnd, RunSignals, SimHardware};
 
 const INJECT_HELP: &str = "\
 Fault injection (--inject SPEC, repeatable), for end-to-end interlock tests.
@@ -138,37 +140,6 @@ fn load_config(args: &Args) -> Result<Config, Failure> {
     Ok(cfg)
 }
 
-/// The iceoryx2 plant endpoint behind the simulator's own I/O trait.
-struct Ipc(IpcPlantEndpoint);
-
-impl Endpoint for Ipc {
-    type Error = IoError;
-
-    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
-        PlantEndpoint::read_command(&mut self.0)
-    }
-
-    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
-        PlantEndpoint::publish(&mut self.0, m)
-    }
-
-    fn peer_connected(&self) -> bool {
-        self.0.controller_connected()
-    }
-}
-
-/// After the last sample: give the controller up to `wait` to take it (its
-/// answering command proves it did) before the publisher goes away.
-fn linger(ep: &mut Ipc, wait: Duration) {
-    let start = Instant::now();
-    while start.elapsed() < wait && ep.peer_connected() {
-        if let Ok(Some(_)) = Endpoint::read_command(ep) {
-            return;
-        }
-        std::thread::sleep(Duration::from_micros(200));
-    }
-}
-
 /// Tells systemd READY=1 once the loop iterates and WATCHDOG=1 every 250 ms
 /// while it keeps iterating (a stuck loop stops the petting). No-ops when
 /// not started by systemd.
@@ -223,10 +194,29 @@ fn run(args: &Args) -> Result<(), Failure> {
         prefix: cfg.ipc.prefix.clone(),
         iceoryx_config: args.iceoryx_config.clone(),
     };
-    let mut ep = Ipc(IpcPlantEndpoint::open(&ipc).map_err(|e| match e {
-        IoError::InvalidPrefix { .. } | IoError::IceoryxConfig { .. } => (2, e.to_string()),
+    // The kit's bounds: the rate of the protocol, and a watchdog below
+    // 10 ms (the period is the plant's, rounded the same way).
+    let timing = flexlink_driver::Timing::new(pacing, cfg.control.rate_hz, cfg.plant.watchdog_timeout)
+        .map_err(|e| {
+            (
+                2,
+                format!(
+                    "invalid configuration: plant.watchdog_timeout = {} s, control.rate_hz = {} Hz: {e}",
+                    cfg.plant.watchdog_timeout, cfg.control.rate_hz
+                ),
+            )
+        })?;
+    let mut driver = Driver::open_with_signals(
+        DriverConfig { ipc, timing },
+        "flexlink-plant",
+        signals.clone(),
+    )
+    .map_err(|e| match e {
+        DriverError::Io(IoError::InvalidPrefix { .. } | IoError::IceoryxConfig { .. }) => {
+            (2, e.to_string())
+        }
         e => (1, e.to_string()),
-    })?);
+    })?;
     tracing::info!(
         "flexlink-plant: {} modes, {} piezo channels ({} published), {} sensor, {} RK4 sub-steps at {} Hz, {} pacing, prefix {:?}{}",
         cfg.plant.modes,
@@ -280,12 +270,11 @@ fn run(args: &Args) -> Result<(), Failure> {
             Err(e) => tracing::warn!("RT set-up: {e}"),
         }
     }
-    let outcome = plant_sim::pacing::run(&mut plant, &mut ep, pacing, &signals);
+    let outcome = driver.run(&mut SimHardware::new(&mut plant));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     done.store(true, Ordering::Relaxed);
     let _ = supervisor.join();
     let summary = outcome.map_err(|e| (1, e.to_string()))?;
-    linger(&mut ep, Duration::from_millis(200));
     let truth = plant.link().output();
     tracing::info!(
         "{}: {:.4} s of plant time, {} periods, {} commands, {} contact onsets, {} losses, {} watchdog trips{}",
@@ -310,6 +299,6 @@ fn run(args: &Args) -> Result<(), Failure> {
             String::new()
         }
     );
-    drop(ep);
+    drop(driver);
     Ok(())
 }

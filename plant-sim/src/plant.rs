@@ -343,6 +343,7 @@ impl Plant {
             v_ps,
             channels: self.channels_out,
             status,
+            watchdog_trips: self.watchdog.trips(),
             truth: PlantTruth {
                 tip_y: out.tip_y,
                 tip_y_dot: out.tip_y_dot,
@@ -404,6 +405,11 @@ impl Plant {
     /// How often the watchdog has tripped.
     pub fn watchdog_trips(&self) -> u64 {
         self.watchdog.trips()
+    }
+
+    /// The watchdog timeout [ns] (`plant.watchdog_timeout`).
+    pub fn watchdog_timeout_ns(&self) -> u64 {
+        self.watchdog.timeout_ns()
     }
 
     /// The link (ground truth, state).

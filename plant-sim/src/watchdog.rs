@@ -1,73 +1,58 @@
-//! The plant-side command watchdog.
+//! The plant's command watchdog: the driver kit's
+//! ([`flexlink_driver::Watchdog`]), with the interface [`crate::plant::Plant`]
+//! uses when it is driven directly with a wall clock (benchmarks, tests).
 //!
-//! A real piezo amplifier or motor drive with a digital command input drops
-//! to zero output when its commands stop: a crashed or stalled controller
-//! must not leave 200 V on the plates or torque on the joint. This watchdog
-//! does the same for the simulator.
-//!
-//! Rules (wall clock, `CLOCK_MONOTONIC` ns, injected by the caller so tests
-//! need no sleeping):
-//! - it is armed by the first command; before that the actuators are off
-//!   anyway and it never trips;
-//! - it trips when no new command arrived for `plant.watchdog_timeout`
-//!   (default 5 ms): the plant then zeroes the amplifier targets and the
-//!   torque and sets [`flexlink_protocol::plant_status::WATCHDOG_TRIPPED`];
-//! - it clears on the next fresh command, which is applied at once (a
-//!   drive re-enables when valid commands resume).
-//!
-//! In lockstep the plant advances one period per command, so every period
-//! has a fresh command by construction and plant time stands still while
-//! the controller is silent; the watchdog is therefore inert there (a wall
-//! clock acting on a lockstep run would also break its bit-identical
-//! repeatability).
+//! `flexlink-plant` itself runs the kit's loop, whose own watchdog governs
+//! the outputs ([`crate::hardware`]); the plant is then stepped without a
+//! wall clock and this one stays inert. The rules are the kit's: armed by
+//! the first command, tripped after the timeout without a new one (always
+//! below 10 ms), cleared by the next command, every trip counted.
+
+use flexlink_protocol::MAX_WATCHDOG_TIMEOUT_NS;
 
 /// The command watchdog.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Watchdog {
-    timeout_ns: u64,
-    last_command_ns: Option<u64>,
-    tripped: bool,
-    trips: u64,
-}
+pub struct Watchdog(flexlink_driver::Watchdog);
 
 impl Watchdog {
-    /// A watchdog with `timeout` [s] (rounded to whole ns).
+    /// A watchdog with `timeout` [s] (`plant.watchdog_timeout`), rounded to
+    /// whole ns. The configuration refuses timeouts of 10 ms or more, and
+    /// so does `flexlink-plant`; a plant built around such a value anyway
+    /// gets the longest timeout the protocol allows.
     pub fn new(timeout: f64) -> Self {
-        Self {
-            timeout_ns: (timeout * 1e9).round().max(0.0) as u64,
-            last_command_ns: None,
-            tripped: false,
-            trips: 0,
-        }
+        let ns = (timeout * 1e9).round();
+        let ns = if ns.is_finite() && ns >= 1.0 {
+            (ns as u64).min(MAX_WATCHDOG_TIMEOUT_NS - 1)
+        } else {
+            1
+        };
+        Self(flexlink_driver::Watchdog::new(ns).expect("a timeout within the protocol's bound"))
+    }
+
+    /// The timeout [ns].
+    pub fn timeout_ns(&self) -> u64 {
+        self.0.timeout_ns()
     }
 
     /// A fresh command arrived at `now_ns`: re-arm and clear any trip.
     pub fn feed(&mut self, now_ns: u64) {
-        self.last_command_ns = Some(now_ns);
-        self.tripped = false;
+        self.0.feed(now_ns);
     }
 
     /// Whether the watchdog is tripped at `now_ns` (trips once the timeout
     /// has elapsed since the last command; stays tripped until [`Self::feed`]).
     pub fn check(&mut self, now_ns: u64) -> bool {
-        if let Some(last) = self.last_command_ns
-            && !self.tripped
-            && now_ns.saturating_sub(last) >= self.timeout_ns
-        {
-            self.tripped = true;
-            self.trips += 1;
-        }
-        self.tripped
+        self.0.check(now_ns)
     }
 
     /// Whether it is tripped now (as of the last check).
     pub fn tripped(&self) -> bool {
-        self.tripped
+        self.0.tripped()
     }
 
     /// How many times it has tripped.
     pub fn trips(&self) -> u64 {
-        self.trips
+        self.0.trips()
     }
 }
 
@@ -90,5 +75,14 @@ mod tests {
         assert!(!w.check(1_101_000_000));
         assert!(w.check(1_200_000_000));
         assert_eq!(w.trips(), 2);
+    }
+
+    #[test]
+    fn an_out_of_bound_timeout_gets_the_largest_allowed() {
+        assert_eq!(
+            Watchdog::new(10.0).timeout_ns(),
+            MAX_WATCHDOG_TIMEOUT_NS - 1
+        );
+        assert_eq!(Watchdog::new(f64::NAN).timeout_ns(), 1);
     }
 }

@@ -173,6 +173,7 @@ pub fn measurement_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &m
         v_ps: floats,
         channels: MAX_CHANNELS as u32,
         status: u32::MAX,
+        watchdog_trips: u64::MAX - 1,
         truth: PlantTruth {
             tip_y: -0.0,
             tip_y_dot: 1e-300,
@@ -290,6 +291,7 @@ pub fn sample_measurement(seq: u64) -> Measurement {
         v_ps,
         channels: 4,
         status: plant_status::ACTUATORS_ENABLED | plant_status::SIMULATED,
+        watchdog_trips: seq / 3,
         truth: PlantTruth {
             tip_y: x * 2e-5,
             tip_y_dot: x * 3e-5,
@@ -377,6 +379,10 @@ pub fn assert_measurement_bits_eq(expected: &Measurement, got: &Measurement, con
     );
     assert_eq!(e.channels, g.channels, "{context}: Measurement.channels");
     assert_eq!(e.status, g.status, "{context}: Measurement.status");
+    assert_eq!(
+        e.watchdog_trips, g.watchdog_trips,
+        "{context}: Measurement.watchdog_trips"
+    );
     let (et, gt) = (&e.truth, &g.truth);
     let truth_scalars = |t: &PlantTruth| {
         bits(&[

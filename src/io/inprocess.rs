@@ -17,7 +17,9 @@ use std::cell::UnsafeCell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, Ordering};
 
-use super::{IoError, PlantEndpoint, PlantIo};
+use core::convert::Infallible;
+
+use super::{PlantEndpoint, PlantIo};
 use crate::protocol::{Command, Measurement};
 
 /// Set in [`Mailbox::back`] when the buffer it names holds a value that
@@ -164,22 +166,28 @@ impl InProcessEndpoint {
 }
 
 impl PlantIo for InProcessPlantIo {
-    fn read(&mut self) -> Result<Option<Measurement>, IoError> {
+    /// A mailbox in memory cannot fail.
+    type Error = Infallible;
+
+    fn read(&mut self) -> Result<Option<Measurement>, Infallible> {
         Ok(self.measurements.read())
     }
 
-    fn write(&mut self, cmd: &Command) -> Result<(), IoError> {
+    fn write(&mut self, cmd: &Command) -> Result<(), Infallible> {
         self.commands.write(cmd);
         Ok(())
     }
 }
 
 impl PlantEndpoint for InProcessEndpoint {
-    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
+    /// A mailbox in memory cannot fail.
+    type Error = Infallible;
+
+    fn read_command(&mut self) -> Result<Option<Command>, Infallible> {
         Ok(self.commands.read())
     }
 
-    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
+    fn publish(&mut self, m: &Measurement) -> Result<(), Infallible> {
         self.measurements.write(m);
         Ok(())
     }

@@ -15,9 +15,12 @@
 //!
 //! Both hot paths (`read`/`write`, `read_command`/`publish`) are
 //! allocation-free, lock-free and never block after construction; the
-//! `io_no_alloc` test binary checks this with a counting allocator. Errors
-//! carry only `Copy` data on those paths, so even a failing cycle does not
-//! allocate.
+//! `io_no_alloc` test binary checks this with a counting allocator. Each
+//! backend names its own error type (an associated type, as plant-sim's
+//! endpoint trait and the driver kit's do): iceoryx2's [`IoError`] for
+//! [`ipc`], which carries only `Copy` data on the hot paths so that even a
+//! failing cycle does not allocate, and `Infallible` for [`inprocess`]. The
+//! loop never looks inside an error; it counts it.
 //!
 //! [`IoError`], [`ServiceKind`] and [`PortKind`] belong to the protocol
 //! crate's service helpers (`flexlink_protocol::service`), which open the
@@ -37,15 +40,19 @@ use crate::protocol::{Command, Measurement};
 /// Implementations must be allocation-free, lock-free and non-blocking in
 /// both methods once constructed: they run on the RT thread every period.
 pub trait PlantIo {
+    /// What can go wrong in this backend. Building one must not allocate
+    /// on the hot paths.
+    type Error: core::fmt::Debug;
+
     /// The newest measurement that arrived since the previous call, or
     /// `None` if nothing new came. Older samples that arrived in between are
     /// drained and discarded (newest wins); their loss shows as a gap in
     /// [`Measurement::seq`].
-    fn read(&mut self) -> Result<Option<Measurement>, IoError>;
+    fn read(&mut self) -> Result<Option<Measurement>, Self::Error>;
 
     /// Hands `cmd` to the plant. It is delivered as is; the plant applies
     /// the newest command it has.
-    fn write(&mut self, cmd: &Command) -> Result<(), IoError>;
+    fn write(&mut self, cmd: &Command) -> Result<(), Self::Error>;
 }
 
 /// The plant (or driver) side: the mirror of [`PlantIo`].
@@ -53,30 +60,37 @@ pub trait PlantIo {
 /// Same real-time rules as [`PlantIo`]: allocation-free, lock-free,
 /// non-blocking.
 pub trait PlantEndpoint {
+    /// What can go wrong in this backend.
+    type Error: core::fmt::Debug;
+
     /// The newest command that arrived since the previous call, or `None`
     /// if nothing new came (older ones are drained; newest wins).
-    fn read_command(&mut self) -> Result<Option<Command>, IoError>;
+    fn read_command(&mut self) -> Result<Option<Command>, Self::Error>;
 
     /// Publishes one measurement to the controller.
-    fn publish(&mut self, m: &Measurement) -> Result<(), IoError>;
+    fn publish(&mut self, m: &Measurement) -> Result<(), Self::Error>;
 }
 
 impl<T: PlantIo + ?Sized> PlantIo for Box<T> {
-    fn read(&mut self) -> Result<Option<Measurement>, IoError> {
+    type Error = T::Error;
+
+    fn read(&mut self) -> Result<Option<Measurement>, T::Error> {
         (**self).read()
     }
 
-    fn write(&mut self, cmd: &Command) -> Result<(), IoError> {
+    fn write(&mut self, cmd: &Command) -> Result<(), T::Error> {
         (**self).write(cmd)
     }
 }
 
 impl<T: PlantEndpoint + ?Sized> PlantEndpoint for Box<T> {
-    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
+    type Error = T::Error;
+
+    fn read_command(&mut self) -> Result<Option<Command>, T::Error> {
         (**self).read_command()
     }
 
-    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
+    fn publish(&mut self, m: &Measurement) -> Result<(), T::Error> {
         (**self).publish(m)
     }
 }

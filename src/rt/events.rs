@@ -6,14 +6,19 @@
 //! ring ([`rtrb`], allocated once); a full ring drops the event and counts
 //! it. An [`EventLogger`] thread drains the ring and logs through
 //! `tracing`. Repeated warnings are throttled by [`EventThrottle`]: at most
-//! one line per event kind per interval (1 s by default), the first one at
+//! one line per event class per interval (1 s by default), the first one at
 //! once and later ones carrying the count since the last line — ros2_control
 //! users know how overrun spam drowns a log.
 //!
-//! Other modules define their own events as [`EventCode`] constants (a
-//! `u32` code, a name, a level and whether to throttle) and hand the list
-//! to the logger; the RT side sends them with [`EventQueue::code`].
+//! The events of the module that owns the loop travel as they are: the
+//! ring is generic over a [`Loggable`] type (the control loop's is
+//! `flexlink::runtime::LoopEvent`, which carries the supervisor's typed
+//! events whole), so the logger formats what happened from the values
+//! themselves, never from a code and an integer argument. A `Loggable`
+//! says its own level and throttle class and formats itself, on the logger
+//! thread.
 
+use core::fmt;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
@@ -22,7 +27,7 @@ use super::clock::now_ns;
 
 /// One event record from the RT thread: `Copy`, fixed size, no heap.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum RtEvent {
+pub enum RtEvent<E> {
     /// A cycle overran and the clock skipped `missed` periods before tick
     /// `cycle`.
     Overrun {
@@ -31,17 +36,26 @@ pub enum RtEvent {
         /// Periods skipped.
         missed: u64,
     },
-    /// An event defined by another module through an [`EventCode`].
-    Code {
-        /// The [`EventCode::code`].
-        code: u32,
+    /// An event of the loop's owner, whole.
+    Event {
         /// The tick number it happened in.
         cycle: u64,
-        /// An integer argument (flags, a sequence number…), meaning per code.
-        arg: u64,
-        /// A physical value (SI units), meaning per code.
-        value: f64,
+        /// What happened.
+        event: E,
     },
+}
+
+/// An event type that can travel through the ring and be logged: `Copy`
+/// (no heap), and it knows its level, its throttle class and its text.
+pub trait Loggable: Copy + Send + fmt::Display + 'static {
+    /// The number of throttle classes ([`Loggable::class`] is below it).
+    const CLASSES: usize;
+    /// The log level.
+    fn level(&self) -> EventLevel;
+    /// The throttle class: events of one class share one gate (at most one
+    /// line per interval, carrying the count); `None` logs every
+    /// occurrence (for rare events such as mode changes).
+    fn class(&self) -> Option<usize>;
 }
 
 /// How loud an event is logged.
@@ -57,26 +71,10 @@ pub enum EventLevel {
     Debug,
 }
 
-/// The description of a `u32`-coded event, defined by the module that
-/// sends it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct EventCode {
-    /// The code carried in [`RtEvent::Code`]; unique in one catalog.
-    pub code: u32,
-    /// What happened, as logged (e.g. `"measurement rejected"`).
-    pub name: &'static str,
-    /// The log level.
-    pub level: EventLevel,
-    /// Throttle to one line per interval (for events that can repeat every
-    /// cycle); `false` logs every occurrence (for rare ones, such as mode
-    /// changes).
-    pub throttle: bool,
-}
-
 /// Creates the queue: the RT-side [`EventQueue`] and the [`EventReceiver`]
 /// for the logger. `capacity` events fit (at least 1); allocation happens
 /// here only.
-pub fn event_queue(capacity: usize) -> (EventQueue, EventReceiver) {
+pub fn event_queue<E>(capacity: usize) -> (EventQueue<E>, EventReceiver<E>) {
     let (producer, consumer) = rtrb::RingBuffer::new(capacity.max(1));
     let dropped = Arc::new(AtomicU64::new(0));
     (
@@ -91,16 +89,16 @@ pub fn event_queue(capacity: usize) -> (EventQueue, EventReceiver) {
 /// The RT side of the event queue. Every method is wait-free and never
 /// allocates.
 #[derive(Debug)]
-pub struct EventQueue {
-    producer: rtrb::Producer<RtEvent>,
+pub struct EventQueue<E> {
+    producer: rtrb::Producer<RtEvent<E>>,
     dropped: Arc<AtomicU64>,
 }
 
-impl EventQueue {
+impl<E> EventQueue<E> {
     /// Pushes an event; if the queue is full it is dropped and counted.
     /// Returns whether it was queued.
     #[inline]
-    pub fn push(&mut self, event: RtEvent) -> bool {
+    pub fn push(&mut self, event: RtEvent<E>) -> bool {
         if self.producer.push(event).is_ok() {
             true
         } else {
@@ -115,15 +113,10 @@ impl EventQueue {
         self.push(RtEvent::Overrun { cycle, missed })
     }
 
-    /// Pushes [`RtEvent::Code`].
+    /// Pushes [`RtEvent::Event`].
     #[inline]
-    pub fn code(&mut self, code: u32, cycle: u64, arg: u64, value: f64) -> bool {
-        self.push(RtEvent::Code {
-            code,
-            cycle,
-            arg,
-            value,
-        })
+    pub fn event(&mut self, cycle: u64, event: E) -> bool {
+        self.push(RtEvent::Event { cycle, event })
     }
 
     /// Events dropped because the queue was full.
@@ -134,14 +127,14 @@ impl EventQueue {
 
 /// The consumer side of the event queue.
 #[derive(Debug)]
-pub struct EventReceiver {
-    consumer: rtrb::Consumer<RtEvent>,
+pub struct EventReceiver<E> {
+    consumer: rtrb::Consumer<RtEvent<E>>,
     dropped: Arc<AtomicU64>,
 }
 
-impl EventReceiver {
+impl<E> EventReceiver<E> {
     /// Takes the oldest queued event.
-    pub fn pop(&mut self) -> Option<RtEvent> {
+    pub fn pop(&mut self) -> Option<RtEvent<E>> {
         self.consumer.pop().ok()
     }
 
@@ -153,7 +146,7 @@ impl EventReceiver {
 
 /// One line for the log, produced by [`EventThrottle`].
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum LogEntry {
+pub enum LogEntry<E> {
     /// Overruns since the last overrun line.
     Overrun {
         /// Overrun events summarised by this line (≥ 1).
@@ -165,19 +158,14 @@ pub enum LogEntry {
         /// Time since the previous overrun line [ns]; `None` for the first.
         since_ns: Option<u64>,
     },
-    /// Coded events since the last line for this code.
-    Code {
-        /// The event's description (name `"unknown event"` and level Warn
-        /// for a code missing from the catalog).
-        spec: EventCode,
+    /// Events of one class since the last line for it.
+    Event {
+        /// The latest of them, whole.
+        event: E,
         /// Occurrences summarised by this line (≥ 1).
         count: u64,
         /// Tick number of the latest occurrence.
         last_cycle: u64,
-        /// Its integer argument.
-        arg: u64,
-        /// Its value.
-        value: f64,
     },
     /// Events lost because the queue was full.
     QueueDrops {
@@ -186,18 +174,18 @@ pub enum LogEntry {
     },
 }
 
-impl LogEntry {
+impl<E: Loggable> LogEntry<E> {
     /// The level to log at.
     pub fn level(&self) -> EventLevel {
         match self {
             Self::Overrun { .. } | Self::QueueDrops { .. } => EventLevel::Warn,
-            Self::Code { spec, .. } => spec.level,
+            Self::Event { event, .. } => event.level(),
         }
     }
 }
 
-impl core::fmt::Display for LogEntry {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+impl<E: Loggable> fmt::Display for LogEntry<E> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             Self::Overrun {
                 count: 1,
@@ -219,21 +207,14 @@ impl core::fmt::Display for LogEntry {
                  latest before cycle {last_cycle}",
                 since_ns.unwrap_or(0) as f64 * 1e-9
             ),
-            Self::Code {
-                spec,
+            Self::Event {
+                event,
                 count,
                 last_cycle,
-                arg,
-                value,
             } => {
-                if spec.name == UNKNOWN_NAME {
-                    write!(f, "unknown RT event code {}", spec.code)?;
-                } else {
-                    write!(f, "{}", spec.name)?;
-                }
-                write!(f, " at cycle {last_cycle} (arg {arg}, value {value})")?;
+                write!(f, "{event} [cycle {last_cycle}]")?;
                 if count > 1 {
-                    write!(f, ", {count} times since the last report")?;
+                    write!(f, " ({count} times since the last report)")?;
                 }
                 Ok(())
             }
@@ -244,19 +225,29 @@ impl core::fmt::Display for LogEntry {
     }
 }
 
-const UNKNOWN_NAME: &str = "unknown event";
-
-#[derive(Debug, Clone, Copy, Default)]
-struct Gate {
+/// The throttle state of one class.
+#[derive(Debug, Clone, Copy)]
+struct Gate<E> {
     last_emit_ns: Option<u64>,
     pending: u64,
     pending_missed: u64,
     last_cycle: u64,
-    last_arg: u64,
-    last_value: f64,
+    last: Option<E>,
 }
 
-impl Gate {
+impl<E> Default for Gate<E> {
+    fn default() -> Self {
+        Self {
+            last_emit_ns: None,
+            pending: 0,
+            pending_missed: 0,
+            last_cycle: 0,
+            last: None,
+        }
+    }
+}
+
+impl<E> Gate<E> {
     /// Whether a line may go out at `now`.
     fn open(&self, now_ns: u64, interval_ns: u64) -> bool {
         match self.last_emit_ns {
@@ -268,33 +259,26 @@ impl Gate {
 
 /// The pure throttling logic of the logger, with injected time.
 #[derive(Debug, Clone)]
-pub struct EventThrottle {
+pub struct EventThrottle<E> {
     interval_ns: u64,
-    overrun: Gate,
-    catalog: Vec<EventCode>,
-    gates: Vec<Gate>,
-    unknown: Gate,
-    unknown_code: u32,
+    overrun: Gate<E>,
+    gates: Vec<Gate<E>>,
     reported_drops: u64,
 }
 
-impl EventThrottle {
-    /// Throttling at most one line per kind per `interval_ns`, for the
-    /// coded events in `catalog`.
-    pub fn new(catalog: &[EventCode], interval_ns: u64) -> Self {
+impl<E: Loggable> EventThrottle<E> {
+    /// Throttling at most one line per class per `interval_ns`.
+    pub fn new(interval_ns: u64) -> Self {
         Self {
             interval_ns,
             overrun: Gate::default(),
-            catalog: catalog.to_vec(),
-            gates: vec![Gate::default(); catalog.len()],
-            unknown: Gate::default(),
-            unknown_code: 0,
+            gates: (0..E::CLASSES).map(|_| Gate::default()).collect(),
             reported_drops: 0,
         }
     }
 
     /// Takes one event at time `now_ns`; returns the line to log now, if any.
-    pub fn on_event(&mut self, event: RtEvent, now_ns: u64) -> Option<LogEntry> {
+    pub fn on_event(&mut self, event: RtEvent<E>, now_ns: u64) -> Option<LogEntry<E>> {
         let interval = self.interval_ns;
         match event {
             RtEvent::Overrun { cycle, missed } => {
@@ -308,25 +292,20 @@ impl EventThrottle {
                     None
                 }
             }
-            RtEvent::Code {
-                code,
-                cycle,
-                arg,
-                value,
-            } => {
-                let (spec, g) = match self.catalog.iter().position(|c| c.code == code) {
-                    Some(i) => (self.catalog[i], &mut self.gates[i]),
-                    None => {
-                        self.unknown_code = code;
-                        (unknown_spec(code), &mut self.unknown)
-                    }
+            RtEvent::Event { cycle, event } => {
+                let Some(g) = event.class().and_then(|c| self.gates.get_mut(c)) else {
+                    // Unthrottled: every occurrence is a line of its own.
+                    return Some(LogEntry::Event {
+                        event,
+                        count: 1,
+                        last_cycle: cycle,
+                    });
                 };
                 g.pending += 1;
                 g.last_cycle = cycle;
-                g.last_arg = arg;
-                g.last_value = value;
-                if !spec.throttle || g.open(now_ns, interval) {
-                    Some(emit_code(spec, g, now_ns))
+                g.last = Some(event);
+                if g.open(now_ns, interval) {
+                    emit_event(g, now_ns)
                 } else {
                     None
                 }
@@ -336,7 +315,7 @@ impl EventThrottle {
 
     /// Reports queue drops not yet reported (`total` is the receiver's
     /// running count).
-    pub fn on_drops(&mut self, total: u64) -> Option<LogEntry> {
+    pub fn on_drops(&mut self, total: u64) -> Option<LogEntry<E>> {
         if total > self.reported_drops {
             let dropped = total - self.reported_drops;
             self.reported_drops = total;
@@ -347,46 +326,32 @@ impl EventThrottle {
     }
 
     /// Emits the summaries whose interval has passed at `now_ns`.
-    pub fn flush_due(&mut self, now_ns: u64, out: &mut impl FnMut(LogEntry)) {
+    pub fn flush_due(&mut self, now_ns: u64, out: &mut impl FnMut(LogEntry<E>)) {
         self.flush(Some(now_ns), now_ns, out);
     }
 
     /// Emits every pending summary regardless of the interval (at shutdown).
-    pub fn flush_all(&mut self, now_ns: u64, out: &mut impl FnMut(LogEntry)) {
+    pub fn flush_all(&mut self, now_ns: u64, out: &mut impl FnMut(LogEntry<E>)) {
         self.flush(None, now_ns, out);
     }
 
-    fn flush(&mut self, due_at: Option<u64>, now_ns: u64, out: &mut impl FnMut(LogEntry)) {
+    fn flush(&mut self, due_at: Option<u64>, now_ns: u64, out: &mut impl FnMut(LogEntry<E>)) {
         let interval = self.interval_ns;
-        let ready = |g: &Gate| g.pending > 0 && due_at.is_none_or(|t| g.open(t, interval));
+        let ready = |g: &Gate<E>| g.pending > 0 && due_at.is_none_or(|t| g.open(t, interval));
         if ready(&self.overrun) {
             out(emit_overrun(&mut self.overrun, now_ns));
         }
-        for (spec, g) in self.catalog.iter().zip(self.gates.iter_mut()) {
-            if ready(g) {
-                out(emit_code(*spec, g, now_ns));
+        for g in &mut self.gates {
+            if ready(g)
+                && let Some(e) = emit_event(g, now_ns)
+            {
+                out(e);
             }
         }
-        if ready(&self.unknown) {
-            out(emit_code(
-                unknown_spec(self.unknown_code),
-                &mut self.unknown,
-                now_ns,
-            ));
-        }
     }
 }
 
-fn unknown_spec(code: u32) -> EventCode {
-    EventCode {
-        code,
-        name: UNKNOWN_NAME,
-        level: EventLevel::Warn,
-        throttle: true,
-    }
-}
-
-fn emit_overrun(g: &mut Gate, now_ns: u64) -> LogEntry {
+fn emit_overrun<E>(g: &mut Gate<E>, now_ns: u64) -> LogEntry<E> {
     let e = LogEntry::Overrun {
         count: g.pending,
         missed: g.pending_missed,
@@ -399,21 +364,20 @@ fn emit_overrun(g: &mut Gate, now_ns: u64) -> LogEntry {
     e
 }
 
-fn emit_code(spec: EventCode, g: &mut Gate, now_ns: u64) -> LogEntry {
-    let e = LogEntry::Code {
-        spec,
+fn emit_event<E: Copy>(g: &mut Gate<E>, now_ns: u64) -> Option<LogEntry<E>> {
+    let event = g.last?;
+    let e = LogEntry::Event {
+        event,
         count: g.pending,
         last_cycle: g.last_cycle,
-        arg: g.last_arg,
-        value: g.last_value,
     };
     g.pending = 0;
     g.last_emit_ns = Some(now_ns);
-    e
+    Some(e)
 }
 
 /// Logs an entry through `tracing` at its level (target `flexlink::rt`).
-pub fn log_with_tracing(entry: LogEntry) {
+pub fn log_with_tracing<E: Loggable>(entry: LogEntry<E>) {
     match entry.level() {
         EventLevel::Error => tracing::error!(target: "flexlink::rt", "{entry}"),
         EventLevel::Warn => tracing::warn!(target: "flexlink::rt", "{entry}"),
@@ -440,19 +404,19 @@ pub struct EventLogger {
 impl EventLogger {
     /// Spawns the logger thread, logging through `tracing` with the default
     /// 1 s throttle.
-    pub fn spawn(receiver: EventReceiver, catalog: &[EventCode]) -> std::io::Result<Self> {
+    pub fn spawn<E: Loggable>(receiver: EventReceiver<E>) -> std::io::Result<Self> {
         Self::spawn_with(
             receiver,
-            EventThrottle::new(catalog, DEFAULT_INTERVAL_NS),
+            EventThrottle::new(DEFAULT_INTERVAL_NS),
             log_with_tracing,
         )
     }
 
     /// Spawns the logger thread with a given throttle and output `sink`.
-    pub fn spawn_with(
-        mut receiver: EventReceiver,
-        mut throttle: EventThrottle,
-        mut sink: impl FnMut(LogEntry) + Send + 'static,
+    pub fn spawn_with<E: Loggable>(
+        mut receiver: EventReceiver<E>,
+        mut throttle: EventThrottle<E>,
+        mut sink: impl FnMut(LogEntry<E>) + Send + 'static,
     ) -> std::io::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let stop_flag = Arc::clone(&stop);
@@ -506,22 +470,42 @@ mod tests {
     use super::*;
 
     const S: u64 = 1_000_000_000;
-    const REJECT: EventCode = EventCode {
-        code: 7,
-        name: "measurement rejected",
-        level: EventLevel::Warn,
-        throttle: true,
-    };
-    const MODE: EventCode = EventCode {
-        code: 8,
-        name: "mode change",
-        level: EventLevel::Info,
-        throttle: false,
-    };
+
+    /// A loop's events: a throttled warning with a value, and a rare one.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    enum Ev {
+        Rejected { seq: u64 },
+        ModeChange,
+    }
+
+    impl fmt::Display for Ev {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            match self {
+                Self::Rejected { seq } => write!(f, "measurement {seq} rejected"),
+                Self::ModeChange => f.write_str("mode change"),
+            }
+        }
+    }
+
+    impl Loggable for Ev {
+        const CLASSES: usize = 1;
+        fn level(&self) -> EventLevel {
+            match self {
+                Self::Rejected { .. } => EventLevel::Warn,
+                Self::ModeChange => EventLevel::Info,
+            }
+        }
+        fn class(&self) -> Option<usize> {
+            match self {
+                Self::Rejected { .. } => Some(0),
+                Self::ModeChange => None,
+            }
+        }
+    }
 
     #[test]
     fn first_overrun_logs_at_once_then_one_line_per_second_with_count() {
-        let mut t = EventThrottle::new(&[], S);
+        let mut t = EventThrottle::<Ev>::new(S);
         let first = t.on_event(
             RtEvent::Overrun {
                 cycle: 10,
@@ -570,7 +554,7 @@ mod tests {
         out.clear();
         t.flush_due(20 * S, &mut |e| out.push(e));
         assert!(out.is_empty());
-        let line = LogEntry::Overrun {
+        let line = LogEntry::<Ev>::Overrun {
             count: 100,
             missed: 100,
             last_cycle: 110,
@@ -585,7 +569,7 @@ mod tests {
 
     #[test]
     fn an_event_after_the_interval_carries_the_pending_ones() {
-        let mut t = EventThrottle::new(&[], S);
+        let mut t = EventThrottle::<Ev>::new(S);
         t.on_event(
             RtEvent::Overrun {
                 cycle: 1,
@@ -622,49 +606,48 @@ mod tests {
     }
 
     #[test]
-    fn codes_throttle_per_code_and_unthrottled_always_log() {
-        let mut t = EventThrottle::new(&[REJECT, MODE], S);
-        let ev = |code, cycle| RtEvent::Code {
-            code,
+    fn events_throttle_per_class_and_unthrottled_always_log() {
+        let mut t = EventThrottle::<Ev>::new(S);
+        let rej = |cycle: u64| RtEvent::Event {
             cycle,
-            arg: cycle * 10,
-            value: 0.5,
+            event: Ev::Rejected { seq: cycle * 10 },
         };
-        assert!(t.on_event(ev(7, 1), 0).is_some());
-        assert!(t.on_event(ev(7, 2), 1).is_none());
-        assert!(t.on_event(ev(7, 3), 2).is_none());
-        // A different code has its own gate, and mode changes never throttle.
-        assert!(t.on_event(ev(8, 4), 3).is_some());
-        assert!(t.on_event(ev(8, 5), 4).is_some());
+        let mode = |cycle| RtEvent::Event {
+            cycle,
+            event: Ev::ModeChange,
+        };
+        assert!(t.on_event(rej(1), 0).is_some());
+        assert!(t.on_event(rej(2), 1).is_none());
+        assert!(t.on_event(rej(3), 2).is_none());
+        // An unthrottled event always logs.
+        assert!(t.on_event(mode(4), 3).is_some());
+        assert!(t.on_event(mode(5), 4).is_some());
         let mut out = Vec::new();
         t.flush_all(5, &mut |e| out.push(e));
+        // The summary carries the latest event whole, and the count.
         assert_eq!(
             out,
-            vec![LogEntry::Code {
-                spec: REJECT,
+            vec![LogEntry::Event {
+                event: Ev::Rejected { seq: 30 },
                 count: 2,
                 last_cycle: 3,
-                arg: 30,
-                value: 0.5
             }]
         );
-        // Unknown codes are reported, not lost.
-        let u = t.on_event(ev(99, 6), 10).unwrap();
-        assert_eq!(u.level(), EventLevel::Warn);
-        assert!(
-            u.to_string()
-                .starts_with("unknown RT event code 99 at cycle 6")
+        assert_eq!(out[0].level(), EventLevel::Warn);
+        assert_eq!(
+            out[0].to_string(),
+            "measurement 30 rejected [cycle 3] (2 times since the last report)"
         );
     }
 
     #[test]
     fn queue_drops_are_counted_and_reported_once() {
-        let (mut q, rx) = event_queue(2);
+        let (mut q, rx) = event_queue::<Ev>(2);
         assert!(q.overrun(1, 1));
         assert!(q.overrun(2, 1));
         assert!(!q.overrun(3, 1));
         assert_eq!(q.dropped(), 1);
-        let mut t = EventThrottle::new(&[], S);
+        let mut t = EventThrottle::<Ev>::new(S);
         assert_eq!(
             t.on_drops(rx.dropped()),
             Some(LogEntry::QueueDrops { dropped: 1 })
@@ -674,21 +657,20 @@ mod tests {
 
     #[test]
     fn logger_thread_drains_and_flushes_on_stop() {
-        let (mut q, rx) = event_queue(64);
+        let (mut q, rx) = event_queue::<Ev>(64);
         let (tx, lines) = std::sync::mpsc::channel();
         // A 1-hour interval: only the first overrun can go out before stop.
-        let mut logger =
-            EventLogger::spawn_with(rx, EventThrottle::new(&[REJECT], 3600 * S), move |e| {
-                let _ = tx.send(e);
-            })
-            .unwrap();
+        let mut logger = EventLogger::spawn_with(rx, EventThrottle::new(3600 * S), move |e| {
+            let _ = tx.send(e);
+        })
+        .unwrap();
         for c in 0..10 {
             q.overrun(c, 1);
         }
-        q.code(7, 42, 1, 2.0);
+        q.event(42, Ev::Rejected { seq: 1 });
         logger.stop();
         logger.stop(); // idempotent
-        let got: Vec<LogEntry> = lines.try_iter().collect();
+        let got: Vec<LogEntry<Ev>> = lines.try_iter().collect();
         let overrun_total: u64 = got
             .iter()
             .map(|e| match e {
@@ -699,7 +681,11 @@ mod tests {
         assert_eq!(overrun_total, 10, "{got:?}");
         assert!(got.iter().any(|e| matches!(
             e,
-            LogEntry::Code { spec, last_cycle: 42, .. } if spec.code == 7
+            LogEntry::Event {
+                event: Ev::Rejected { seq: 1 },
+                last_cycle: 42,
+                ..
+            }
         )));
     }
 }

@@ -31,8 +31,8 @@
 //!
 //! let (mut recorder, mut sink) =
 //!     Recorder::start("run.mcap", &RecordingInfo::default(), 10_000).unwrap();
-//! let (mut ev, rx) = events::event_queue(1024);
-//! let mut logger = events::EventLogger::spawn(rx, &[]).unwrap();
+//! let (mut ev, rx) = events::event_queue::<flexlink::runtime::LoopEvent>(1024);
+//! let mut logger = events::EventLogger::spawn(rx).unwrap();
 //! let rt = std::thread::spawn(move || {
 //!     let report = RtSetup { lock_memory: true, priority: 80, ..RtSetup::default() }
 //!         .apply()
@@ -82,6 +82,6 @@ pub mod setup;
 pub mod stats;
 
 pub use clock::{PeriodicClock, Tick, now_ns};
-pub use events::{EventCode, EventLevel, EventLogger, EventQueue, EventReceiver, RtEvent};
+pub use events::{EventLevel, EventLogger, EventQueue, EventReceiver, Loggable, RtEvent};
 pub use setup::{RtReport, RtSetup, RtSetupError, RtStep, StepOutcome};
 pub use stats::{PhaseTimes, RtStats, StatsSummary};

@@ -300,6 +300,9 @@ pub fn assemble(
             v_ps: floats(&m.v_ps),
             channels: m.channels,
             status: m.status,
+            // Not recorded: the status flags carry the trips a recording
+            // needs (WATCHDOG_TRIPPED per cycle).
+            watchdog_trips: 0,
             truth: PlantTruth {
                 tip_y: t.tip_y.0,
                 tip_y_dot: t.tip_y_dot.0,

@@ -46,6 +46,8 @@
 
 #![deny(missing_docs)]
 
+pub mod domain;
+pub mod ports;
 pub mod rt_service;
 pub mod service;
 
@@ -55,7 +57,24 @@ use iceoryx2::prelude::*;
 pub const MAX_CHANNELS: usize = 8;
 
 /// The wire protocol version; it is also the `/vN` suffix of every type name.
-pub const PROTOCOL_VERSION: u32 = 1;
+///
+/// - v1: the first contract.
+/// - v2: [`Measurement::watchdog_trips`], a cumulative watchdog trip count
+///   that a controller cannot miss (a trip flag on one sample can be lost
+///   in a sequence gap); every type name moved to `/v2`.
+pub const PROTOCOL_VERSION: u32 = 2;
+
+/// The longest plant watchdog timeout the protocol allows [ns], exclusive:
+/// a driver zeroes its outputs *before* 10 ms without a new command.
+pub const MAX_WATCHDOG_TIMEOUT_NS: u64 = 10_000_000;
+
+/// The default plant watchdog timeout [ns] (`plant.watchdog_timeout`, 5 ms).
+pub const DEFAULT_WATCHDOG_TIMEOUT_NS: u64 = 5_000_000;
+
+/// How long the controller waits for a lockstep plant's answer before it
+/// runs a cycle without a fresh measurement [ns, wall clock]: 2 s. A
+/// lockstep plant sets the pace; only one silent for seconds is stale.
+pub const LOCKSTEP_TIMEOUT_NS: u64 = 2_000_000_000;
 
 /// Bit flags in [`Measurement::status`], set by the plant or driver.
 pub mod plant_status {
@@ -73,6 +92,20 @@ pub mod plant_status {
     pub const LOCKSTEP: u32 = 1 << 4;
     /// The plant has reached the end of its configured run and holds still.
     pub const FINISHED: u32 = 1 << 5;
+
+    /// Every bit defined above; the others are 0.
+    pub const DEFINED: u32 =
+        ACTUATORS_ENABLED | WATCHDOG_TRIPPED | SIMULATED | TRUTH_VALID | LOCKSTEP | FINISHED;
+
+    /// The one table of status flag names, `(bit, name)`.
+    pub const NAMES: [(u32, &str); 6] = [
+        (ACTUATORS_ENABLED, "ACTUATORS_ENABLED"),
+        (WATCHDOG_TRIPPED, "WATCHDOG_TRIPPED"),
+        (SIMULATED, "SIMULATED"),
+        (TRUTH_VALID, "TRUTH_VALID"),
+        (LOCKSTEP, "LOCKSTEP"),
+        (FINISHED, "FINISHED"),
+    ];
 }
 
 /// Bit flags in [`ControllerStatus::faults`] and [`Command::faults`]: the
@@ -232,7 +265,7 @@ pub mod mode {
 /// that recordings and metrics see what no sensor sees. A hardware driver
 /// leaves it zeroed and clears [`plant_status::TRUTH_VALID`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/plant-truth/v1")]
+#[type_name("flexlink/plant-truth/v2")]
 #[repr(C)]
 pub struct PlantTruth {
     /// Tip displacement y = (r_h+L)·θ + ψ(L)ᵀ·q_b [m], + towards the surface.
@@ -262,7 +295,7 @@ pub struct PlantTruth {
 
 /// One sample of the plant, published once per control period.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/measurement/v1")]
+#[type_name("flexlink/measurement/v2")]
 #[repr(C)]
 pub struct Measurement {
     /// Starts at 1 and increments by exactly 1 per published sample.
@@ -284,13 +317,19 @@ pub struct Measurement {
     pub channels: u32,
     /// [`plant_status`] flags.
     pub status: u32,
+    /// How often the plant's watchdog has tripped since the plant process
+    /// started (protocol v2). It only ever grows (a restarted plant starts
+    /// again at 0, with `seq` 1), so a controller that sees it rise knows
+    /// that a trip happened even if every sample that carried
+    /// [`plant_status::WATCHDOG_TRIPPED`] was lost in a sequence gap.
+    pub watchdog_trips: u64,
     /// Simulator ground truth, valid only with [`plant_status::TRUTH_VALID`].
     pub truth: PlantTruth,
 }
 
 /// The actuator command, published once per control period.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/command/v1")]
+#[type_name("flexlink/command/v2")]
 #[repr(C)]
 pub struct Command {
     /// Starts at 1 and increments by exactly 1 per published command.
@@ -321,7 +360,7 @@ pub const STATUS_PERCENTILES: usize = 4;
 /// The controller's health and timing, published at a low rate (about 10 Hz
 /// in real time, and on every mode change).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/status/v1")]
+#[type_name("flexlink/status/v2")]
 #[repr(C)]
 pub struct ControllerStatus {
     /// Increments by 1 per status sample.
@@ -382,7 +421,7 @@ pub mod param {
 
 /// An operator request on the `<p>/control` request-response service.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/control-request/v1")]
+#[type_name("flexlink/control-request/v2")]
 #[repr(C)]
 pub struct ControlRequest {
     /// A [`request_kind`] value.
@@ -398,7 +437,7 @@ pub const MESSAGE_LEN: usize = 160;
 
 /// The controller's answer to a [`ControlRequest`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("flexlink/control-response/v1")]
+#[type_name("flexlink/control-response/v2")]
 #[repr(C)]
 pub struct ControlResponse {
     /// 1 if the request was applied (or will be at the next cycle boundary),
@@ -545,8 +584,9 @@ mod tests {
         );
         assert_eq!(
             core::mem::size_of::<Measurement>(),
-            8 * 6 + 8 * MAX_CHANNELS + 8 + core::mem::size_of::<PlantTruth>()
+            8 * 6 + 8 * MAX_CHANNELS + 8 + 8 + core::mem::size_of::<PlantTruth>()
         );
+        assert_eq!(core::mem::size_of::<Measurement>(), 264);
         assert_eq!(
             core::mem::size_of::<Command>(),
             8 * 4 + 8 * MAX_CHANNELS + 16
@@ -582,6 +622,33 @@ mod tests {
             fault::name(fault::SEQUENCE | fault::FORCE_LIMIT),
             "unknown fault"
         );
+    }
+
+    #[test]
+    fn every_type_name_carries_the_version() {
+        let suffix = format!("/v{PROTOCOL_VERSION}");
+        // SAFETY: `type_name` only returns the static name set by the derive.
+        let names = unsafe {
+            [
+                <PlantTruth as ZeroCopySend>::type_name(),
+                <Measurement as ZeroCopySend>::type_name(),
+                <Command as ZeroCopySend>::type_name(),
+                <ControllerStatus as ZeroCopySend>::type_name(),
+                <ControlRequest as ZeroCopySend>::type_name(),
+                <ControlResponse as ZeroCopySend>::type_name(),
+            ]
+        };
+        for name in names {
+            assert!(
+                name.starts_with("flexlink/") && name.ends_with(&suffix),
+                "{name}"
+            );
+        }
+        let mut bits = 0;
+        for (bit, _) in plant_status::NAMES {
+            bits |= bit;
+        }
+        assert_eq!(bits, plant_status::DEFINED);
     }
 
     #[test]

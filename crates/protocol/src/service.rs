@@ -57,6 +57,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use crate::ServiceNames;
+use crate::domain::{self, Source};
 
 mod error;
 pub use error::{IoError, PortKind, ServiceKind};
@@ -68,9 +69,18 @@ pub const SAMPLE_BUFFER: usize = 2;
 /// History of the status service, in samples: a late subscriber gets the
 /// newest status.
 pub const STATUS_HISTORY: usize = 1;
-/// Most subscribers per publish-subscribe service (the peer plus
-/// monitors and recorders).
+/// Most subscribers per per-cycle service, `measurement` and `command`
+/// (the peer plus monitors and recorders). It is also iceoryx2's default,
+/// so a driver that keeps the default opens compatibly.
 pub const MAX_SUBSCRIBERS: usize = 8;
+/// Most subscribers of `<p>/status`: every `flexlink status` (one-shot or
+/// `--watch`) holds one while it runs, so the status service allows many
+/// more than iceoryx2's default of 8.
+pub const STATUS_MAX_SUBSCRIBERS: usize = 64;
+/// Most nodes attached to `<p>/status`: each subscriber comes from its own
+/// process (node), plus the controller's publisher node and some slack for
+/// dead nodes not yet cleaned up.
+pub const STATUS_MAX_NODES: usize = STATUS_MAX_SUBSCRIBERS + 8;
 /// Most control clients (CLI invocations) at the same time.
 pub const MAX_CONTROL_CLIENTS: usize = 8;
 
@@ -79,13 +89,15 @@ pub const MAX_CONTROL_CLIENTS: usize = 8;
 pub struct IpcOptions {
     /// Service-name prefix (`ipc.prefix`, default `flexlink`).
     pub prefix: String,
-    /// An iceoryx2 TOML config file; `None` uses iceoryx2's global config
-    /// (its usual search path, else built-in defaults).
+    /// An iceoryx2 TOML config file (`--iceoryx-config`); `None` uses the
+    /// file named by `$FLEXLINK_ICEORYX_CONFIG`, else this user's private
+    /// domain ([`crate::domain`]). iceoryx2's own built-in domain, shared
+    /// by every user of the machine, is never used implicitly.
     pub iceoryx_config: Option<PathBuf>,
 }
 
 impl IpcOptions {
-    /// Options for `prefix` with iceoryx2's global config.
+    /// Options for `prefix` in the default domain ([`crate::domain`]).
     pub fn new(prefix: impl Into<String>) -> Self {
         Self {
             prefix: prefix.into(),
@@ -101,22 +113,15 @@ impl IpcOptions {
         })
     }
 
+    /// The iceoryx2 config these options name, and where it came from
+    /// ([`crate::domain::load`]; the private domain is set up on first use).
+    pub fn load(&self) -> Result<(Config, Source), IoError> {
+        domain::load(self.iceoryx_config.as_deref()).map_err(IoError::from)
+    }
+
     /// The iceoryx2 config these options name.
     pub fn load_config(&self) -> Result<Config, IoError> {
-        match &self.iceoryx_config {
-            None => Ok(Config::global_config().clone()),
-            Some(path) => {
-                let text = path.to_string_lossy();
-                let file = FilePath::new(text.as_bytes()).map_err(|e| IoError::IceoryxConfig {
-                    path: path.clone(),
-                    reason: format!("not a valid file path ({e:?})"),
-                })?;
-                Config::from_file(&file).map_err(|e| IoError::IceoryxConfig {
-                    path: path.clone(),
-                    reason: format!("{e:?}"),
-                })
-            }
-        }
+        self.load().map(|(config, _)| config)
     }
 }
 
@@ -153,6 +158,10 @@ pub struct Setup<S: iceoryx2::service::Service = ipc::Service> {
     pub names: ServiceNames,
     /// The node every service and port of this role hangs off.
     pub node: Node<S>,
+    /// The iceoryx2 config the node was created with.
+    pub config: Config,
+    /// Where that config came from.
+    pub source: Source,
 }
 
 impl<S: iceoryx2::service::Service> Setup<S> {
@@ -160,7 +169,7 @@ impl<S: iceoryx2::service::Service> Setup<S> {
     /// and creates a node called `node_name`.
     pub fn new(opts: &IpcOptions, node_name: &str) -> Result<Self, IoError> {
         let names = opts.service_names()?;
-        let config = opts.load_config()?;
+        let (config, source) = opts.load()?;
         cleanup_dead_nodes(&config);
         let name = NodeName::new(node_name).map_err(|e| IoError::Node {
             reason: format!("node name {node_name:?} refused ({e:?})"),
@@ -173,7 +182,13 @@ impl<S: iceoryx2::service::Service> Setup<S> {
             .map_err(|e| IoError::Node {
                 reason: e.to_string(),
             })?;
-        Ok(Self { names, node })
+        domain::harden(&config, &source);
+        Ok(Self {
+            names,
+            node,
+            config,
+            source,
+        })
     }
 
     /// The full name of one service, `<prefix>/<service>`.
@@ -246,15 +261,21 @@ pub fn open_pubsub<S: Service, T: Debug + ZeroCopySend + 'static>(
     history: usize,
 ) -> Result<Factory<S, T>, IoError> {
     let name = setup.service_name(kind)?;
-    setup
+    let builder = setup
         .node
         .service_builder(&name)
         .publish_subscribe::<T>()
         .max_publishers(1)
-        .max_subscribers(MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(SAMPLE_BUFFER)
         .history_size(history)
-        .enable_safe_overflow(true)
+        .enable_safe_overflow(true);
+    let builder = match kind {
+        ServiceKind::Status => builder
+            .max_subscribers(STATUS_MAX_SUBSCRIBERS)
+            .max_nodes(STATUS_MAX_NODES),
+        _ => builder.max_subscribers(MAX_SUBSCRIBERS),
+    };
+    builder
         .open_or_create()
         .map_err(|e| setup.open_error(kind, e))
 }

@@ -145,7 +145,10 @@ fn ctrl_c_on_the_demo_leaves_no_child_and_no_stale_node() {
         assert!(!alive(*k), "child {k} survived the demo");
     }
     let mut stale = Vec::new();
-    Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
+    let config = flexlink::io::ipc::IpcOptions::new("list")
+        .load_config()
+        .unwrap();
+    Node::<ipc::Service>::list(&config, |state| {
         if let NodeState::Dead(view) = &state
             && let Ok(pid) = view.id().pid::<ipc::Service>()
             && kids.contains(&pid.value())

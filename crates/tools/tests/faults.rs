@@ -431,7 +431,12 @@ impl Tap {
         let name = format!("{prefix}/measurement");
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let thread = std::thread::spawn(move || {
+            // The default flexlink domain, as every binary uses it.
+            let config = flexlink::io::ipc::IpcOptions::new("tap")
+                .load_config()
+                .unwrap();
             let node = NodeBuilder::new()
+                .config(&config)
                 .signal_handling_mode(SignalHandlingMode::Disabled)
                 .create::<ipc::Service>()
                 .unwrap();
@@ -531,7 +536,10 @@ fn killed_controller_trips_the_plant_watchdog_and_a_restart_runs_20_times() {
             use iceoryx2::node::NodeView;
             use iceoryx2::prelude::*;
             let mut stale = false;
-            Node::<ipc::Service>::list(iceoryx2::config::Config::global_config(), |state| {
+            let config = flexlink::io::ipc::IpcOptions::new("list")
+                .load_config()
+                .unwrap();
+            Node::<ipc::Service>::list(&config, |state| {
                 if let NodeState::Dead(view) = &state
                     && view
                         .id()

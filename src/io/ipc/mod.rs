@@ -33,10 +33,11 @@ mod plant;
 pub use operator::{ControlClient, ControlServer, StatusPublisher, StatusSubscriber};
 pub use plant::{IpcPlantEndpoint, IpcPlantIo};
 
+pub use crate::protocol::ports;
 pub use crate::protocol::rt_service;
 pub use crate::protocol::service::{
     IpcOptions, MAX_CONTROL_CLIENTS, MAX_SUBSCRIBERS, SAMPLE_BUFFER, STATUS_HISTORY,
-    cleanup_dead_nodes,
+    STATUS_MAX_SUBSCRIBERS, cleanup_dead_nodes,
 };
 
 impl From<&crate::config::IpcConfig> for IpcOptions {

@@ -3,7 +3,9 @@
 //!
 //! - [`StatusPublisher`] (daemon, non-RT thread) and [`StatusSubscriber`]
 //!   (CLI, monitors) carry [`ControllerStatus`] on `<p>/status`, with a
-//!   history of one so that a CLI started late sees the newest status.
+//!   history of one so that a CLI started late sees the newest status. The
+//!   service allows [`STATUS_MAX_SUBSCRIBERS`] watchers at once; one more
+//!   gets [`IoError::NoSubscriberSlot`], which says so.
 //! - [`ControlServer`] (daemon, polled without blocking by its non-RT
 //!   thread) and [`ControlClient`] (CLI) carry [`ControlRequest`] →
 //!   [`ControlResponse`] on `<p>/control` (iceoryx2 request-response).
@@ -17,7 +19,7 @@ use std::time::Instant;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::builder::request_response::RequestResponseOpenError;
@@ -28,8 +30,8 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 use super::rt_service::RtService;
 use crate::io::{IoError, PortKind, ServiceKind};
 use crate::protocol::service::{
-    IpcOptions, MAX_CONTROL_CLIENTS, SAMPLE_BUFFER, STATUS_HISTORY, Setup, open_pubsub, port_error,
-    single_publisher,
+    IpcOptions, MAX_CONTROL_CLIENTS, SAMPLE_BUFFER, STATUS_HISTORY, STATUS_MAX_SUBSCRIBERS, Setup,
+    open_pubsub, port_error, single_publisher,
 };
 use crate::protocol::{ControlRequest, ControlResponse, ControllerStatus};
 
@@ -111,13 +113,29 @@ impl StatusSubscriber {
                     prefix: opts.prefix.clone(),
                     service: ServiceKind::Status,
                 },
+                PublishSubscribeOpenError::ExceedsMaxNumberOfNodes => IoError::NoSubscriberSlot {
+                    prefix: opts.prefix.clone(),
+                    service: ServiceKind::Status,
+                    limit: STATUS_MAX_SUBSCRIBERS,
+                },
                 e => setup.open_error(ServiceKind::Status, e),
             })?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(SAMPLE_BUFFER)
             .create()
-            .map_err(|e| port_error(ServiceKind::Status, PortKind::Subscriber, e))?;
+            .map_err(|e| match e {
+                // Every slot is held by another watcher: say so, rather
+                // than iceoryx2's ExceedsMaxSupportedSubscribers.
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                    IoError::NoSubscriberSlot {
+                        prefix: opts.prefix.clone(),
+                        service: ServiceKind::Status,
+                        limit: service.static_config().max_subscribers(),
+                    }
+                }
+                e => port_error(ServiceKind::Status, PortKind::Subscriber, e),
+            })?;
         Ok(Self {
             subscriber,
             _service: service,

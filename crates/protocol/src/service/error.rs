@@ -6,6 +6,7 @@ use core::time::Duration;
 use std::path::PathBuf;
 
 use crate::PrefixError;
+use crate::domain::DomainError;
 
 /// Which of the four flexlink services an error concerns (see
 /// [`crate::ServiceNames`]).
@@ -85,6 +86,9 @@ pub enum IoError {
         /// What iceoryx2 reported.
         reason: String,
     },
+    /// The user's private iceoryx2 domain could not be set up
+    /// ([`crate::domain`]).
+    Domain(DomainError),
     /// The iceoryx2 node could not be created.
     Node {
         /// What iceoryx2 reported.
@@ -126,6 +130,16 @@ pub enum IoError {
         prefix: String,
         /// The service that was missing or had no server.
         service: ServiceKind,
+    },
+    /// Every subscriber slot of a service is taken (e.g. too many
+    /// `flexlink status --watch` at once).
+    NoSubscriberSlot {
+        /// The service-name prefix.
+        prefix: String,
+        /// The service.
+        service: ServiceKind,
+        /// How many subscribers the service allows.
+        limit: usize,
     },
     /// No answer came within the timeout.
     Timeout {
@@ -175,6 +189,7 @@ impl fmt::Display for IoError {
                 "iceoryx2 config {}: expected a readable iceoryx2 TOML config, got {reason}",
                 path.display()
             ),
+            Self::Domain(e) => write!(f, "{e}"),
             Self::Node { reason } => write!(f, "cannot create the iceoryx2 node: {reason}"),
             Self::OpenService {
                 service,
@@ -204,6 +219,16 @@ impl fmt::Display for IoError {
                 "no flexlink controller answers on {prefix}/{service}: expected a running \
                  flexlinkd with ipc.prefix = {prefix:?}"
             ),
+            Self::NoSubscriberSlot {
+                prefix,
+                service,
+                limit,
+            } => write!(
+                f,
+                "all {limit} subscriber slots of {prefix}/{service} are taken (expected a free \
+                 one): other watchers (`flexlink status --watch`, monitors) hold them; close one \
+                 and try again"
+            ),
             Self::Timeout { service, waited } => write!(
                 f,
                 "no answer on the {service} service within {} ms",
@@ -226,3 +251,12 @@ impl fmt::Display for IoError {
 }
 
 impl std::error::Error for IoError {}
+
+impl From<DomainError> for IoError {
+    fn from(e: DomainError) -> Self {
+        match e {
+            DomainError::Parse { path, reason } => Self::IceoryxConfig { path, reason },
+            e => Self::Domain(e),
+        }
+    }
+}

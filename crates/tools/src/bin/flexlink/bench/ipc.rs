@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Args;
+use flexlink::io::PlantIo;
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
-use flexlink::io::{PlantEndpoint, PlantIo};
 use flexlink::protocol::{Command, Measurement};
 use flexlink::rt::now_ns;
 use hdrhistogram::Histogram;

@@ -1,0 +1,147 @@
+//! A whole flexlink driver on the kit, with fake hardware: a rigid joint
+//! (inertia J, viscous damping B) that a torque drives towards a spring
+//! surface, a force sensor on the surface, and piezo sensors that echo the
+//! applied voltages. Replace `FakeBench` by your amplifiers, drive and
+//! sensors; the kit keeps the rest of docs/protocol.md.
+//!
+//! ```sh
+//! cargo run --release -p flexlink-driver --example fake_hardware -- --prefix demo --lockstep &
+//! cargo run --release --bin flexlinkd -- --prefix demo --lockstep --duration 3
+//! ```
+//!
+//! Options: --prefix P (default flexlink), --lockstep | --realtime (default),
+//! --rate HZ (default 10000, the controller's control.rate_hz), --channels N
+//! (default 4), --watchdog-timeout S (default 0.005), --iceoryx-config FILE.
+
+use flexlink_driver::{Driver, DriverConfig, Hardware, Pacing, Tick, plant_status};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
+
+/// The fake bench: SI units throughout.
+struct FakeBench {
+    channels: u32,
+    theta: f64,                // joint angle [rad], + towards the surface
+    theta_dot: f64,            // joint rate [rad/s]
+    torque: f64,               // applied torque [N·m]
+    v_pa: [f64; MAX_CHANNELS], // applied piezo voltages [V]
+}
+
+const INERTIA: f64 = 0.05; // J [kg·m²]
+const DAMPING: f64 = 0.1; // B [N·m·s/rad]
+const SURFACE: f64 = 0.06; // surface at θ = 0.06 rad
+const STIFFNESS: f64 = 2000.0; // surface stiffness [N/rad] (at the tip)
+const TORQUE_LIMIT: f64 = 5.0; // the drive's limit [N·m]
+const VOLTAGE_LIMIT: f64 = 200.0; // the amplifiers' limit [V]
+
+impl FakeBench {
+    fn force(&self) -> f64 {
+        (STIFFNESS * (self.theta - SURFACE)).max(0.0)
+    }
+}
+
+impl Hardware for FakeBench {
+    type Error = std::convert::Infallible;
+
+    fn channels(&self) -> u32 {
+        self.channels
+    }
+
+    fn apply(&mut self, cmd: &Command) -> Result<(), Self::Error> {
+        self.torque = cmd.torque.clamp(-TORQUE_LIMIT, TORQUE_LIMIT);
+        let n = (cmd.channels.min(self.channels)) as usize;
+        self.v_pa = [0.0; MAX_CHANNELS];
+        for (out, v) in self.v_pa.iter_mut().zip(&cmd.v_pa[..n]) {
+            *out = v.clamp(-VOLTAGE_LIMIT, VOLTAGE_LIMIT);
+        }
+        Ok(())
+    }
+
+    fn safe_state(&mut self) -> Result<(), Self::Error> {
+        self.torque = 0.0;
+        self.v_pa = [0.0; MAX_CHANNELS];
+        Ok(())
+    }
+
+    fn read(&mut self, tick: &Tick, m: &mut Measurement) -> Result<(), Self::Error> {
+        // "Real" hardware moves on its own; the fake one is integrated
+        // over the periods since the last read (semi-implicit Euler).
+        let dt = tick.period_ns as f64 * 1e-9;
+        for _ in 0..tick.periods {
+            let contact = STIFFNESS * (self.theta - SURFACE).max(0.0) * 0.3; // lever 0.3 m
+            let accel = (self.torque - DAMPING * self.theta_dot - contact) / INERTIA;
+            self.theta_dot += accel * dt;
+            self.theta += self.theta_dot * dt;
+        }
+        m.theta = self.theta;
+        m.theta_dot = self.theta_dot;
+        m.force = self.force();
+        for (i, v) in m.v_ps[..self.channels as usize].iter_mut().enumerate() {
+            *v = 0.01 * self.v_pa[i]; // a sensor plate sees a little of its pair
+        }
+        m.status = plant_status::SIMULATED; // fake, but no ground truth
+        Ok(())
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .init();
+    let (mut prefix, mut pacing, mut rate, mut channels, mut timeout, mut iox) = (
+        "flexlink".to_string(),
+        Pacing::Realtime,
+        10_000.0,
+        4,
+        0.005,
+        None,
+    );
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let mut value = || args.next().unwrap_or_default();
+        match a.as_str() {
+            "--prefix" => prefix = value(),
+            "--lockstep" => pacing = Pacing::Lockstep,
+            "--realtime" => pacing = Pacing::Realtime,
+            "--rate" => rate = value().parse().unwrap_or(f64::NAN),
+            "--channels" => channels = value().parse().unwrap_or(u32::MAX),
+            "--watchdog-timeout" => timeout = value().parse().unwrap_or(f64::NAN),
+            "--iceoryx-config" => iox = Some(value().into()),
+            other => {
+                return fail(
+                    2,
+                    &format!("unknown argument {other:?} (see the file's docs)"),
+                );
+            }
+        }
+    }
+    if channels as usize > MAX_CHANNELS {
+        return fail(2, &format!("--channels: expected 0..={MAX_CHANNELS}"));
+    }
+    let config = match DriverConfig::new(&prefix, pacing, rate, timeout) {
+        Ok(c) => c.with_iceoryx_config(iox),
+        Err(e) => return fail(2, &e.to_string()),
+    };
+    let mut driver = match Driver::open(config, "fake-hardware") {
+        Ok(d) => d,
+        Err(e) => return fail(1, &e.to_string()),
+    };
+    let mut bench = FakeBench {
+        channels,
+        theta: 0.0,
+        theta_dot: 0.0,
+        torque: 0.0,
+        v_pa: [0.0; MAX_CHANNELS],
+    };
+    tracing::info!("fake hardware on {prefix:?}, {pacing:?} at {rate} Hz, {channels} channels");
+    match driver.run(&mut bench) {
+        Ok(s) => {
+            tracing::info!("stopped: {s:?}");
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => fail(1, &e.to_string()),
+    }
+}
+
+fn fail(code: u8, msg: &str) -> std::process::ExitCode {
+    eprintln!("fake_hardware: error: {msg}");
+    std::process::ExitCode::from(code)
+}

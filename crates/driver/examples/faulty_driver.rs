@@ -1,0 +1,178 @@
+//! A deliberately broken driver, for the tests of `flexlink check-driver`:
+//! fake hardware with no dynamics, and one duty of docs/protocol.md broken
+//! per `--fault`. **Not an example to copy** — `fake_hardware.rs` is.
+//!
+//! It runs its own small loop (on the kit's clock, watchdog and ports) so
+//! that it can break what the kit would never let a driver break:
+//!
+//! | `--fault`      | what it does wrong |
+//! |----------------|--------------------|
+//! | `none`         | nothing (the fixture's baseline) |
+//! | `watchdog-50ms`| trips only after 50 ms without a command (the bound is < 10 ms) |
+//! | `repeat-seq`   | every 50th sample repeats the previous `seq` |
+//! | `ignore-enable`| applies the torque of an `enable = 0` command |
+//! | `no-trip-count`| never counts watchdog trips (`watchdog_trips` stays 0, as in v1) |
+//! | `extra-bit`    | sets an undefined status bit (bit 9) |
+//! | `free-run`     | in lockstep, publishes every millisecond without waiting for commands |
+//! | `wrong-type`   | creates `<p>/measurement` with the v1 type name and layout |
+//!
+//! Usage: `faulty_driver --prefix P --fault F [--lockstep] [--rate HZ]
+//! [--channels N] [--iceoryx-config FILE]`.
+
+use std::sync::atomic::Ordering;
+
+use flexlink_driver::{RunSignals, monotonic_ns, sleep_until_ns};
+use flexlink_protocol::ports::DriverPorts;
+use flexlink_protocol::service::{IpcOptions, ServiceKind, Setup};
+use flexlink_protocol::{Command, Measurement, plant_status};
+use iceoryx2::prelude::*;
+
+/// The v1 measurement: 8 bytes shorter, another type name.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("flexlink/measurement/v1")]
+#[repr(C)]
+struct MeasurementV1 {
+    words: [u64; 32],
+}
+
+fn main() {
+    let (mut prefix, mut fault, mut lockstep, mut rate, mut channels, mut iox) = (
+        String::from("flexlink"),
+        String::from("none"),
+        false,
+        1000.0,
+        4u32,
+        None,
+    );
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let mut v = || args.next().unwrap_or_default();
+        match a.as_str() {
+            "--prefix" => prefix = v(),
+            "--fault" => fault = v(),
+            "--lockstep" => lockstep = true,
+            "--realtime" => lockstep = false,
+            "--rate" => rate = v().parse().unwrap_or(1000.0),
+            "--channels" => channels = v().parse().unwrap_or(4),
+            "--iceoryx-config" => iox = Some(v().into()),
+            other => panic!("faulty_driver: unknown argument {other:?}"),
+        }
+    }
+    let signals = RunSignals::install().expect("signal handler");
+    let opts = IpcOptions {
+        prefix,
+        iceoryx_config: iox,
+    };
+    if fault == "wrong-type" {
+        let setup = Setup::<ipc::Service>::new(&opts, "faulty-driver").expect("node");
+        let name = setup.service_name(ServiceKind::Measurement).expect("name");
+        let service = setup
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<MeasurementV1>()
+            .open_or_create()
+            .expect("service");
+        let publisher = service.publisher_builder().create().expect("publisher");
+        while !signals.stop.load(Ordering::Relaxed) {
+            let _ = publisher.send_copy(MeasurementV1::default());
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        return;
+    }
+    let mut ports = DriverPorts::open_named(&opts, "faulty-driver").expect("ports");
+    let period = (1e9 / rate) as u64;
+    let timeout = if fault == "watchdog-50ms" {
+        50_000_000
+    } else {
+        5_000_000
+    };
+    // The kit's Watchdog refuses 50 ms (it keeps the bound); this fixture
+    // breaks it on purpose with its own arithmetic.
+    let (mut seq, mut last_seq_out, mut trips) = (0u64, 0u64, 0u64);
+    let (mut last_cmd, mut fed_at, mut tripped): (Option<Command>, u64, bool) = (None, 0, false);
+    let origin = monotonic_ns();
+    let mut k = 0u64;
+    while lockstep && !ports.controller_connected() && !signals.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    let mut publish =
+        |ports: &mut DriverPorts, k: u64, cmd: Option<&Command>, tripped: bool, trips: u64| {
+            seq += 1;
+            let mut out = seq;
+            if fault == "repeat-seq" && seq % 50 == 0 {
+                out = last_seq_out;
+                seq -= 1;
+            }
+            last_seq_out = out;
+            let enabled = match cmd {
+                Some(c) => (c.enable == 1 || fault == "ignore-enable") && !tripped,
+                None => false,
+            };
+            let torque = if enabled {
+                cmd.map_or(0.0, |c| c.torque)
+            } else {
+                0.0
+            };
+            let mut m = Measurement {
+                seq: out,
+                stamp_ns: if lockstep {
+                    k * period
+                } else {
+                    origin + k * period
+                },
+                command_seq: cmd.map_or(0, |c| c.seq),
+                channels,
+                status: plant_status::SIMULATED | plant_status::TRUTH_VALID,
+                watchdog_trips: if fault == "no-trip-count" { 0 } else { trips },
+                ..Measurement::default()
+            };
+            m.truth.applied_torque = torque;
+            if enabled {
+                m.status |= plant_status::ACTUATORS_ENABLED;
+            }
+            if tripped {
+                m.status |= plant_status::WATCHDOG_TRIPPED;
+            }
+            if lockstep {
+                m.status |= plant_status::LOCKSTEP;
+            }
+            if fault == "extra-bit" {
+                m.status |= 1 << 9;
+            }
+            let _ = ports.publish(&m);
+        };
+    publish(&mut ports, 0, None, false, 0);
+    while !signals.stop.load(Ordering::Relaxed) {
+        if lockstep {
+            let cmd = ports.read_command().ok().flatten();
+            match cmd {
+                Some(c) if last_cmd.is_none_or(|l| l.seq != c.seq) => last_cmd = Some(c),
+                _ if fault == "free-run" => std::thread::sleep(std::time::Duration::from_millis(1)),
+                _ => {
+                    std::thread::sleep(std::time::Duration::from_micros(50));
+                    continue;
+                }
+            }
+            k += 1;
+            publish(&mut ports, k, last_cmd.as_ref(), false, 0);
+            continue;
+        }
+        k += 1;
+        sleep_until_ns(origin + k * period);
+        let now = monotonic_ns();
+        if let Some(c) = ports.read_command().ok().flatten()
+            && last_cmd.is_none_or(|l| l.seq != c.seq)
+        {
+            last_cmd = Some(c);
+            fed_at = now;
+            tripped = false;
+        }
+        if last_cmd.is_some() && !tripped && now.saturating_sub(fed_at) >= timeout {
+            tripped = true;
+            trips += 1;
+        }
+        publish(&mut ports, k, last_cmd.as_ref(), tripped, trips);
+    }
+    // Stopped: a last, safe sample.
+    publish(&mut ports, k + 1, None, tripped, trips);
+}

@@ -1,0 +1,91 @@
+//! flexlink-driver: the driver kit. A driver author implements
+//! [`Hardware`] — read the sensors, apply the outputs, go to the safe state
+//! — and the kit keeps every other duty of `docs/protocol.md`:
+//!
+//! - **pacing** ([`Pacing`]): in real time, one measurement per control
+//!   period against absolute `CLOCK_MONOTONIC` deadlines, newest command
+//!   applied and held (zero-order hold), late wake-ups caught up and
+//!   counted; in lockstep, exactly one period per command, the first sample
+//!   only once a controller is connected;
+//! - **the watchdog** ([`Watchdog`]): no new command for the timeout
+//!   (always below [`MAX_WATCHDOG_TIMEOUT_NS`], 10 ms) → [`Hardware::safe_state`]
+//!   at once, even between two periods, `WATCHDOG_TRIPPED` on every sample
+//!   while tripped and a trip count ([`Measurement::watchdog_trips`]) that
+//!   only grows; cleared by the next command;
+//! - **the single-instance check and the clean-up of dead nodes**
+//!   ([`Driver::open`], through the protocol crate's
+//!   [`flexlink_protocol::ports::DriverPorts`]);
+//! - **sequence numbers and stamps**: `seq` 1, 2, 3… one per sample,
+//!   `stamp_ns` strictly increasing (plant time in lockstep,
+//!   `CLOCK_MONOTONIC` of the period in real time), `command_seq` the last
+//!   command applied;
+//! - **the status flags**: `ACTUATORS_ENABLED`, `WATCHDOG_TRIPPED` and
+//!   `LOCKSTEP` from what the kit did; `SIMULATED`, `TRUTH_VALID` and
+//!   `FINISHED` from the hardware; every other bit 0; piezo entries beyond
+//!   `channels` and the ground truth without `TRUTH_VALID` zeroed;
+//! - **`enable = 0` and shutdown**: any command with `enable != 1` is the
+//!   safe state; SIGINT/SIGTERM ([`RunSignals::install`]) → safe state, one
+//!   last sample, return.
+//!
+//! ```no_run
+//! use flexlink_driver::{Driver, DriverConfig, Hardware, Pacing, Tick};
+//! use flexlink_protocol::{Command, Measurement};
+//!
+//! struct Bench; // your amplifiers, drive and force sensor
+//!
+//! impl Hardware for Bench {
+//!     type Error = std::io::Error;
+//!     fn channels(&self) -> u32 { 4 }
+//!     fn apply(&mut self, cmd: &Command) -> Result<(), Self::Error> {
+//!         // write cmd.torque [N·m] and cmd.v_pa[..4] [V] to the hardware
+//!         Ok(())
+//!     }
+//!     fn safe_state(&mut self) -> Result<(), Self::Error> {
+//!         // zero torque, zero volts, disable the amplifiers
+//!         Ok(())
+//!     }
+//!     fn read(&mut self, _tick: &Tick, m: &mut Measurement) -> Result<(), Self::Error> {
+//!         // m.theta = …; m.theta_dot = …; m.force = …; m.v_ps[..4] = …
+//!         Ok(())
+//!     }
+//! }
+//!
+//! let config = DriverConfig::new("flexlink", Pacing::Realtime, 10_000.0, 0.005)?;
+//! let summary = Driver::open(config, "my-driver")?.run(&mut Bench)?;
+//! eprintln!("{summary:?}");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! `examples/fake_hardware.rs` is a whole driver in under 150 lines, and
+//! the simulator `flexlink-plant` is one more implementation of
+//! [`Hardware`]; `flexlink check-driver --prefix P` checks any running
+//! driver, in whatever language, against the protocol.
+//!
+//! The per-period path ([`run`], [`Hardware`] calls excepted) neither
+//! allocates, locks nor logs (tested with a counting allocator in
+//! `tests/no_alloc.rs`); the hardware's own calls must keep to that too.
+//!
+//! Dependencies: `flexlink-protocol` (iceoryx2), `ctrlc`, `libc`,
+//! `tracing`. Nothing else of flexlink.
+
+#![deny(missing_docs)]
+
+mod clock;
+mod driver;
+mod endpoint;
+mod hardware;
+mod run;
+mod watchdog;
+
+pub use clock::{monotonic_ns, sleep_until_ns};
+pub use driver::{Driver, DriverConfig, DriverError};
+pub use endpoint::Endpoint;
+pub use flexlink_protocol::{
+    Command, DEFAULT_WATCHDOG_TIMEOUT_NS, MAX_CHANNELS, MAX_WATCHDOG_TIMEOUT_NS, Measurement,
+    PlantTruth, plant_status,
+};
+pub use hardware::{Hardware, Tick};
+pub use run::{
+    MAX_CATCH_UP, Pacing, RunEnd, RunError, RunSignals, RunSummary, Timing, TimingError, run,
+};
+pub use watchdog::Watchdog;
