@@ -1410,10 +1410,13 @@ mod tests {
 
     #[test]
     fn a_restarted_plant_re_baselines_the_trip_count() {
-        let mut s = approaching();
+        // The first count seen is a baseline, not a rise.
+        let mut s = Supervisor::new(params());
+        let mut m = meas(1, 0.0);
+        m.watchdog_trips = 7;
+        cycle(&mut s, Some(&m), 0.0);
         let mut m = meas(2, 0.0);
         m.watchdog_trips = 7;
-        // The first count seen is a baseline, not a rise.
         cycle(&mut s, Some(&m), 1e-4);
         assert_eq!(s.mode(), Mode::Approach);
         let mut ev = Events::new();

@@ -37,8 +37,8 @@
 //!
 //! # Size and throughput
 //!
-//! A [`CycleRecord`] is 424 bytes in memory, so a ring holding one second
-//! at 10 kHz takes 4.2 MB. In the file, one cycle with 4 channels costs
+//! A [`CycleRecord`] is 432 bytes in memory, so a ring holding one second
+//! at 10 kHz takes 4.3 MB. In the file, one cycle with 4 channels costs
 //! about 1.1 kB (four JSON messages plus MCAP framing and message indexes;
 //! `/mode` only on change): ≈ 11 MB/s at 10 kHz, ≈ 33 MB for the 3 s
 //! reference run. Measured once on this 2-core VM (not a test): the writer
@@ -240,6 +240,6 @@ mod tests {
 
     #[test]
     fn record_size_is_as_documented() {
-        assert_eq!(CycleRecord::SIZE, 424);
+        assert_eq!(CycleRecord::SIZE, 432);
     }
 }

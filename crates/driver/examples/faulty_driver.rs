@@ -88,7 +88,7 @@ fn main() {
     };
     // The kit's Watchdog refuses 50 ms (it keeps the bound); this fixture
     // breaks it on purpose with its own arithmetic.
-    let (mut seq, mut last_seq_out, mut trips) = (0u64, 0u64, 0u64);
+    let (mut seq, mut sent, mut last_seq_out, mut trips) = (0u64, 0u64, 0u64, 0u64);
     let (mut last_cmd, mut fed_at, mut tripped): (Option<Command>, u64, bool) = (None, 0, false);
     let origin = monotonic_ns();
     let mut k = 0u64;
@@ -97,12 +97,13 @@ fn main() {
     }
     let mut publish =
         |ports: &mut DriverPorts, k: u64, cmd: Option<&Command>, tripped: bool, trips: u64| {
-            seq += 1;
-            let mut out = seq;
-            if fault == "repeat-seq" && seq % 50 == 0 {
-                out = last_seq_out;
-                seq -= 1;
-            }
+            sent += 1;
+            let out = if fault == "repeat-seq" && sent % 50 == 0 {
+                last_seq_out
+            } else {
+                seq += 1;
+                seq
+            };
             last_seq_out = out;
             let enabled = match cmd {
                 Some(c) => (c.enable == 1 || fault == "ignore-enable") && !tripped,

@@ -5,6 +5,7 @@
 //! failure, 2 bad input (config, arguments).
 
 mod bench;
+mod check_driver;
 mod demo;
 mod design;
 mod modes;
@@ -51,6 +52,10 @@ enum Command {
     Report(ops::ReportArgs),
     /// Measure the RT loop (beside cyclictest), the iceoryx2 round trip and the laws.
     Bench(bench::BenchArgs),
+    /// Check a running driver against docs/protocol.md (stands in for the controller).
+    CheckDriver(check_driver::CheckArgs),
+    /// Print the iceoryx2 config file this user's flexlink processes share by default.
+    IpcConfig,
 }
 
 /// A CLI failure with its exit code.
@@ -88,6 +93,15 @@ pub fn load_config(path: Option<&PathBuf>) -> Result<flexlink::config::Loaded, F
     })
 }
 
+/// `flexlink ipc-config`: the iceoryx2 config every flexlink process of this
+/// user loads without `--iceoryx-config` (set up on first use); a driver in
+/// another language loads the same file.
+fn ipc_config() -> Result<(), Failure> {
+    let source = flexlink::protocol::domain::resolve(None).map_err(Failure::runtime)?;
+    println!("{}", source.path().display());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     flexlink::logging::init("info");
     let cli = Cli::parse();
@@ -104,6 +118,8 @@ fn main() -> ExitCode {
         Command::Export(a) => ops::export(&a),
         Command::Report(a) => ops::report(&a),
         Command::Bench(a) => bench::run(&a),
+        Command::CheckDriver(a) => check_driver::run(&a),
+        Command::IpcConfig => ipc_config(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
