@@ -129,6 +129,7 @@ fn measurement_table_matches() {
             v_ps: "[f64; 8]",
             channels: "u32",
             status: "u32",
+            watchdog_trips: "u64",
             truth: "PlantTruth",
         }),
     );
@@ -225,6 +226,7 @@ fn type_names_are_documented() {
     // SAFETY: `type_name` only returns the static name set by the derive.
     let names = unsafe {
         [
+            <PlantTruth as ZeroCopySend>::type_name(),
             <Measurement as ZeroCopySend>::type_name(),
             <Command as ZeroCopySend>::type_name(),
             <ControllerStatus as ZeroCopySend>::type_name(),
@@ -234,10 +236,37 @@ fn type_names_are_documented() {
     };
     for name in names {
         assert!(
+            name.ends_with(&format!("/v{}", flexlink::protocol::PROTOCOL_VERSION)),
+            "{name}: the type name carries the protocol version"
+        );
+        if name.contains("plant-truth") {
+            continue; // embedded, never a service payload
+        }
+        assert!(
             DOC.contains(&format!("`{name}`")),
             "docs/protocol.md does not name the type {name}"
         );
     }
+    // The example a C driver copies: name, size and alignment of the
+    // measurement, and the user header.
+    let example = format!(
+        "`\"{}\"`, {}, {}",
+        unsafe { <Measurement as ZeroCopySend>::type_name() },
+        size_of::<Measurement>(),
+        align_of::<Measurement>()
+    );
+    assert!(
+        DOC.contains(&example),
+        "docs/protocol.md lacks the type example {example}"
+    );
+    assert!(DOC.contains("`\"()\"`, 0, 1"), "the user header example");
+    assert!(
+        DOC.contains(&format!(
+            "# The flexlink protocol (v{})",
+            flexlink::protocol::PROTOCOL_VERSION
+        )),
+        "the title names the protocol version"
+    );
 }
 
 /// Whether some table row reads `| value | `name` | ...`.

@@ -224,3 +224,105 @@ pub fn realtime_plant(cfg: &std::path::Path, p: &str) -> Kid {
             .stderr(std::process::Stdio::null()),
     )
 }
+
+/// An example of the driver kit (package `flexlink-driver`), built on
+/// demand into the same target directory and profile as this test.
+pub fn driver_example(name: &str) -> PathBuf {
+    static BUILD: Once = Once::new();
+    let exe = std::env::current_exe().expect("test executable");
+    let dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("bin dir")
+        .to_path_buf();
+    BUILD.call_once(|| {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut c = Command::new(cargo);
+        c.args(["build", "--quiet", "--examples", "-p", "flexlink-driver"]);
+        c.arg("--manifest-path")
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
+        if dir.ends_with("release") {
+            c.arg("--release");
+        }
+        if let Some(target) = dir.parent() {
+            c.arg("--target-dir").arg(target);
+        }
+        let ok = c.status().map(|s| s.success()).unwrap_or(false);
+        assert!(ok, "building the flexlink-driver examples failed");
+    });
+    let p = dir.join("examples").join(name);
+    assert!(p.exists(), "{} missing", p.display());
+    p
+}
+
+/// The Python example driver, if `python3` can import `iceoryx2` here
+/// (`.ci/run` installs it; elsewhere a test that needs it says why it
+/// skips).
+pub fn python_driver() -> Option<PathBuf> {
+    let script = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/python-driver/fake_driver.py"
+    ));
+    let script = if script.exists() {
+        script
+    } else {
+        // flexlink-tools' tests: the workspace root is two levels up.
+        PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../examples/python-driver/fake_driver.py"
+        ))
+    };
+    let ok = Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        eprintln!(
+            "SKIPPED: python3 cannot import iceoryx2 (pip install -r examples/python-driver/requirements.txt); \
+             the Python driver is not tested here"
+        );
+        return None;
+    }
+    Some(script)
+}
+
+/// Waits until a driver publishes `<prefix>/measurement` in this user's
+/// default iceoryx2 domain: its measurement publisher exists (or, for a
+/// service of another payload type, the service does). A watchdog against
+/// hangs, not a timing check.
+pub fn wait_for_driver(prefix: &str, timeout: Duration) {
+    use iceoryx2::prelude::*;
+    let config = flexlink::io::ipc::IpcOptions::new(prefix)
+        .load_config()
+        .expect("iceoryx2 config");
+    let node = NodeBuilder::new()
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .expect("node");
+    let name = ServiceName::new(&format!("{prefix}/measurement")).expect("service name");
+    let start = Instant::now();
+    while start.elapsed() < timeout {
+        let exists = <ipc::Service as iceoryx2::service::Service>::details(
+            &name,
+            &config,
+            MessagingPattern::PublishSubscribe,
+        )
+        .is_ok_and(|d| d.is_some());
+        if exists {
+            match node
+                .service_builder(&name)
+                .publish_subscribe::<flexlink::protocol::Measurement>()
+                .open()
+            {
+                Ok(s) if s.dynamic_config().number_of_publishers() > 0 => return,
+                Ok(_) => {}
+                Err(_) => return,
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("no driver published {prefix}/measurement within {timeout:?}");
+}

@@ -1,8 +1,9 @@
 //! A whole flexlink driver on the kit, with fake hardware: a rigid joint
-//! (inertia J, viscous damping B) that a torque drives towards a spring
-//! surface, a force sensor on the surface, and piezo sensors that echo the
-//! applied voltages. Replace `FakeBench` by your amplifiers, drive and
-//! sensors; the kit keeps the rest of docs/protocol.md.
+//! (inertia J, viscous damping B) that a torque drives onto a damped spring
+//! surface, a force sensor on the surface, and piezo sensors that see a
+//! little of the force. Replace `FakeBench` by your amplifiers, drive and
+//! sensors; the kit keeps the rest of docs/protocol.md. (The Python driver
+//! in examples/python-driver/ fakes the same bench.)
 //!
 //! ```sh
 //! cargo run --release -p flexlink-driver --example fake_hardware -- --prefix demo --lockstep &
@@ -16,7 +17,7 @@
 use flexlink_driver::{Driver, DriverConfig, Hardware, Pacing, Tick, plant_status};
 use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
 
-/// The fake bench: SI units throughout.
+/// The fake bench: a rigid joint on a damped spring surface (SI units).
 struct FakeBench {
     channels: u32,
     theta: f64,                // joint angle [rad], + towards the surface
@@ -25,16 +26,23 @@ struct FakeBench {
     v_pa: [f64; MAX_CHANNELS], // applied piezo voltages [V]
 }
 
-const INERTIA: f64 = 0.05; // J [kg·m²]
-const DAMPING: f64 = 0.1; // B [N·m·s/rad]
-const SURFACE: f64 = 0.06; // surface at θ = 0.06 rad
-const STIFFNESS: f64 = 2000.0; // surface stiffness [N/rad] (at the tip)
+const INERTIA: f64 = 0.185; // joint + link + tip, J [kg·m²]
+const DAMPING: f64 = 0.1; // joint damping B [N·m·s/rad]
+const LEVER: f64 = 0.5; // joint axis to tip, r_h + L [m]
+const SURFACE: f64 = 0.05; // surface position as tip displacement [m]
+const STIFFNESS: f64 = 2000.0; // fake surface stiffness [N/m]
+const SURFACE_DAMPING: f64 = 50.0; // fake surface damping [N·s/m]
 const TORQUE_LIMIT: f64 = 5.0; // the drive's limit [N·m]
 const VOLTAGE_LIMIT: f64 = 200.0; // the amplifiers' limit [V]
 
 impl FakeBench {
+    /// The contact force [N], + in compression.
     fn force(&self) -> f64 {
-        (STIFFNESS * (self.theta - SURFACE)).max(0.0)
+        let y = LEVER * self.theta;
+        if y <= SURFACE {
+            return 0.0;
+        }
+        (STIFFNESS * (y - SURFACE) + SURFACE_DAMPING * LEVER * self.theta_dot).max(0.0)
     }
 }
 
@@ -66,16 +74,15 @@ impl Hardware for FakeBench {
         // over the periods since the last read (semi-implicit Euler).
         let dt = tick.period_ns as f64 * 1e-9;
         for _ in 0..tick.periods {
-            let contact = STIFFNESS * (self.theta - SURFACE).max(0.0) * 0.3; // lever 0.3 m
-            let accel = (self.torque - DAMPING * self.theta_dot - contact) / INERTIA;
+            let accel = (self.torque - DAMPING * self.theta_dot - LEVER * self.force()) / INERTIA;
             self.theta_dot += accel * dt;
             self.theta += self.theta_dot * dt;
         }
         m.theta = self.theta;
         m.theta_dot = self.theta_dot;
         m.force = self.force();
-        for (i, v) in m.v_ps[..self.channels as usize].iter_mut().enumerate() {
-            *v = 0.01 * self.v_pa[i]; // a sensor plate sees a little of its pair
+        for v in &mut m.v_ps[..self.channels as usize] {
+            *v = 1e-3 * m.force; // a sensor plate that sees a little bending
         }
         m.status = plant_status::SIMULATED; // fake, but no ground truth
         Ok(())
@@ -105,12 +112,7 @@ fn main() -> std::process::ExitCode {
             "--channels" => channels = value().parse().unwrap_or(u32::MAX),
             "--watchdog-timeout" => timeout = value().parse().unwrap_or(f64::NAN),
             "--iceoryx-config" => iox = Some(value().into()),
-            other => {
-                return fail(
-                    2,
-                    &format!("unknown argument {other:?} (see the file's docs)"),
-                );
-            }
+            other => return fail(2, &format!("unknown argument {other:?}")),
         }
     }
     if channels as usize > MAX_CHANNELS {
@@ -124,21 +126,20 @@ fn main() -> std::process::ExitCode {
         Ok(d) => d,
         Err(e) => return fail(1, &e.to_string()),
     };
+    let (theta, theta_dot, torque, v_pa) = (0.0, 0.0, 0.0, [0.0; MAX_CHANNELS]);
     let mut bench = FakeBench {
         channels,
-        theta: 0.0,
-        theta_dot: 0.0,
-        torque: 0.0,
-        v_pa: [0.0; MAX_CHANNELS],
+        theta,
+        theta_dot,
+        torque,
+        v_pa,
     };
     tracing::info!("fake hardware on {prefix:?}, {pacing:?} at {rate} Hz, {channels} channels");
     match driver.run(&mut bench) {
-        Ok(s) => {
-            tracing::info!("stopped: {s:?}");
-            std::process::ExitCode::SUCCESS
-        }
-        Err(e) => fail(1, &e.to_string()),
+        Ok(s) => tracing::info!("stopped, outputs safe: {s:?}"),
+        Err(e) => return fail(1, &e.to_string()),
     }
+    std::process::ExitCode::SUCCESS
 }
 
 fn fail(code: u8, msg: &str) -> std::process::ExitCode {

@@ -464,7 +464,7 @@ fn realtime_rules(report: &mut Report, s: &Samples, e: &Expect) {
     report.check(
         "watchdog.safe",
         "§6",
-        tripped == n && unsafe_n == 0,
+        tripped > 0 && unsafe_n == 0,
         format!("{unsafe_n} samples after a trip with outputs not safe"),
         "ACTUATORS_ENABLED clear (and applied torque 0) while tripped",
     );

@@ -117,21 +117,23 @@ pub fn check(
     let c_name = format!("{p}/command");
     let Some(m) = details(config, &m_name) else {
         let others = measurement_services(config);
-        let hint = if others.is_empty() {
-            format!(
-                "no flexlink service at all in the domain of {source}: the driver must load the \
-                 same iceoryx2 config (root path and prefix) as the controller"
-            )
+        let seen = if others.is_empty() {
+            "no flexlink service at all there".to_string()
         } else {
-            format!(
-                "other prefixes in this domain: {}",
-                others
-                    .iter()
-                    .map(|n| n.trim_end_matches("/measurement"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )
+            let mut shown: Vec<_> = others
+                .iter()
+                .take(8)
+                .map(|n| n.trim_end_matches("/measurement"))
+                .collect();
+            if others.len() > shown.len() {
+                shown.push("…");
+            }
+            format!("prefixes seen there: {}", shown.join(", "))
         };
+        let hint = format!(
+            "in the domain of {source} ({seen}): the driver must serve this prefix and load the \
+             same iceoryx2 config (root path and prefix) as the controller"
+        );
         report.check(
             "service.measurement",
             "§1",

@@ -138,11 +138,13 @@ impl Controller {
             if Instant::now() >= deadline {
                 return None;
             }
+            // Spin briefly (a sample is due within a period), then nap, so
+            // that on a small machine the driver gets the CPU it needs.
             spins = spins.saturating_add(1);
-            if spins < 5_000 {
+            if spins < 2_000 {
                 core::hint::spin_loop();
             } else {
-                std::thread::yield_now();
+                std::thread::sleep(Duration::from_micros(20));
             }
         }
     }

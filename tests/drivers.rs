@@ -1,0 +1,64 @@
+//! flexlinkd against drivers that are not the simulator: the driver kit's
+//! fake-hardware example (Rust) and the Python example driver, both in
+//! lockstep, through the whole approach to Regulate. The controller is the
+//! unchanged daemon; only the process behind the protocol differs.
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::*;
+
+/// Runs flexlinkd in lockstep against the driver started by `driver` and
+/// returns its log.
+fn run_against(p: &str, driver: &mut Command) -> String {
+    let _driver = Kid::spawn(driver.stdout(Stdio::null()).stderr(Stdio::null()));
+    wait_for_driver(p, Duration::from_secs(60));
+    let out = Kid::spawn(
+        Command::new(daemon())
+            .args(["--prefix", p, "--lockstep", "--duration", "1.5"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(300));
+    let log = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "flexlinkd failed: {log}");
+    log
+}
+
+fn assert_regulates(log: &str, who: &str) {
+    for step in [
+        "Idle -> Approach",
+        "Approach -> Contact",
+        "Contact -> Regulate",
+    ] {
+        assert!(log.contains(step), "{who}: no {step:?} in the log:\n{log}");
+    }
+    assert!(!log.contains("fault:"), "{who}: a fault latched:\n{log}");
+}
+
+#[test]
+fn flexlinkd_regulates_against_the_fake_hardware_example() {
+    let p = prefix("drv-fake");
+    let log = run_against(
+        &p,
+        Command::new(driver_example("fake_hardware")).args(["--prefix", &p, "--lockstep"]),
+    );
+    assert_regulates(&log, "fake_hardware");
+}
+
+#[test]
+fn flexlinkd_regulates_against_the_python_driver() {
+    let Some(script) = python_driver() else {
+        return;
+    };
+    let p = prefix("drv-py");
+    let log = run_against(
+        &p,
+        Command::new("python3")
+            .arg(&script)
+            .args(["--prefix", &p, "--lockstep"]),
+    );
+    assert_regulates(&log, "Python driver");
+}

@@ -1,0 +1,176 @@
+//! Every flexlink process uses the user's private iceoryx2 domain by
+//! default (issue 12.5), and loads its config explicitly, so that no CLI
+//! call prints iceoryx2's "No config file was loaded" warning (12.8).
+
+mod common;
+
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::*;
+use iceoryx2::prelude::*;
+
+#[test]
+fn cli_calls_print_no_iceoryx2_warning() {
+    for args in [
+        &["status", "--timeout-ms", "200"][..],
+        &["get", "--timeout-ms", "200"][..],
+        &["ipc-config"][..],
+    ] {
+        let p = prefix("quiet");
+        let o = Command::new(cli())
+            .args(args)
+            .args(if args[0] == "ipc-config" {
+                vec![]
+            } else {
+                vec!["--prefix", &p]
+            })
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !err.contains("No config file was loaded") && !err.contains("WARN"),
+            "flexlink {args:?} printed: {err}"
+        );
+    }
+}
+
+/// `[global]` of a config file, as (root-path, prefix).
+fn domain_of(file: &std::path::Path) -> (String, String) {
+    let t: toml::Table = std::fs::read_to_string(file).unwrap().parse().unwrap();
+    let g = t["global"].as_table().unwrap();
+    (
+        g["root-path"].as_str().unwrap().to_string(),
+        g["prefix"].as_str().unwrap().to_string(),
+    )
+}
+
+#[test]
+fn the_default_domain_is_private_to_the_user() {
+    let o = Command::new(cli()).arg("ipc-config").output().unwrap();
+    assert!(o.status.success());
+    let file = std::path::PathBuf::from(String::from_utf8_lossy(&o.stdout).trim());
+    // SAFETY: geteuid(2) has no preconditions.
+    let uid = unsafe { libc::geteuid() };
+    let dir = file.parent().unwrap();
+    for (path, mode_mask) in [(&file, 0o077), (&dir.to_path_buf(), 0o022)] {
+        let m = std::fs::symlink_metadata(path).unwrap();
+        assert_eq!(m.uid(), uid, "{} belongs to another user", path.display());
+        assert_eq!(
+            m.permissions().mode() & mode_mask,
+            0,
+            "{} is open to others",
+            path.display()
+        );
+    }
+    let (root, iox_prefix) = domain_of(&file);
+    assert!(root.starts_with(&format!("{}/", dir.display())), "{root}");
+    assert!(
+        iox_prefix.starts_with("flexlink_")
+            && iox_prefix.len() == "flexlink_".len() + 17
+            && iox_prefix.ends_with('_'),
+        "{iox_prefix}: expected flexlink_<16 random hex digits>_"
+    );
+    assert_ne!(iox_prefix, "iox2_");
+
+    // A plant started with no --iceoryx-config serves in that domain, and
+    // not in iceoryx2's shared built-in one.
+    let p = prefix("private");
+    let _plant = Kid::spawn(
+        Command::new(plant())
+            .args(["--prefix", &p, "--lockstep"])
+            .stderr(Stdio::null()),
+    );
+    wait_for_driver(&p, Duration::from_secs(60));
+    let has = |config: &iceoryx2::config::Config| {
+        let mut found = false;
+        let _ = ipc::Service::list(config, |d| {
+            found |= d.static_details.name().to_string() == format!("{p}/measurement");
+            CallbackProgression::Continue
+        });
+        found
+    };
+    let private = flexlink::io::ipc::IpcOptions::new(&p)
+        .load_config()
+        .unwrap();
+    assert!(has(&private), "not in the private domain");
+    assert!(
+        !has(&iceoryx2::config::Config::default()),
+        "the plant created its services in iceoryx2's shared default domain"
+    );
+    // The domain's global management segment (iceoryx2 makes it
+    // world-writable) is owner-only.
+    let segments: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            n.starts_with(&iox_prefix) && n.ends_with("global_mgmt")
+        })
+        .collect();
+    assert!(!segments.is_empty(), "no global management segment");
+    for s in segments {
+        let mode = s.metadata().unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{:?} is mode {mode:o}", s.path());
+    }
+}
+
+#[test]
+fn an_explicit_config_or_the_environment_names_another_domain() {
+    let dir = tempfile::tempdir().unwrap();
+    let shared = dir.path().join("shared.toml");
+    std::fs::write(
+        &shared,
+        format!(
+            "[global]\nroot-path = \"{}/\"\nprefix = \"flexlink_shared_{}_\"\n",
+            dir.path().join("iox").display(),
+            std::process::id()
+        ),
+    )
+    .unwrap();
+    // The environment variable points every process at the file (the way
+    // to share a domain on purpose); the CLI says which file it uses.
+    let o = Command::new(cli())
+        .arg("ipc-config")
+        .env("FLEXLINK_ICEORYX_CONFIG", &shared)
+        .output()
+        .unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).trim(),
+        shared.to_str().unwrap()
+    );
+    let p = prefix("shared");
+    let _plant = Kid::spawn(
+        Command::new(plant())
+            .args(["--prefix", &p, "--lockstep"])
+            .env("FLEXLINK_ICEORYX_CONFIG", &shared)
+            .stderr(Stdio::null()),
+    );
+    // A controller in the shared domain finds it and runs its 50 ms.
+    let o = Kid::spawn(
+        Command::new(daemon())
+            .args(["--prefix", &p, "--lockstep", "--duration", "0.05"])
+            .env("FLEXLINK_ICEORYX_CONFIG", &shared)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )
+    .wait_output(Duration::from_secs(120));
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("lockstep timeouts 0"), "{log}");
+    // It is not in the private domain.
+    let private = flexlink::io::ipc::IpcOptions::new(&p)
+        .load_config()
+        .unwrap();
+    let mut found = false;
+    let _ = ipc::Service::list(&private, |d| {
+        found |= d.static_details.name().to_string() == format!("{p}/measurement");
+        CallbackProgression::Continue
+    });
+    assert!(
+        !found,
+        "the shared-domain plant shows in the private domain"
+    );
+}
