@@ -47,11 +47,12 @@ fn type_rule<T: ZeroCopySend>() -> (String, String, usize, usize) {
 fn type_ok<T: ZeroCopySend>(s: &StaticConfig) -> bool {
     let (_, name, size, align) = type_rule::<T>();
     let d = s.publish_subscribe().message_type_details();
+    let header = d.user_header.type_name().to_string();
     d.payload.type_name().to_string() == name
         && d.payload.size() == size
         && d.payload.alignment() == align
         && d.payload.variant() == TypeVariant::FixedSize
-        && d.user_header.type_name().to_string() == "()"
+        && header == "()"
         && d.user_header.size() == 0
         && d.user_header.alignment() == 1
 }

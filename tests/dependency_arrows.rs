@@ -1,0 +1,84 @@
+//! The dependencies point one way (README, Layout): a driver links the wire
+//! contract (and the kit) without linear algebra, plotting, optimisation or
+//! recording, and the RT daemon and the simulator link no offline tools.
+//! Read from `cargo tree` over the lock file (no network).
+
+use std::process::Command;
+
+/// The crates in the normal dependency tree of `package`.
+fn tree(package: &str) -> Vec<String> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let out = Command::new(cargo)
+        .args([
+            "tree",
+            "--offline",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+            "-p",
+            package,
+        ])
+        .arg("--manifest-path")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"))
+        .output()
+        .expect("cargo tree");
+    assert!(
+        out.status.success(),
+        "cargo tree -p {package}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .collect()
+}
+
+fn assert_none(package: &str, forbidden: &[&str]) {
+    let crates = tree(package);
+    let found: Vec<_> = forbidden
+        .iter()
+        .filter(|f| crates.iter().any(|c| c == *f))
+        .collect();
+    assert!(found.is_empty(), "{package} links {found:?}");
+}
+
+const HEAVY: [&str; 5] = ["plotters", "slsqp", "faer", "mcap", "nalgebra"];
+
+#[test]
+fn the_protocol_and_the_kit_link_nothing_heavy() {
+    assert_none("flexlink-protocol", &HEAVY);
+    assert_none("flexlink-driver", &HEAVY);
+    // The kit adds only these to the protocol crate.
+    let protocol = tree("flexlink-protocol");
+    let extra: Vec<_> = tree("flexlink-driver")
+        .into_iter()
+        .filter(|c| !protocol.contains(c))
+        .collect();
+    for c in &extra {
+        assert!(
+            [
+                "flexlink-driver",
+                "ctrlc",
+                "nix",
+                "cfg-if",
+                "cfg_aliases",
+                "bitflags",
+                "libc",
+                "tracing",
+                "dispatch",
+                "dispatch2",
+                "objc2",
+                "windows-sys"
+            ]
+            .contains(&c.as_str()),
+            "flexlink-driver pulls in {c} ({extra:?})"
+        );
+    }
+}
+
+#[test]
+fn the_daemon_and_the_simulator_link_no_offline_tools() {
+    assert_none("flexlink", &["plotters", "slsqp"]);
+    assert_none("plant-sim", &["plotters", "slsqp"]);
+}
