@@ -10,20 +10,22 @@
 //!   command (zero torque, amplifiers off);
 //! - [`Hardware::read`] integrates the periods the kit says have passed —
 //!   none for the first sample, one per command in lockstep, one or more
-//!   per wake-up in real time — and samples the sensors;
+//!   per wake-up in real time, the first [`Tick::held`] of them with the
+//!   outputs as they were (a watchdog trip part-way through a late
+//!   catch-up zeroes the rest) — and samples the sensors;
 //! - [`Hardware::inject`] puts back the plant's own sample numbering, so
 //!   that `--inject seq:…` faults reach the wire for the controller's
 //!   interlock tests.
 //!
-//! The plant is stepped without a wall clock, so its own watchdog stays
-//! inert: the kit's watchdog governs.
+//! The plant is stepped with [`Watch::Off`], so its own watchdog stays
+//! inert: the kit's watchdog, with the same plant-time rule, governs.
 
 use core::convert::Infallible;
 
 use flexlink_driver::{Hardware, Tick};
 use flexlink_protocol::{Command, Measurement};
 
-use crate::plant::Plant;
+use crate::plant::{Plant, Watch};
 
 /// A [`Plant`] behind the kit's hardware trait.
 pub struct SimHardware<'a> {
@@ -85,15 +87,19 @@ impl Hardware for SimHardware<'_> {
             self.started = true;
             self.plant.set_stamp_origin(tick.stamp_ns);
         }
-        if tick.periods > 0 {
+        // The first `held` periods run with what the plant has; the change
+        // the kit made at this tick (a command, or the safe state) takes
+        // effect from the next one. The plant's own watchdog stays off: the
+        // kit's governs.
+        let held = tick.held.min(tick.periods);
+        for _ in 0..held {
+            self.plant.advance(None, Watch::Off);
+        }
+        if tick.periods > held {
             let latched = self.pending.take();
-            if let Some(cmd) = latched.as_ref() {
-                self.plant.advance(Some(cmd), None);
-            } else {
-                self.plant.advance(None, None);
-            }
-            for _ in 1..tick.periods {
-                self.plant.advance(None, None);
+            self.plant.advance(latched.as_ref(), Watch::Off);
+            for _ in held + 1..tick.periods {
+                self.plant.advance(None, Watch::Off);
             }
         }
         *m = self.plant.measure();

@@ -1,12 +1,34 @@
 //! The plant's command watchdog: the driver kit's
 //! ([`flexlink_driver::Watchdog`]), with the interface [`crate::plant::Plant`]
-//! uses when it is driven directly with a wall clock (benchmarks, tests).
+//! uses when it is stepped directly with [`crate::plant::Watch`]
+//! (benchmarks, tests).
 //!
 //! `flexlink-plant` itself runs the kit's loop, whose own watchdog governs
-//! the outputs ([`crate::hardware`]); the plant is then stepped without a
-//! wall clock and this one stays inert. The rules are the kit's: armed by
-//! the first command, tripped after the timeout without a new one (always
-//! below 10 ms), cleared by the next command, every trip counted.
+//! the outputs ([`crate::hardware`]); the plant is then stepped with
+//! `Watch::Off` and this one stays inert. The rules are the kit's, on plant
+//! time:
+//! - it is armed by the first command; before that the actuators are off
+//!   anyway and it never trips;
+//! - the controller counts as alive up to the start of the last period for
+//!   which a fresh command was heard ([`Watchdog::feed`]);
+//! - a period is driven only if it *ends* no later than
+//!   `plant.watchdog_timeout` after that instant; otherwise the watchdog
+//!   trips for it ([`Watchdog::check`]): the plant zeroes the amplifier
+//!   targets and the torque and sets
+//!   [`flexlink_protocol::plant_status::WATCHDOG_TRIPPED`]. So the outputs
+//!   follow a dead controller's last command for at most the timeout of
+//!   plant time (default 5 ms, always < 10 ms: the protocol's promise),
+//!   whatever the rate and however late the simulator wakes up. This needs
+//!   a timeout of at least one control period, which the real-time plant
+//!   checks at start-up;
+//! - it clears on the next fresh command, which is applied at once.
+//!
+//! Plant time, not the wall clock at the wake-up, is the time base: a
+//! simulator that wakes up late integrates the missed periods in one go,
+//! and a wall-clock watchdog would then count from the late wake-up instead
+//! of from the period the command drives, which let a dead controller's
+//! last command act for the timeout *plus* the lateness. In lockstep the
+//! plant advances one period per command, so the watchdog is inert there.
 
 use flexlink_protocol::MAX_WATCHDOG_TIMEOUT_NS;
 
@@ -34,15 +56,18 @@ impl Watchdog {
         self.0.timeout_ns()
     }
 
-    /// A fresh command arrived at `now_ns`: re-arm and clear any trip.
-    pub fn feed(&mut self, now_ns: u64) {
-        self.0.feed(now_ns);
+    /// The controller was heard for the period starting at `period_start_ns`
+    /// (plant time): re-arm and clear any trip.
+    pub fn feed(&mut self, period_start_ns: u64) {
+        self.0.feed(period_start_ns);
     }
 
-    /// Whether the watchdog is tripped at `now_ns` (trips once the timeout
-    /// has elapsed since the last command; stays tripped until [`Self::feed`]).
-    pub fn check(&mut self, now_ns: u64) -> bool {
-        self.0.check(now_ns)
+    /// Whether the period [`period_start_ns`, `period_start_ns + period_ns`]
+    /// of plant time is to run with zeroed outputs: it trips once the period
+    /// would end more than the timeout after the controller was last heard,
+    /// and stays tripped until [`Self::feed`].
+    pub fn check(&mut self, period_start_ns: u64, period_ns: u64) -> bool {
+        self.0.check(period_start_ns, period_ns)
     }
 
     /// Whether it is tripped now (as of the last check).
@@ -60,29 +85,51 @@ impl Watchdog {
 mod tests {
     use super::*;
 
+    const MS: u64 = 1_000_000;
+    const T: u64 = 100_000; // 10 kHz
+
     #[test]
-    fn trips_after_timeout_and_clears_on_command() {
+    fn trips_when_a_period_would_end_past_the_timeout_and_clears_on_command() {
         let mut w = Watchdog::new(0.005);
         // Unarmed: never trips before the first command.
-        assert!(!w.check(1_000_000_000));
-        w.feed(1_000_000_000);
-        assert!(!w.check(1_004_999_999));
-        assert!(w.check(1_005_000_000));
-        assert!(w.check(1_100_000_000));
+        assert!(!w.check(1_000 * MS, T));
+        w.feed(1_000 * MS);
+        // The periods ending at most 5 ms after the last command run...
+        let mut start = 1_000 * MS;
+        while start + T <= 1_005 * MS {
+            assert!(!w.check(start, T), "tripped at {start}");
+            start += T;
+        }
+        // ...the next one would end 5.1 ms after it: zeroed.
+        assert!(w.check(start, T));
+        assert!(w.check(1_100 * MS, T));
         assert_eq!(w.trips(), 1);
-        w.feed(1_100_000_000);
+        w.feed(1_100 * MS);
         assert!(!w.tripped());
-        assert!(!w.check(1_101_000_000));
-        assert!(w.check(1_200_000_000));
+        assert!(!w.check(1_101 * MS, T));
+        assert!(w.check(1_200 * MS, T));
         assert_eq!(w.trips(), 2);
     }
 
     #[test]
-    fn an_out_of_bound_timeout_gets_the_largest_allowed() {
-        assert_eq!(
-            Watchdog::new(10.0).timeout_ns(),
-            MAX_WATCHDOG_TIMEOUT_NS - 1
-        );
-        assert_eq!(Watchdog::new(f64::NAN).timeout_ns(), 1);
+    fn outputs_never_follow_a_dead_controller_for_longer_than_the_timeout() {
+        // Any rate, the largest timeout the config accepts: the last driven
+        // period ends within the timeout of the last command.
+        for period in [50_000, 100_000, 2_000_000, 3_000_000, 7_000_000] {
+            let mut w = Watchdog::new(0.00999);
+            w.feed(0);
+            let mut start = 0;
+            while !w.check(start, period) {
+                start += period;
+            }
+            assert!(
+                start <= w.timeout_ns(),
+                "period {period}: driven until {start}"
+            );
+            assert!(
+                start + period > w.timeout_ns(),
+                "period {period}: tripped early"
+            );
+        }
     }
 }

@@ -12,6 +12,15 @@ pub struct Tick {
     /// wake-up in real time (the missed periods are gone; a simulator
     /// integrates them with the outputs held).
     pub periods: u64,
+    /// How many of those `periods` ran before the output change the kit
+    /// made at this tick (a new command applied, or the safe state) took
+    /// effect: 0 when a new command came (it drives every period due now),
+    /// `periods` when nothing changed, and in between when the watchdog
+    /// expired part-way through a late catch-up. Hardware ignores it (its
+    /// outputs were what they were); a simulator integrates the first
+    /// `held` periods with the outputs it had, and the rest with the new
+    /// ones.
+    pub held: u64,
     /// The period [ns].
     pub period_ns: u64,
     /// The stamp the kit puts on this sample [ns]: plant time in lockstep

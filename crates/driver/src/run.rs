@@ -62,6 +62,14 @@ pub enum TimingError {
         /// The timeout given [s].
         timeout_s: f64,
     },
+    /// Real time: the watchdog timeout is shorter than one period, so it
+    /// would trip between any two commands.
+    WatchdogBelowPeriod {
+        /// The timeout given [s].
+        timeout_s: f64,
+        /// The control period [s].
+        period_s: f64,
+    },
 }
 
 impl fmt::Display for TimingError {
@@ -77,6 +85,14 @@ impl fmt::Display for TimingError {
                 "watchdog timeout {timeout_s} s: expected more than 0 and less than {} s \
                  (docs/protocol.md §6)",
                 MAX_WATCHDOG_TIMEOUT_NS as f64 * 1e-9
+            ),
+            Self::WatchdogBelowPeriod {
+                timeout_s,
+                period_s,
+            } => write!(
+                f,
+                "watchdog timeout {timeout_s} s: expected at least one control period ({period_s} s) \
+                 in real time, or the watchdog trips between any two commands"
             ),
         }
     }
@@ -95,7 +111,7 @@ pub struct Timing {
 impl Timing {
     /// `rate_hz` (the controller's `control.rate_hz`, 100 Hz ..= 20 kHz)
     /// and the watchdog timeout `watchdog_timeout_s` [s] (`plant.watchdog_timeout`,
-    /// more than 0 and less than 10 ms).
+    /// more than 0 and less than 10 ms; in real time at least one period).
     pub fn new(pacing: Pacing, rate_hz: f64, watchdog_timeout_s: f64) -> Result<Self, TimingError> {
         if !(rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&rate_hz)) {
             return Err(TimingError::Rate { rate_hz });
@@ -135,6 +151,12 @@ impl Timing {
         if Watchdog::new(watchdog_timeout_ns).is_none() {
             return Err(TimingError::Watchdog {
                 timeout_s: watchdog_timeout_ns as f64 * 1e-9,
+            });
+        }
+        if pacing == Pacing::Realtime && watchdog_timeout_ns < period_ns {
+            return Err(TimingError::WatchdogBelowPeriod {
+                timeout_s: watchdog_timeout_ns as f64 * 1e-9,
+                period_s: period_ns as f64 * 1e-9,
             });
         }
         Ok(Self {
@@ -308,6 +330,9 @@ struct Contract {
     /// output call).
     outputs_on: bool,
     watchdog: Option<Watchdog>,
+    /// After how many of the periods due at the next read the output
+    /// change of this tick took effect ([`Tick::held`]); `None`: no change.
+    change_at: Option<u64>,
 }
 
 impl Contract {
@@ -328,6 +353,7 @@ impl Contract {
             } else {
                 Watchdog::new(timing.watchdog_timeout_ns)
             },
+            change_at: None,
         }
     }
 
@@ -343,21 +369,25 @@ impl Contract {
         self.watchdog.as_ref().and_then(Watchdog::expiry_ns)
     }
 
-    fn safe<H: Hardware>(&mut self, hw: &mut H, force: bool) -> Result<(), H::Error> {
+    /// Goes safe (if the outputs are on, or `force`), the change taking
+    /// effect after `after` of the periods due at the next read.
+    fn safe<H: Hardware>(&mut self, hw: &mut H, force: bool, after: u64) -> Result<(), H::Error> {
         if self.outputs_on || force {
             self.outputs_on = false;
+            self.change_at.get_or_insert(after);
             hw.safe_state()?;
         }
         Ok(())
     }
 
-    /// A command arrived at `now_ns`: if it is new, feed the watchdog and
-    /// apply it (`enable = 1`) or go safe (anything else).
+    /// A command arrived: if it is new, tell the watchdog the controller
+    /// was heard for the period starting at `heard_ns`, and apply it
+    /// (`enable = 1`) or go safe (anything else), for every period due.
     fn command<H: Hardware>(
         &mut self,
         hw: &mut H,
         cmd: &Command,
-        now_ns: u64,
+        heard_ns: u64,
     ) -> Result<(), (&'static str, H::Error)> {
         if self.last_received == Some(cmd.seq) {
             return Ok(());
@@ -366,24 +396,51 @@ impl Contract {
         self.commands += 1;
         self.command_seq = cmd.seq;
         if let Some(w) = self.watchdog.as_mut() {
-            w.feed(now_ns);
+            w.feed(heard_ns);
         }
         if cmd.enable == 1 {
             self.outputs_on = true;
+            self.change_at = Some(0);
             hw.apply(cmd).map_err(|error| ("apply", error))
         } else {
-            self.safe(hw, false).map_err(|error| ("safe_state", error))
+            self.safe(hw, false, 0)
+                .map_err(|error| ("safe_state", error))
         }
     }
 
-    /// Checks the watchdog at `now_ns`; on the trip, goes safe at once.
-    fn check<H: Hardware>(&mut self, hw: &mut H, now_ns: u64) -> Result<(), H::Error> {
+    /// Between two deadlines: if the watchdog has expired at `now_ns`, go
+    /// safe at once (the period in progress then runs safe).
+    fn expire<H: Hardware>(&mut self, hw: &mut H, now_ns: u64) -> Result<(), H::Error> {
         let Some(w) = self.watchdog.as_mut() else {
             return Ok(());
         };
         let was = w.tripped();
-        if w.check(now_ns) && !was {
-            self.safe(hw, false)?;
+        if w.check_at(now_ns) && !was {
+            self.safe(hw, false, 0)?;
+        }
+        Ok(())
+    }
+
+    /// Nothing new at a wake-up: checks each of the `due` periods starting
+    /// at `first_start_ns`; the first one that would end past the timeout
+    /// and every later one run safe.
+    fn check_periods<H: Hardware>(
+        &mut self,
+        hw: &mut H,
+        first_start_ns: u64,
+        due: u64,
+    ) -> Result<(), H::Error> {
+        let period = self.period_ns;
+        let Some(w) = self.watchdog.as_mut() else {
+            return Ok(());
+        };
+        if w.tripped() {
+            return Ok(());
+        }
+        for m in 0..due {
+            if w.check(first_start_ns + m * period, period) {
+                return self.safe(hw, false, m);
+            }
         }
         Ok(())
     }
@@ -398,8 +455,10 @@ impl Contract {
         stamp_ns: u64,
     ) -> Res<bool, H, E> {
         self.periods += periods;
+        let held = self.change_at.take().map_or(periods, |m| m.min(periods));
         let tick = Tick {
             periods,
+            held,
             period_ns: self.period_ns,
             stamp_ns,
             now_ns: monotonic_ns(),
@@ -523,7 +582,7 @@ fn stop_now<H: Hardware, E: Endpoint>(
     c: &mut Contract,
     stamp_ns: u64,
 ) -> Res<(), H, E> {
-    c.safe(hw, true).map_err(hw_err::<H, E>("safe_state"))?;
+    c.safe(hw, true, 0).map_err(hw_err::<H, E>("safe_state"))?;
     c.sample(hw, ep, 1, stamp_ns)?;
     Ok(())
 }
@@ -595,7 +654,7 @@ fn run_realtime<H: Hardware, E: Endpoint>(
             if wake >= deadline {
                 break;
             }
-            c.check(hw, monotonic_ns())
+            c.expire(hw, monotonic_ns())
                 .map_err(hw_err::<H, E>("safe_state"))?;
         }
         let now = monotonic_ns();
@@ -618,9 +677,17 @@ fn run_realtime<H: Hardware, E: Endpoint>(
             stop_now(hw, ep, c, origin + (done + 1) * period)?;
             return Ok(finish(c, sum, RunEnd::Stopped));
         }
+        // The periods due now start at origin + done·T; a new command means
+        // the controller was alive through all of them (it drives them all),
+        // otherwise each is checked against the watchdog.
+        let first = origin + done * period;
         match ep.read_command().map_err(ep_err::<H, E>("read_command"))? {
-            Some(cmd) => c.command(hw, &cmd, now).map_err(hw_fail::<H, E>)?,
-            None => c.check(hw, now).map_err(hw_err::<H, E>("safe_state"))?,
+            Some(cmd) if c.last_received != Some(cmd.seq) => c
+                .command(hw, &cmd, first + (due - 1) * period)
+                .map_err(hw_fail::<H, E>)?,
+            _ => c
+                .check_periods(hw, first, due)
+                .map_err(hw_err::<H, E>("safe_state"))?,
         }
         done += due;
         if c.sample(hw, ep, due, origin + done * period)? {
@@ -765,11 +832,13 @@ mod tests {
         c.command(&mut hw, &cmd, 0).unwrap();
         c.command(&mut hw, &cmd, 4_000_000).unwrap();
         assert_eq!(c.commands, 1);
-        // The repeat did not feed the watchdog: it trips 5 ms after the
-        // first one, and goes safe once.
-        c.check(&mut hw, 5_000_000).unwrap();
+        // The repeat did not feed the watchdog: it trips once 5 ms have
+        // passed since the first one, and goes safe once.
+        c.expire(&mut hw, 5_000_000).unwrap();
+        assert!(!c.tripped());
+        c.expire(&mut hw, 5_000_001).unwrap();
         assert!(c.tripped());
-        c.check(&mut hw, 6_000_000).unwrap();
+        c.expire(&mut hw, 6_000_000).unwrap();
         assert_eq!(hw.safe, 1);
         assert_eq!(c.trips(), 1);
         // A new command clears it and applies.
@@ -780,9 +849,9 @@ mod tests {
 
     #[test]
     fn realtime_trips_within_the_timeout_and_recovers() {
-        // 100 Hz: the period (10 ms) is longer than the timeout (5 ms); the
-        // kit must still go safe at the expiry, not at the next period.
-        let timing = Timing::new(Pacing::Realtime, 100.0, 0.005).unwrap();
+        // 200 Hz and a 7 ms timeout: the expiry falls between two
+        // deadlines, and the kit goes safe there.
+        let timing = Timing::new(Pacing::Realtime, 200.0, 0.007).unwrap();
         struct Once {
             sent: bool,
             resumed: bool,
@@ -873,6 +942,31 @@ mod tests {
     }
 
     #[test]
+    fn a_late_catch_up_goes_safe_at_the_period_that_ends_past_the_timeout() {
+        // 10 kHz, 5 ms: heard for the period starting at 0; a wake-up 30 ms
+        // late catches up on 300 periods without a command.
+        let timing = Timing::new(Pacing::Realtime, 10_000.0, 0.005).unwrap();
+        let mut c = Contract::new(&timing);
+        let mut hw = Probe::default();
+        let cmd = Command {
+            seq: 1,
+            enable: 1,
+            ..Command::default()
+        };
+        c.command(&mut hw, &cmd, 0).unwrap();
+        c.change_at = None; // the command's own read is past
+        c.check_periods(&mut hw, 100_000, 300).unwrap();
+        // Periods starting at 0.1 .. 4.9 ms end within 5 ms: 49 driven.
+        assert_eq!(c.change_at, Some(49));
+        assert!(c.tripped() && !hw.on);
+        // A new command at a late wake-up drives every period due.
+        let next = Command { seq: 2, ..cmd };
+        c.command(&mut hw, &next, 40_000_000).unwrap();
+        assert_eq!(c.change_at, Some(0));
+        assert!(!c.tripped() && hw.on);
+    }
+
+    #[test]
     fn the_watchdog_wakes_the_loop_before_a_later_deadline() {
         assert_eq!(next_wake(Some(15), 20), 15);
         assert_eq!(next_wake(Some(25), 20), 20);
@@ -944,5 +1038,11 @@ mod tests {
                 .to_string()
                 .contains("less than 0.01 s")
         );
+        // Real time needs a timeout of at least one period; lockstep not.
+        assert!(matches!(
+            Timing::new(Pacing::Realtime, 100.0, 0.005),
+            Err(TimingError::WatchdogBelowPeriod { .. })
+        ));
+        assert!(Timing::new(Pacing::Lockstep, 100.0, 0.005).is_ok());
     }
 }
