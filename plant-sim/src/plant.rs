@@ -416,6 +416,7 @@ impl Plant {
             v_ps,
             channels: self.channels_out,
             status,
+            watchdog_trips: self.watchdog.trips(),
             truth: PlantTruth {
                 tip_y: out.tip_y,
                 tip_y_dot: out.tip_y_dot,

@@ -1,12 +1,12 @@
-//! The plant-side command watchdog.
+//! The plant's command watchdog: the driver kit's
+//! ([`flexlink_driver::Watchdog`]), with the interface [`crate::plant::Plant`]
+//! uses when it is stepped directly with [`crate::plant::Watch`]
+//! (benchmarks, tests).
 //!
-//! A real piezo amplifier or motor drive with a digital command input drops
-//! to zero output when its commands stop: a crashed or stalled controller
-//! must not leave 200 V on the plates or torque on the joint. This watchdog
-//! does the same for the simulator.
-//!
-//! Rules (plant time in ns, injected by the caller so tests need no
-//! sleeping; in real time plant time is locked to `CLOCK_MONOTONIC`):
+//! `flexlink-plant` itself runs the kit's loop, whose own watchdog governs
+//! the outputs ([`crate::hardware`]); the plant is then stepped with
+//! `Watch::Off` and this one stays inert. The rules are the kit's, on plant
+//! time:
 //! - it is armed by the first command; before that the actuators are off
 //!   anyway and it never trips;
 //! - the controller counts as alive up to the start of the last period for
@@ -21,52 +21,45 @@
 //!   whatever the rate and however late the simulator wakes up. This needs
 //!   a timeout of at least one control period, which the real-time plant
 //!   checks at start-up;
-//! - it clears on the next fresh command, which is applied at once (a
-//!   drive re-enables when valid commands resume).
+//! - it clears on the next fresh command, which is applied at once.
 //!
 //! Plant time, not the wall clock at the wake-up, is the time base: a
-//! simulator that wakes up late integrates the missed periods in one go
-//! ([`crate::pacing`]), and a wall-clock watchdog would then count from the
-//! late wake-up instead of from the period the command drives, which let a
-//! dead controller's last command act for the timeout *plus* the lateness.
-//! A wake-up that finds a fresh command tells the watchdog that the
-//! controller was alive through every period due at it, so a stall of the
-//! simulator itself never trips it.
-//!
-//! In lockstep the plant advances one period per command, so every period
-//! has a fresh command by construction and plant time stands still while
-//! the controller is silent; the watchdog is therefore inert there.
+//! simulator that wakes up late integrates the missed periods in one go,
+//! and a wall-clock watchdog would then count from the late wake-up instead
+//! of from the period the command drives, which let a dead controller's
+//! last command act for the timeout *plus* the lateness. In lockstep the
+//! plant advances one period per command, so the watchdog is inert there.
+
+use flexlink_protocol::MAX_WATCHDOG_TIMEOUT_NS;
 
 /// The command watchdog.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Watchdog {
-    timeout_ns: u64,
-    last_heard_ns: Option<u64>,
-    tripped: bool,
-    trips: u64,
-}
+pub struct Watchdog(flexlink_driver::Watchdog);
 
 impl Watchdog {
-    /// A watchdog with `timeout` [s] (rounded to whole ns).
+    /// A watchdog with `timeout` [s] (`plant.watchdog_timeout`), rounded to
+    /// whole ns. The configuration refuses timeouts of 10 ms or more, and
+    /// so does `flexlink-plant`; a plant built around such a value anyway
+    /// gets the longest timeout the protocol allows.
     pub fn new(timeout: f64) -> Self {
-        Self {
-            timeout_ns: (timeout * 1e9).round().max(0.0) as u64,
-            last_heard_ns: None,
-            tripped: false,
-            trips: 0,
-        }
+        let ns = (timeout * 1e9).round();
+        let ns = if ns.is_finite() && ns >= 1.0 {
+            (ns as u64).min(MAX_WATCHDOG_TIMEOUT_NS - 1)
+        } else {
+            1
+        };
+        Self(flexlink_driver::Watchdog::new(ns).expect("a timeout within the protocol's bound"))
     }
 
     /// The timeout [ns].
     pub fn timeout_ns(&self) -> u64 {
-        self.timeout_ns
+        self.0.timeout_ns()
     }
 
     /// The controller was heard for the period starting at `period_start_ns`
     /// (plant time): re-arm and clear any trip.
     pub fn feed(&mut self, period_start_ns: u64) {
-        self.last_heard_ns = Some(period_start_ns);
-        self.tripped = false;
+        self.0.feed(period_start_ns);
     }
 
     /// Whether the period [`period_start_ns`, `period_start_ns + period_ns`]
@@ -74,27 +67,17 @@ impl Watchdog {
     /// would end more than the timeout after the controller was last heard,
     /// and stays tripped until [`Self::feed`].
     pub fn check(&mut self, period_start_ns: u64, period_ns: u64) -> bool {
-        if let Some(last) = self.last_heard_ns
-            && !self.tripped
-            && period_start_ns
-                .saturating_add(period_ns)
-                .saturating_sub(last)
-                > self.timeout_ns
-        {
-            self.tripped = true;
-            self.trips += 1;
-        }
-        self.tripped
+        self.0.check(period_start_ns, period_ns)
     }
 
     /// Whether it is tripped now (as of the last check).
     pub fn tripped(&self) -> bool {
-        self.tripped
+        self.0.tripped()
     }
 
     /// How many times it has tripped.
     pub fn trips(&self) -> u64 {
-        self.trips
+        self.0.trips()
     }
 }
 

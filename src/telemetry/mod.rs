@@ -50,8 +50,8 @@
 //!
 //! # Size and throughput
 //!
-//! A [`CycleRecord`] is 424 bytes in memory, so a ring holding one second
-//! at 10 kHz takes 4.2 MB. In the file, one cycle costs 612 bytes before
+//! A [`CycleRecord`] is 432 bytes in memory, so a ring holding one second
+//! at 10 kHz takes 4.3 MB. In the file, one cycle costs 612 bytes before
 //! compression (four CDR messages and their MCAP record headers; `/mode`
 //! only on change) and, measured on the default 3 s run (lockstep, 10 kHz),
 //! 192 bytes after it with structural control and 125 without
@@ -265,6 +265,6 @@ mod tests {
 
     #[test]
     fn record_size_is_as_documented() {
-        assert_eq!(CycleRecord::SIZE, 424);
+        assert_eq!(CycleRecord::SIZE, 432);
     }
 }

@@ -433,6 +433,9 @@ pub fn assemble(
             v_ps: m.v_ps,
             channels: m.channels,
             status: m.status,
+            // Not recorded: the status flags carry the trips a recording
+            // needs (WATCHDOG_TRIPPED per cycle).
+            watchdog_trips: 0,
             truth: PlantTruth {
                 tip_y: t.tip_y,
                 tip_y_dot: t.tip_y_dot,

@@ -9,6 +9,7 @@
 
 mod analyze;
 mod bench;
+mod check_driver;
 mod demo;
 mod design;
 mod modes;
@@ -57,6 +58,10 @@ enum Command {
     Report(ops::ReportArgs),
     /// Measure the RT loop (beside cyclictest), the iceoryx2 round trip and the laws.
     Bench(bench::BenchArgs),
+    /// Check a running driver against docs/protocol.md (stands in for the controller).
+    CheckDriver(check_driver::CheckArgs),
+    /// Print the iceoryx2 config file this user's flexlink processes share by default.
+    IpcConfig,
 }
 
 /// A CLI failure with its exit code.
@@ -101,6 +106,15 @@ pub fn load_config(path: Option<&PathBuf>) -> Result<flexlink::config::Loaded, F
     })
 }
 
+/// `flexlink ipc-config`: the iceoryx2 config every flexlink process of this
+/// user loads without `--iceoryx-config` (set up on first use); a driver in
+/// another language loads the same file.
+fn ipc_config() -> Result<(), Failure> {
+    let source = flexlink::protocol::domain::resolve(None).map_err(Failure::runtime)?;
+    println!("{}", source.path().display());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     // A closed pipe (`flexlink … | head`) ends the process quietly, as it
     // does for any Unix tool, instead of panicking in println!.
@@ -125,6 +139,8 @@ fn main() -> ExitCode {
         Command::Export(a) => ops::export(&a),
         Command::Report(a) => ops::report(&a),
         Command::Bench(a) => bench::run(&a),
+        Command::CheckDriver(a) => check_driver::run(&a),
+        Command::IpcConfig => ipc_config(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
