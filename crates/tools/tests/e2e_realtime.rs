@@ -14,24 +14,62 @@ use iceoryx2::prelude::*;
 /// they never compete for the two cores.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// The plant watchdog in this test: the largest timeout the protocol
+/// accepts (it must be below 10 ms), so that only a stall of the
+/// controller longer than this trips it.
+const WATCHDOG_S: f64 = 0.0099;
+
+/// The worst wake-up latency `flexlinkd` printed in its timing summary
+/// ("worst latency 5464.4 µs at cycle 662"), in seconds.
+fn worst_latency_s(stderr: &str) -> Option<f64> {
+    let rest = &stderr[stderr.find("worst latency ")? + "worst latency ".len()..];
+    let number: String = rest
+        .chars()
+        .take_while(|c| c.is_ascii_digit() || *c == '.')
+        .collect();
+    Some(number.parse::<f64>().ok()? * 1e-6)
+}
+
 #[test]
 fn realtime_run_completes_without_fault_and_reports_timing() {
     let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // A shared 2-core CI VM without an RT kernel can stall a process for
+    // longer than any watchdog the protocol allows (< 10 ms). A fault is
+    // forgiven, and the run repeated, only when the controller's own
+    // timing summary shows a stall within two periods of the watchdog
+    // timeout (the plant counts its own periods, and the command in flight
+    // adds one), i.e. when the machine, not the software, explains it; any
+    // other fault fails at once. Three disturbed runs in a row fail too.
+    let mut disturbed = Vec::new();
+    for attempt in 0..3 {
+        match realtime_run(attempt) {
+            Ok(()) => return,
+            Err(stall) => disturbed.push(stall),
+        }
+    }
+    panic!("every run was disturbed by a machine stall: {disturbed:?}");
+}
+
+/// One real-time run; `Err(worst latency)` when a fault was logged and the
+/// measured stall explains it, a panic on anything else.
+fn realtime_run(attempt: u32) -> Result<(), f64> {
     let dir = tempfile::tempdir().unwrap();
-    let prefix = prefix("rt");
+    let prefix = prefix(&format!("rt{attempt}"));
     let rec = dir.path().join("rt.mcap");
     // 1 kHz, and a stale interlock of 20 periods, keep a shared 2-core CI
-    // VM without an RT kernel (which can stall a process for milliseconds)
-    // on time; the interlock itself, at its default of 3 cycles, is tested
-    // in tests/faults.rs. The assertions are about behaviour, never about
-    // latency figures. The gains were designed for 10 kHz, so this pacing
-    // test runs without the piezo loop.
+    // VM without an RT kernel on time; the interlock itself, at its
+    // default of 3 cycles, is tested in tests/faults.rs. The assertions
+    // are about behaviour, never about latency figures. The gains were
+    // designed for 10 kHz, so this pacing test runs without the piezo
+    // loop.
+    let watchdog = WATCHDOG_S.to_string();
     let cfg = config_with(
         dir.path(),
         &[
             ("control.rate_hz", "1000.0"),
             ("control.piezo.derivative_cutoff_hz", "400.0"),
             ("supervisor.stale_cycles", "20"),
+            ("plant.watchdog_timeout", watchdog.as_str()),
             // The machine's stalls are not what this test is about.
             ("rt.preflight", "\"warn\""),
         ],
@@ -64,7 +102,19 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
         stderr.contains("wake-up latency") || stderr.contains("latency"),
         "no timing statistics: {stderr}"
     );
-    assert!(!stderr.contains("fault:"), "a fault was logged: {stderr}");
+    if stderr.contains("fault:") {
+        let worst = worst_latency_s(&stderr)
+            .unwrap_or_else(|| panic!("a fault, and no timing summary: {stderr}"));
+        assert!(
+            stderr.contains("plant watchdog") && worst >= WATCHDOG_S - 2e-3,
+            "a fault that no machine stall explains (worst latency {worst} s < {WATCHDOG_S} s − 2 ms, or \
+             not the plant watchdog): {stderr}"
+        );
+        eprintln!(
+            "attempt {attempt}: the machine stalled {worst} s; the plant watchdog rightly tripped"
+        );
+        return Err(worst);
+    }
     let r = flexlink_tools::telemetry::read_recording(&rec).unwrap();
     assert!(
         r.records.len() >= 900,
@@ -85,6 +135,14 @@ fn realtime_run_completes_without_fault_and_reports_timing() {
             .iter()
             .all(|c| c.command.torque.is_finite() && c.command.v_pa.iter().all(|v| v.is_finite()))
     );
+    Ok(())
+}
+
+#[test]
+fn the_worst_latency_is_read_from_the_summary() {
+    let s = "RT timing: 996 ticks at period 1000.0 µs, 1 overruns, 5 periods missed, worst latency 5464.4 µs at cycle 662";
+    assert_eq!(worst_latency_s(s), Some(5464.4e-6));
+    assert_eq!(worst_latency_s("nothing"), None);
 }
 
 fn children_of(pid: i32) -> Vec<i32> {
