@@ -195,10 +195,21 @@ pub fn check_robustness(cfg: &Config, ctl: &ControllerMatrices) -> Result<(), Da
     let report = robustness_report(cfg, ctl).map_err(|e| DaemonError::Input(e.to_string()))?;
     let configured = &report.plants[0];
     if let Some(r) = configured.regimes.iter().find(|r| r.radius >= 1.0) {
+        // In contact the loop closes Eq. 9 too: name its gain, the one
+        // key an operator is likely to have changed.
+        let hint = if r.regime == "contact" {
+            format!(
+                "; the contact loop closes the force law at control.force.kpf = {} (K_pf): \
+                 lower K_pf, or ",
+                cfg.control.force.kpf
+            )
+        } else {
+            "; ".to_string()
+        };
         return Err(DaemonError::Input(format!(
             "control.profile = {:?}: the gains are unstable on the configured plant ({}), \
-             {} loop: spectral radius {:.6} >= 1 (least damped pole ζ = {:.4} at {:.0} rad/s); \
-             refused (run `flexlink design`)",
+             {} loop: spectral radius {:.6} >= 1 (least damped pole ζ = {:.4} at {:.0} rad/s)\
+             {hint}refused (run `flexlink design`)",
             cfg.control.profile.name(),
             configured.plant,
             r.regime,

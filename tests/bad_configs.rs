@@ -151,10 +151,23 @@ fn each_malformed_config_exits_2_naming_the_key() {
             "control.rate_hz",
         ),
         (
-            "unstable force gain",
-            vec![Set("control.force.kpf", "0.6")],
+            // The paper profile: Eq. 9 alone is unstable above K_pf ≈ 0.39.
+            "unstable force gain (paper)",
+            vec![
+                Set("control.profile", "\"paper\""),
+                Set("robustness.enforce", "false"),
+                Set("control.force.kpf", "0.6"),
+            ],
             None,
             "K_pf",
+        ),
+        (
+            // The flexlink law's joint rate feedback raises the limit
+            // (K_pf = 0.6 and 2 are stable with it), not without bound.
+            "unstable force gain (flexlink)",
+            vec![Set("control.force.kpf", "4.0")],
+            None,
+            "control.force.kpf = 4",
         ),
     ];
     let mut failures = Vec::new();
