@@ -57,6 +57,8 @@ static GLOBAL: Counting = Counting;
 /// f = K_e·max(ℓθ − y_s, 0)^1.5, ten semi-implicit Euler sub-steps per
 /// period. Extra joint damping lets the force settle within the run.
 struct Plant {
+    /// Hertz stiffness at the lever [N/m^1.5].
+    ke: f64,
     theta: f64,
     theta_dot: f64,
     t: f64,
@@ -66,13 +68,12 @@ impl Plant {
     const J: f64 = 0.175;
     const B: f64 = 5.0;
     const LEVER: f64 = 0.5;
-    const KE: f64 = 1.0e6;
     const SURFACE: f64 = 0.05;
 
     fn force(&self) -> f64 {
         let d = Self::LEVER * self.theta - Self::SURFACE;
         if d > 0.0 {
-            Self::KE * d * d.sqrt()
+            self.ke * d * d.sqrt()
         } else {
             0.0
         }
@@ -123,6 +124,16 @@ fn drive(profile: Profile) {
     let period = params.period;
     let mut c = Controller::new(params);
     let mut plant = Plant {
+        // This rigid stand-in (no link, no tip mass) is not the plant the
+        // flexlink law was synthesised on: its torque row (joint and force
+        // rate) drives the stiffer contact unstable and the torque
+        // interlock latches. A softer contact keeps every mode reachable;
+        // this test is about allocations, the loop on the real model is
+        // checked in tests/e2e_demo.rs.
+        ke: match profile {
+            Profile::Paper => 1.0e6,
+            Profile::Flexlink => 3.0e4,
+        },
         theta: 0.0,
         theta_dot: 0.0,
         t: 0.0,

@@ -188,18 +188,30 @@ fn daemon_refuses_bad_input_with_exit_code_2() {
     assert_eq!(e.exit_code(), 2, "{e}");
     assert!(e.message().contains("control.rate_hz"), "{e}");
 
-    // An unstable force gain: refused before anything opens or moves.
-    let cfg = config_with(dir.path(), &[("control.force.kpf", "0.6")]);
-    let opts = DaemonOptions {
-        config: Some(cfg),
-        prefix: Some(prefix("daemon-kpf")),
-        lockstep: true,
-        ..Default::default()
-    };
-    let loaded = daemon::load_config(&opts).expect("a valid file");
-    let e = daemon::run(&opts, loaded, Arc::default()).unwrap_err();
-    assert_eq!(e.exit_code(), 2, "{e}");
-    assert!(e.message().contains("K_pf"), "{e}");
+    // An unstable force gain: refused before anything opens or moves, for
+    // the paper's Eq. 9 (stable below K_pf ≈ 0.39) and for the flexlink law
+    // (whose joint rate feedback raises the limit to between 2 and 4).
+    let paper = [
+        ("control.profile", "\"paper\""),
+        ("robustness.enforce", "false"),
+        ("control.force.kpf", "0.6"),
+    ];
+    let flexlink = [("control.force.kpf", "4.0")];
+    for (i, edits) in [&paper[..], &flexlink[..]].into_iter().enumerate() {
+        let cfg = config_with(dir.path(), edits);
+        let opts = DaemonOptions {
+            config: Some(cfg),
+            prefix: Some(prefix(&format!("daemon-kpf{i}"))),
+            lockstep: true,
+            // Never waits for a plant, even if the check let it through.
+            duration: Some(0.001),
+            ..Default::default()
+        };
+        let loaded = daemon::load_config(&opts).expect("a valid file");
+        let e = daemon::run(&opts, loaded, Arc::default()).unwrap_err();
+        assert_eq!(e.exit_code(), 2, "{e}");
+        assert!(e.message().contains("K_pf"), "{e}");
+    }
 
     // --duration must be positive.
     let opts = DaemonOptions {

@@ -17,7 +17,15 @@ fn run_against(p: &str, driver: &mut Command) -> String {
     wait_for_driver(p, Duration::from_secs(60));
     let out = Kid::spawn(
         Command::new(daemon())
-            .args(["--prefix", p, "--lockstep", "--duration", "1.5"])
+            // The example drivers model a rigid arm on a soft, damped
+            // spring (2 kN/m), not the flexible link: the structural law is
+            // synthesised for the link's contact (K_e ± 20 %), and its
+            // force-rate feedback, which damps the link's contact mode,
+            // pumps a rigid arm on a surface ten times softer than the
+            // link's contact linearised at f_d (19 kN/m): a torque limit
+            // cycle (see the README's results). What this test
+            // checks is the driver contract, so Eq. 9 runs alone.
+            .args(["--prefix", p, "--lockstep", "--duration", "1.5", "--no-structural"])
             .stdout(Stdio::null())
             .stderr(Stdio::piped()),
     )
