@@ -72,11 +72,7 @@ impl Plant {
 
     fn force(&self) -> f64 {
         let d = Self::LEVER * self.theta - Self::SURFACE;
-        if d > 0.0 {
-            self.ke * d * d.sqrt()
-        } else {
-            0.0
-        }
+        if d > 0.0 { self.ke * d * d.sqrt() } else { 0.0 }
     }
 
     fn advance(&mut self, torque: f64, period: f64) {

@@ -25,7 +25,14 @@ fn run_against(p: &str, driver: &mut Command) -> String {
             // link's contact linearised at f_d (19 kN/m): a torque limit
             // cycle (see the README's results). What this test
             // checks is the driver contract, so Eq. 9 runs alone.
-            .args(["--prefix", p, "--lockstep", "--duration", "1.5", "--no-structural"])
+            .args([
+                "--prefix",
+                p,
+                "--lockstep",
+                "--duration",
+                "1.5",
+                "--no-structural",
+            ])
             .stdout(Stdio::null())
             .stderr(Stdio::piped()),
     )

@@ -209,13 +209,14 @@ fn a_multi_key_set_is_all_or_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let (p, _plant, mut d) = lockstep_pair(dir.path(), "atomic");
     assert_eq!(get(&p), ("Idle".to_string(), 2.0, 0.2));
-    // f_d = 3 is fine, K_pf = 0.9 fails the force-loop margin: neither
+    // f_d = 3 is fine, K_pf = 5 fails the force-loop margin (the flexlink
+    // law's sampled contact loop is stable up to between 2 and 4): neither
     // changes.
-    let o = run(&p, &["set", "f_d=3", "kpf=0.9"]);
+    let o = run(&p, &["set", "f_d=3", "kpf=5"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("refused") && err.contains("control.force.kpf = 0.9"),
+        err.contains("refused") && err.contains("control.force.kpf = 5"),
         "{err}"
     );
     assert_eq!(

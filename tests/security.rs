@@ -55,7 +55,9 @@ fn another_user_cannot_open_the_controller_services() {
         Command::new(daemon())
             .arg("--config")
             .arg(&cfg)
-            .args(["--prefix", &p])
+            // The structural gains are synthesised for 10 kHz (refused at
+            // 500 Hz); this test is about who may talk to the services.
+            .args(["--prefix", &p, "--no-structural"])
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
     );

@@ -29,6 +29,27 @@ fn ten_status_watchers_and_one_more_status() {
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
     );
+    // The daemon checks its loop and runs its pre-flight measurement before
+    // it opens the status service; a watcher started earlier is told that
+    // no controller answers. Wait for one plain status first (a hang guard,
+    // not a timing check).
+    let start = Instant::now();
+    loop {
+        let o = Command::new(cli())
+            .args(["status", "--json", "--prefix", &p, "--timeout-ms", "2000"])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        if o.status.success() {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "the daemon never answered: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
     // Each watcher must print a status (the first line of its JSON stream).
     let mut watchers = Vec::new();
     let (tx, rx) = std::sync::mpsc::channel();

@@ -211,7 +211,13 @@ pub fn demo_json(
 /// plant watchdog stays below the protocol's 10 ms. The pre-flight check
 /// only warns: a shared VM stalls for milliseconds now and then, and these
 /// tests are about behaviour, not about the machine.
-pub const REALTIME: [(&str, &str); 7] = [
+pub const REALTIME: [(&str, &str); 9] = [
+    // The flexlink profile's gains are synthesised for 10 kHz and refused
+    // at 500 Hz; the paper's Eq. 10 is stable on the configured plant at
+    // 500 Hz (not on the whole robustness set, hence enforce = false), so
+    // the piezo path stays live in these tests.
+    ("control.profile", "\"paper\""),
+    ("robustness.enforce", "false"),
     ("rt.preflight", "\"warn\""),
     ("control.rate_hz", "500.0"),
     ("control.piezo.derivative_cutoff_hz", "200.0"),

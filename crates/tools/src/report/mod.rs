@@ -220,7 +220,10 @@ impl fmt::Display for ReportError {
                 "the embedded font assets/DejaVuSans.ttf was rejected by plotters"
             ),
             Self::RunCount { found } => {
-                write!(f, "report runs: expected 1 or 2 runs, found {found}")
+                write!(
+                    f,
+                    "report runs: expected 1 to {MAX_RUNS} runs, found {found}"
+                )
             }
             Self::DuplicateLabel { label } => {
                 write!(

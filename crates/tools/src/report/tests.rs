@@ -448,10 +448,10 @@ fn bad_inputs_are_refused_with_the_field_named() {
     let p = params();
     let e = write_report(&dir.0, &[], None, None, "", "", &p).unwrap_err();
     assert!(matches!(e, ReportError::RunCount { found: 0 }), "{e}");
-    let three = vec![a.clone(), a.clone(), a.clone()];
-    let e = write_report(&dir.0, &three, None, None, "", "", &p).unwrap_err();
+    let four = vec![a.clone(), a.clone(), a.clone(), a.clone()];
+    let e = write_report(&dir.0, &four, None, None, "", "", &p).unwrap_err();
     assert!(
-        e.to_string().contains("expected 1 or 2 runs, found 3"),
+        e.to_string().contains("expected 1 to 3 runs, found 4"),
         "{e}"
     );
     let e = write_report(&dir.0, &[a.clone(), a.clone()], None, None, "", "", &p).unwrap_err();
