@@ -141,7 +141,8 @@ fn realtime_run(attempt: u32) -> Result<(), f64> {
 #[test]
 fn the_worst_latency_is_read_from_the_summary() {
     let s = "RT timing: 996 ticks at period 1000.0 µs, 1 overruns, 5 periods missed, worst latency 5464.4 µs at cycle 662";
-    assert_eq!(worst_latency_s(s), Some(5464.4e-6));
+    let w = worst_latency_s(s).unwrap();
+    assert!((w - 5464.4e-6).abs() < 1e-12, "{w}");
     assert_eq!(worst_latency_s("nothing"), None);
 }
 

@@ -123,21 +123,37 @@ fn slope(x: &[f64], y: &[f64]) -> Option<f64> {
 /// "warn", with the gains path made absolute.
 fn soak_config(a: &SoakArgs, total_s: f64) -> Result<PathBuf, Failure> {
     let loaded = load_config(a.config.as_ref())?;
-    let (text, gains) = match &a.config {
+    // Both gains files: Eq. 10's (control.piezo.gains) and the flexlink
+    // law's (control.flexlink.gains).
+    let (text, gains, flexlink_gains) = match &a.config {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .map_err(|e| Failure::input(format!("{}: {e}", p.display())))?;
             let dir = p.parent().unwrap_or(Path::new("."));
             let g = dir.join(&loaded.config.control.piezo.gains);
-            (text, std::fs::canonicalize(&g).unwrap_or(g))
+            let f = dir.join(&loaded.config.control.flexlink.gains);
+            (
+                text,
+                std::fs::canonicalize(&g).unwrap_or(g),
+                std::fs::canonicalize(&f).unwrap_or(f),
+            )
         }
         None => {
-            let g = a.out.join("gains.toml");
-            std::fs::write(&g, flexlink::config::DEFAULT_GAINS_TOML)
-                .map_err(|e| Failure::runtime(format!("{}: {e}", g.display())))?;
+            for (name, body) in [
+                ("gains.toml", flexlink::config::DEFAULT_GAINS_TOML),
+                (
+                    "gains-flexlink.toml",
+                    flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+                ),
+            ] {
+                let g = a.out.join(name);
+                std::fs::write(&g, body)
+                    .map_err(|e| Failure::runtime(format!("{}: {e}", g.display())))?;
+            }
             (
                 flexlink::config::DEFAULT_TOML.to_string(),
                 PathBuf::from("gains.toml"),
+                PathBuf::from("gains-flexlink.toml"),
             )
         }
     };
@@ -162,6 +178,22 @@ fn soak_config(a: &SoakArgs, total_s: f64) -> Result<PathBuf, Failure> {
             "gains".into(),
             toml::Value::String(gains.display().to_string()),
         );
+    }
+    match control.get_mut("flexlink").and_then(|v| v.as_table_mut()) {
+        Some(f) => {
+            f.insert(
+                "gains".into(),
+                toml::Value::String(flexlink_gains.display().to_string()),
+            );
+        }
+        None => {
+            let mut f = toml::Table::new();
+            f.insert(
+                "gains".into(),
+                toml::Value::String(flexlink_gains.display().to_string()),
+            );
+            control.insert("flexlink".into(), toml::Value::Table(f));
+        }
     }
     t.insert("control".into(), toml::Value::Table(control));
     let p = a.out.join("soak-config.toml");
