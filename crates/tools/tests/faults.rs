@@ -84,10 +84,9 @@ fn bad_measurements_are_rejected_or_fault_and_never_reach_the_outputs() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(
         dir.path(),
-        &[
-            ("control.rate_hz", "2000.0"),
-            ("control.piezo.derivative_cutoff_hz", "500.0"),
-        ],
+        // The default 10 kHz: the structural gains are synthesised for it
+        // (at 2 kHz flexlinkd refuses both profiles' gains as unstable).
+        &[],
     );
     let mut specs: Vec<String> = Vec::new();
     for field in ["theta", "theta_dot", "force", "vps", "vps.1"] {
@@ -183,9 +182,8 @@ fn limits_each_give_a_named_fault() {
     ];
     for (what, edits, plant_args, duration, message) in cases {
         let dir = tempfile::tempdir().unwrap();
-        let mut edits = edits;
-        edits.push(("control.rate_hz", "2000.0"));
-        edits.push(("control.piezo.derivative_cutoff_hz", "500.0"));
+        // At the default 10 kHz, which the structural gains are
+        // synthesised for.
         let cfg = config_with(dir.path(), &edits);
         let run = lockstep(dir.path(), &cfg, &plant_args, duration);
         assert!(
@@ -229,6 +227,9 @@ fn a_second_controller_on_the_same_prefix_refuses_to_start() {
         &[
             ("control.rate_hz", "2000.0"),
             ("control.piezo.derivative_cutoff_hz", "500.0"),
+            // No structural loop: its gains are synthesised for 10 kHz,
+            // and this test is about the single-instance rule.
+            ("control.piezo.enabled", "false"),
             ("rt.preflight", "\"warn\""),
         ],
     );

@@ -33,6 +33,9 @@ fn config(dir: &Path) -> std::path::PathBuf {
             ("supervisor.stale_cycles", "5"),
             ("supervisor.max_consecutive_rejects", "20"),
             ("plant.watchdog_timeout", "0.009"),
+            // A shared VM's stalls fail the pre-flight check at times; the
+            // freeze here is the test's own (SIGSTOP), not the machine's.
+            ("rt.preflight", "\"warn\""),
         ],
     )
 }
