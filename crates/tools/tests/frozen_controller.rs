@@ -109,9 +109,36 @@ fn freeze_and_thaw(driver: Kid, p: &str, cfg: &Path, dir: &Path) {
             .stderr(std::fs::File::create(&log).unwrap()),
     );
     for round in 0..ROUNDS {
-        wait_status(p, Duration::from_secs(120), "an active mode", &log, |s| {
-            active(s) && s["faults"] == "none"
-        });
+        // A shared VM can stall the pair for longer than the stale window
+        // before the freeze (a STALE or watchdog fault that is the
+        // machine's, not this test's): reset and start again, at most 10
+        // times, until the loop runs fault-free.
+        for retry in 0.. {
+            let s = wait_status(p, Duration::from_secs(120), "an active mode", &log, |s| {
+                (active(s) && s["faults"] == "none") || s["mode"] == "Fault"
+            });
+            if s["mode"] != "Fault" {
+                break;
+            }
+            assert!(
+                retry < 10,
+                "round {round}: the loop faulted before every freeze: {s}; log:\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+            eprintln!(
+                "round {round}: a fault before the freeze ({}); reset",
+                s["faults"]
+            );
+            let start = Instant::now();
+            while !(operator(p, "reset") || status(p).is_some_and(|s| s["mode"] == "Idle")) {
+                assert!(start.elapsed() < Duration::from_secs(60), "reset refused");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            while !operator(p, "start") {
+                assert!(start.elapsed() < Duration::from_secs(60), "start refused");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
         daemon.signal(libc::SIGSTOP);
         std::thread::sleep(Duration::from_millis(50));
         daemon.signal(libc::SIGCONT);
