@@ -673,8 +673,18 @@ pub fn run(
                     .map_or(String::new(), |e| format!("; cause: {e}"))
             );
         } else {
+            let segments = result.as_ref().map_or(1, |s| s.segments);
+            let files = if segments > 1 {
+                format!(
+                    " and {} more segment files beside it (up to {})",
+                    segments - 1,
+                    crate::telemetry::segment_path(r.path(), segments - 1).display()
+                )
+            } else {
+                String::new()
+            };
             tracing::info!(
-                "recording complete: {} ({} cycles, 0 lost)",
+                "recording complete: {}{files} ({} cycles, 0 lost)",
                 r.path().display(),
                 outcome.written
             );

@@ -72,6 +72,7 @@ use std::path::{Path, PathBuf};
 pub use record::{CycleRecord, CycleTiming};
 pub use recorder::{
     RecordSink, Recorder, RecorderOptions, RecordingInfo, RecordingSummary, RecordingWriter,
+    SEGMENT_CHUNKS, segment_path,
 };
 
 /// Why recording or reading a recording failed. `Clone`, so that

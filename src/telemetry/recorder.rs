@@ -50,6 +50,8 @@ pub struct RecordingSummary {
     pub first_cycle: Option<u64>,
     /// Cycle number of the last record written.
     pub last_cycle: Option<u64>,
+    /// Files the recording spans ([`segment_path`] 0 … segments − 1).
+    pub segments: u32,
 }
 
 type McapWriter = mcap::Writer<BufWriter<File>>;
@@ -64,6 +66,34 @@ pub const ZSTD_LEVEL: u32 = 3;
 /// disk, a kill): every complete chunk reads back, the last incomplete one
 /// is lost.
 pub const DEFAULT_CHUNK_BYTES: usize = 1 << 20;
+
+/// Chunks after which the writer closes the file and goes on in the next
+/// segment (≈ 1 GiB uncompressed, ≈ 300 MB on disk and ≈ 3 minutes at
+/// 10 kHz with [`DEFAULT_CHUNK_BYTES`]).
+///
+/// Why segments: the `mcap` crate keeps one chunk index entry per chunk in
+/// memory until the file is finished (for its summary section), ≈ 6 a
+/// second at 10 kHz, so a single file makes the writer's memory grow for
+/// as long as the run records (≈ 90 kB a minute, measured by `bench
+/// soak`). Closing the file every [`SEGMENT_CHUNKS`] chunks bounds that to
+/// a few hundred kB, and a lab day becomes a series of self-contained
+/// files of a few minutes each (as rosbag2's `--max-bag-size` does), each
+/// with its schemas, channels, `flexlink` metadata and summary, which
+/// Foxglove and the readers open on its own.
+pub const SEGMENT_CHUNKS: u64 = 1024;
+
+/// The file of segment `n` of a recording whose first file is `base`:
+/// `base` itself for n = 0, else `<stem>.<n, 3 digits>.mcap` beside it
+/// (`run.mcap`, `run.001.mcap`, `run.002.mcap`, …).
+pub fn segment_path(base: &Path, n: u32) -> PathBuf {
+    if n == 0 {
+        return base.to_path_buf();
+    }
+    let stem = base
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+    base.with_file_name(format!("{stem}.{n:03}.mcap"))
+}
 
 /// A synchronous MCAP writer for [`CycleRecord`]s, for non-RT use: the
 /// [`Recorder`] thread runs one, and offline tools (a lockstep simulation
@@ -97,6 +127,22 @@ pub struct RecordingWriter {
     first_cycle: Option<u64>,
     last_cycle: Option<u64>,
     summary: Option<RecordingSummary>,
+    /// The first file; later segments sit beside it ([`segment_path`]).
+    base: PathBuf,
+    /// What every segment's `flexlink` metadata says.
+    info: RecordingInfo,
+    /// The open segment [-].
+    segment: u32,
+    /// Complete chunks in the open segment.
+    segment_chunks: u64,
+    /// Chunks after which the segment is closed.
+    segment_limit: u64,
+    /// Records in complete chunks of the open segment.
+    segment_written: u64,
+    /// Cycle numbers of the open segment's first complete record.
+    segment_first: Option<u64>,
+    /// The sink's drop count as last told ([`RecordingWriter::note_dropped`]).
+    dropped: u64,
 }
 
 impl core::fmt::Debug for RecordingWriter {
@@ -108,6 +154,60 @@ impl core::fmt::Debug for RecordingWriter {
             .field("lost", &self.lost)
             .finish_non_exhaustive()
     }
+}
+
+/// Creates (truncates) segment `segment` at `path` and writes its header,
+/// the five schemas and channels, and the `flexlink` metadata record.
+fn open_segment(
+    path: &Path,
+    info: &RecordingInfo,
+    segment: u32,
+) -> Result<(McapWriter, [u16; 5]), TelemetryError> {
+    let file = File::create(path).map_err(|e| TelemetryError::io(path, "create", &e))?;
+    let opts = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(ZSTD_LEVEL)
+        // Compress on this thread: no zstd worker threads beside the
+        // RT loop on a small machine.
+        .compression_threads(0)
+        // Chunks are cut by `flush` alone, and built in memory.
+        .chunk_size(None)
+        .disable_seeking(true)
+        // Message indexes (16 uncompressed bytes per message) would
+        // cost 64 bytes a cycle; readers scan a chunk without them.
+        .emit_message_indexes(false)
+        .profile("")
+        .library(format!("flexlink {}", env!("CARGO_PKG_VERSION")));
+    let mcap_err = |op, e: mcap::McapError| TelemetryError::mcap(path, op, &e);
+    let mut writer = opts
+        .create(BufWriter::with_capacity(1 << 16, file))
+        .map_err(|e| mcap_err("write header", e))?;
+    let mut channels = [0u16; 5];
+    for (i, (topic, (name, definition))) in TOPICS.iter().zip(schema::schemas()).enumerate() {
+        let schema_id = writer
+            .add_schema(name, SCHEMA_ENCODING, definition.as_bytes())
+            .map_err(|e| mcap_err("add schema", e))?;
+        channels[i] = writer
+            .add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new())
+            .map_err(|e| mcap_err("add channel", e))?;
+    }
+    let mut meta = info.extra.clone();
+    meta.insert("config_toml".into(), info.config_toml.clone());
+    meta.insert("gains_toml".into(), info.gains_toml.clone());
+    meta.insert("format_version".into(), FORMAT_VERSION.into());
+    meta.insert(
+        "flexlink_version".into(),
+        env!("CARGO_PKG_VERSION").to_string(),
+    );
+    meta.insert("segment".into(), segment.to_string());
+    writer
+        .write_metadata(&mcap::records::Metadata {
+            name: METADATA_NAME.into(),
+            metadata: meta,
+        })
+        .map_err(|e| mcap_err("write metadata", e))?;
+    writer.flush().map_err(|e| mcap_err("write header", e))?;
+    Ok((writer, channels))
 }
 
 impl RecordingWriter {
@@ -125,52 +225,22 @@ impl RecordingWriter {
         info: &RecordingInfo,
         chunk_bytes: usize,
     ) -> Result<Self, TelemetryError> {
+        Self::create_segmented(path, info, chunk_bytes, SEGMENT_CHUNKS)
+    }
+
+    /// Like [`RecordingWriter::create_with`], closing each file after
+    /// `segment_chunks` chunks (at least 1) and going on in the next
+    /// ([`segment_path`]).
+    pub fn create_segmented(
+        path: impl AsRef<Path>,
+        info: &RecordingInfo,
+        chunk_bytes: usize,
+        segment_chunks: u64,
+    ) -> Result<Self, TelemetryError> {
         let path = path.as_ref().to_path_buf();
-        let file = File::create(&path).map_err(|e| TelemetryError::io(&path, "create", &e))?;
-        let opts = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(ZSTD_LEVEL)
-            // Compress on this thread: no zstd worker threads beside the
-            // RT loop on a small machine.
-            .compression_threads(0)
-            // Chunks are cut by `flush` alone, and built in memory.
-            .chunk_size(None)
-            .disable_seeking(true)
-            // Message indexes (16 uncompressed bytes per message) would
-            // cost 64 bytes a cycle; readers scan a chunk without them.
-            .emit_message_indexes(false)
-            .profile("")
-            .library(format!("flexlink {}", env!("CARGO_PKG_VERSION")));
-        let mcap_err = |op, e: mcap::McapError| TelemetryError::mcap(&path, op, &e);
-        let mut writer = opts
-            .create(BufWriter::with_capacity(1 << 16, file))
-            .map_err(|e| mcap_err("write header", e))?;
-        let mut channels = [0u16; 5];
-        for (i, (topic, (name, definition))) in TOPICS.iter().zip(schema::schemas()).enumerate() {
-            let schema_id = writer
-                .add_schema(name, SCHEMA_ENCODING, definition.as_bytes())
-                .map_err(|e| mcap_err("add schema", e))?;
-            channels[i] = writer
-                .add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new())
-                .map_err(|e| mcap_err("add channel", e))?;
-        }
-        let mut meta = info.extra.clone();
-        meta.insert("config_toml".into(), info.config_toml.clone());
-        meta.insert("gains_toml".into(), info.gains_toml.clone());
-        meta.insert("format_version".into(), FORMAT_VERSION.into());
-        meta.insert(
-            "flexlink_version".into(),
-            env!("CARGO_PKG_VERSION").to_string(),
-        );
-        writer
-            .write_metadata(&mcap::records::Metadata {
-                name: METADATA_NAME.into(),
-                metadata: meta,
-            })
-            .map_err(|e| mcap_err("write metadata", e))?;
-        writer.flush().map_err(|e| mcap_err("write header", e))?;
+        let (writer, channels) = open_segment(&path, info, 0)?;
         Ok(Self {
-            path,
+            path: path.clone(),
             writer: Some(writer),
             channels,
             buf: Vec::with_capacity(2048),
@@ -186,7 +256,26 @@ impl RecordingWriter {
             first_cycle: None,
             last_cycle: None,
             summary: None,
+            base: path,
+            info: info.clone(),
+            segment: 0,
+            segment_chunks: 0,
+            segment_limit: segment_chunks.max(1),
+            segment_written: 0,
+            segment_first: None,
+            dropped: 0,
         })
+    }
+
+    /// Tells the writer the sink's drop count, for the summaries of the
+    /// segments it closes.
+    pub fn note_dropped(&mut self, dropped: u64) {
+        self.dropped = dropped;
+    }
+
+    /// The open segment (0 for the first file).
+    pub fn segment(&self) -> u32 {
+        self.segment
     }
 
     /// The file.
@@ -319,6 +408,15 @@ impl RecordingWriter {
     /// does without). On an I/O error (a full disk: `ENOSPC`) the chunk's
     /// records are lost and the writer is failed.
     pub fn flush(&mut self) -> Result<(), TelemetryError> {
+        self.flush_chunk()?;
+        if self.segment_chunks >= self.segment_limit {
+            self.next_segment()?;
+        }
+        Ok(())
+    }
+
+    /// Ends the open chunk and writes it to the file (no segment change).
+    fn flush_chunk(&mut self) -> Result<(), TelemetryError> {
         if self.pending == 0 && self.failure.is_none() && self.writer.is_some() {
             return Ok(());
         }
@@ -333,6 +431,9 @@ impl RecordingWriter {
                 if self.pending > 0 {
                     self.last_cycle = self.pending_last;
                     self.first_cycle = self.first_cycle.or(self.pending_first);
+                    self.segment_written += self.pending;
+                    self.segment_first = self.segment_first.or(self.pending_first);
+                    self.segment_chunks += 1;
                 }
                 self.pending = 0;
                 self.pending_last = None;
@@ -343,52 +444,99 @@ impl RecordingWriter {
         }
     }
 
-    /// Writes the open chunk, the `flexlink-summary` metadata
-    /// (`cycles_written`, `dropped`, `first_cycle`, `last_cycle`), the MCAP
-    /// summary section and footer, and syncs the file. Idempotent: later
-    /// calls return the same summary.
-    pub fn finish(&mut self, dropped: u64) -> Result<RecordingSummary, TelemetryError> {
-        if let Some(s) = &self.summary {
-            return Ok(s.clone());
+    /// Closes the open segment (its summary names the next file) and
+    /// opens the next one. A failure fails the writer like a write error:
+    /// the files so far stay complete, later records are counted lost.
+    fn next_segment(&mut self) -> Result<(), TelemetryError> {
+        let next = segment_path(&self.base, self.segment + 1);
+        if let Err(e) = self.close_segment(Some(&next)) {
+            return Err(self.fail(e));
         }
-        self.flush()?;
+        match open_segment(&next, &self.info, self.segment + 1) {
+            Ok((writer, channels)) => {
+                self.writer = Some(writer);
+                self.channels = channels;
+                self.path = next;
+                self.segment += 1;
+                self.segment_chunks = 0;
+                self.segment_written = 0;
+                self.segment_first = None;
+                // Every segment starts with the mode, like a recording.
+                self.last_mode = None;
+                Ok(())
+            }
+            Err(e) => Err(self.fail(e)),
+        }
+    }
+
+    /// Writes the open segment's `flexlink-summary` metadata
+    /// (`cycles_written` in this file, `dropped`: the run's drop count so
+    /// far, `first_cycle`, `last_cycle`, and `next_segment` when the
+    /// recording goes on), its MCAP summary
+    /// section and footer, and syncs it.
+    fn close_segment(&mut self, next: Option<&Path>) -> Result<(), TelemetryError> {
         let path = self.path.clone();
         let mut meta = BTreeMap::new();
-        meta.insert("cycles_written".to_string(), self.written.to_string());
-        meta.insert("dropped".to_string(), dropped.to_string());
+        meta.insert(
+            "cycles_written".to_string(),
+            self.segment_written.to_string(),
+        );
+        meta.insert("dropped".to_string(), self.dropped.to_string());
         let opt = |c: Option<u64>| c.map_or_else(String::new, |c| c.to_string());
-        meta.insert("first_cycle".to_string(), opt(self.first_cycle));
-        meta.insert("last_cycle".to_string(), opt(self.last_cycle));
+        let last = if self.segment_written > 0 {
+            self.last_cycle
+        } else {
+            None
+        };
+        meta.insert("first_cycle".to_string(), opt(self.segment_first));
+        meta.insert("last_cycle".to_string(), opt(last));
+        if let Some(n) = next.and_then(|n| n.file_name()) {
+            meta.insert("next_segment".to_string(), n.to_string_lossy().into_owned());
+        }
         let mut writer = match self.writer.take() {
             Some(w) => w,
             None => return Err(TelemetryError::Finished { path }),
         };
         let mcap_err = |op, e: mcap::McapError| TelemetryError::mcap(&path, op, &e);
-        let done = writer
+        writer
             .write_metadata(&mcap::records::Metadata {
                 name: SUMMARY_METADATA_NAME.into(),
                 metadata: meta,
             })
             .map_err(|e| mcap_err("write summary metadata", e))
-            .and_then(|()| writer.finish().map_err(|e| mcap_err("finish", e)).map(drop));
-        if let Err(e) = done {
-            // The chunks on the file stay readable; only the summary is lost.
-            self.failure = Some(e.clone());
-            return Err(e);
-        }
+            .and_then(|()| writer.finish().map_err(|e| mcap_err("finish", e)).map(drop))?;
         let mut file = writer.into_inner();
         file.flush()
             .map_err(|e| TelemetryError::io(&path, "flush", &e))?;
         file.get_ref()
             .sync_all()
-            .map_err(|e| TelemetryError::io(&path, "sync", &e))?;
+            .map_err(|e| TelemetryError::io(&path, "sync", &e))
+    }
+
+    /// Writes the open chunk and closes the last segment: its
+    /// `flexlink-summary` metadata (`cycles_written` of the segment,
+    /// `dropped`, `first_cycle`, `last_cycle`), the MCAP summary section
+    /// and footer, and a sync. Idempotent: later calls
+    /// return the same summary.
+    pub fn finish(&mut self, dropped: u64) -> Result<RecordingSummary, TelemetryError> {
+        if let Some(s) = &self.summary {
+            return Ok(s.clone());
+        }
+        self.dropped = dropped;
+        self.flush_chunk()?;
+        if let Err(e) = self.close_segment(None) {
+            // The chunks on the file stay readable; only the summary is lost.
+            self.failure = Some(e.clone());
+            return Err(e);
+        }
         let s = RecordingSummary {
-            path,
+            path: self.base.clone(),
             cycles_written: self.written,
             dropped,
             lost: 0,
             first_cycle: self.first_cycle,
             last_cycle: self.last_cycle,
+            segments: self.segment + 1,
         };
         self.summary = Some(s.clone());
         Ok(s)
@@ -549,6 +697,7 @@ impl Recorder {
                     // before the stop request is then written.
                     let stopping = sh.stop.load(Ordering::Acquire);
                     let mut n = 0u64;
+                    out.note_dropped(sh.dropped.load(Ordering::Relaxed));
                     while let Ok(rec) = consumer.pop() {
                         n += 1;
                         match out.write(&rec) {

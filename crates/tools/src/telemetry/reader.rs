@@ -31,6 +31,12 @@ pub struct Recording {
     /// Where the file was cut, if it ends in the middle of a record (a full
     /// disk, a kill): everything before is read, the rest is lost.
     pub truncation: Option<Truncation>,
+    /// The file's segment number in a long recording (0 for the first
+    /// file; `flexlink::telemetry::SEGMENT_CHUNKS` chunks per file).
+    pub segment: u32,
+    /// The file the recording goes on in, if this segment was closed for
+    /// the next one (from the `flexlink-summary` record).
+    pub next_segment: Option<String>,
 }
 
 /// Where a cut recording stops being readable.
@@ -66,6 +72,20 @@ impl Recording {
             (Some(a), Some(b)) => (b.cycle - a.cycle + 1).saturating_sub(self.records.len() as u64),
             _ => 0,
         }
+    }
+
+    /// Where a segmented recording goes on, in words, for `flexlink
+    /// export` and `flexlink report` to print; `None` for the last (or
+    /// only) file.
+    pub fn segment_note(&self) -> Option<String> {
+        self.next_segment.as_ref().map(|n| {
+            format!(
+                "segment {} of a longer recording: the run goes on in {n} (beside this file; \
+                 flexlinkd closes a file every {} chunks so that its memory stays flat)",
+                self.segment,
+                flexlink::telemetry::SEGMENT_CHUNKS
+            )
+        })
     }
 
     /// What an incomplete recording lacks, in words, for `flexlink export`
@@ -332,6 +352,17 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryErro
         ),
         None => (None, None),
     };
+    // Format 2 files written before segments carry no "segment": 0.
+    let segment = match metadata.get("segment") {
+        None => 0,
+        Some(text) => text.parse().map_err(|_| TelemetryError::MetadataKey {
+            key: "segment",
+            found: Some(text.clone()),
+        })?,
+    };
+    let next_segment = summary
+        .as_ref()
+        .and_then(|s| s.get("next_segment").cloned());
     Ok(Recording {
         records,
         config_toml: metadata.get("config_toml").cloned().unwrap_or_default(),
@@ -340,5 +371,7 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryErro
         dropped,
         cycles_written,
         truncation,
+        segment,
+        next_segment,
     })
 }

@@ -349,3 +349,62 @@ fn a_write_error_names_the_os_error() {
     assert!(text.contains("No space left on device"), "{text}");
     assert!(!text.contains("compression stream"), "{text}");
 }
+
+#[test]
+fn a_long_recording_is_split_into_segments_that_each_read_on_their_own() {
+    use flexlink::telemetry::segment_path;
+    let base = temp_path("segments");
+    let recs = records(3_000);
+    // Small chunks, two per segment: several files.
+    let mut w = RecordingWriter::create_segmented(&base, &info(), 64 * 1024, 2).unwrap();
+    for r in &recs {
+        w.write(r).unwrap();
+        if w.chunk_full() {
+            w.flush().unwrap();
+        }
+    }
+    let summary = w.finish(7).unwrap();
+    assert!(summary.segments >= 3, "{summary:?}");
+    assert_eq!(summary.cycles_written, recs.len() as u64);
+    assert_eq!(summary.path, base);
+    // Follow the chain from the first file: every cycle once, in order,
+    // each file complete with its own metadata and mode.
+    let mut back = Vec::new();
+    let mut path = base.clone();
+    for n in 0..summary.segments {
+        assert_eq!(path, segment_path(&base, n));
+        let r = read_recording(&path).unwrap();
+        assert_eq!(r.segment, n);
+        assert!(r.complete(), "segment {n}");
+        // The run's drop count so far when the segment was closed.
+        let last = n == summary.segments - 1;
+        assert_eq!(r.dropped, Some(if last { 7 } else { 0 }));
+        assert_eq!(r.cycles_written, Some(r.records.len() as u64));
+        assert_eq!(r.config_toml, info().config_toml);
+        back.extend(r.records.iter().copied());
+        match &r.next_segment {
+            Some(next) => {
+                assert!(r.segment_note().unwrap().contains(next.as_str()));
+                path = base.with_file_name(next);
+            }
+            None => {
+                assert_eq!(n, summary.segments - 1, "the chain ends at the last file");
+                assert!(r.segment_note().is_none());
+            }
+        }
+    }
+    assert_eq!(back.len(), recs.len());
+    for (a, b) in recs.iter().zip(&back) {
+        assert!(a.bit_eq(b), "cycle {}", a.cycle);
+    }
+    assert_eq!(
+        segment_path(&base, 2)
+            .file_name()
+            .unwrap()
+            .to_string_lossy(),
+        format!("{}.002.mcap", base.file_stem().unwrap().to_string_lossy())
+    );
+    for n in 0..summary.segments {
+        let _ = std::fs::remove_file(segment_path(&base, n));
+    }
+}

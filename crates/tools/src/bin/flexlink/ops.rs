@@ -329,6 +329,9 @@ fn read(path: &PathBuf) -> Result<Recording, Failure> {
     if let Some(note) = rec.loss_note() {
         eprintln!("warning: {}: {note}", path.display());
     }
+    if let Some(note) = rec.segment_note() {
+        eprintln!("note: {}: {note}", path.display());
+    }
     Ok(rec)
 }
 
