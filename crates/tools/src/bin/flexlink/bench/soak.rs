@@ -56,7 +56,8 @@ pub(super) struct SoakArgs {
     /// Where soak.json, soak.svg, the logs and the recording go.
     #[arg(long, default_value = "out/soak")]
     out: PathBuf,
-    /// Keep the recording (soak.mcap) instead of deleting it at the end.
+    /// Keep the recording (soak.mcap and its segments) instead of deleting
+    /// it at the end.
     #[arg(long)]
     keep_recording: bool,
     /// Do not record (to tell the recorder's memory from the loop's).
@@ -312,7 +313,12 @@ pub(super) fn soak(a: &SoakArgs) -> Result<(), Failure> {
     let daemon_exit = daemon_child.terminate(Duration::from_secs(20));
     plant_child.terminate(Duration::from_secs(5));
     if !a.keep_recording {
-        let _ = std::fs::remove_file(&rec);
+        // Every segment of it (soak.mcap, soak.001.mcap, …).
+        for n in 0.. {
+            if std::fs::remove_file(flexlink::telemetry::segment_path(&rec, n)).is_err() {
+                break;
+            }
+        }
     }
     if samples.len() < 2 {
         return Err(Failure::runtime(format!(
