@@ -156,6 +156,23 @@ impl core::fmt::Debug for RecordingWriter {
     }
 }
 
+/// Hands the heap memory that the closed segment's writer freed (its
+/// chunk index, compression context and buffers, a few MB in all) back to
+/// the OS, so that the next segment's allocations start from a trimmed
+/// heap instead of leaving the old ones resident beside them: without it
+/// `bench soak` saw the daemon's RSS step up at segment changes. glibc's
+/// `malloc_trim`; elsewhere nothing. Called on the writer thread, never
+/// the RT thread (which does not allocate, so it never waits on the lock
+/// this takes).
+fn release_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free memory to the OS; it touches
+    // no live allocation.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 /// Creates (truncates) segment `segment` at `path` and writes its header,
 /// the five schemas and channels, and the `flexlink` metadata record.
 fn open_segment(
@@ -452,6 +469,7 @@ impl RecordingWriter {
         if let Err(e) = self.close_segment(Some(&next)) {
             return Err(self.fail(e));
         }
+        release_free_memory();
         match open_segment(&next, &self.info, self.segment + 1) {
             Ok((writer, channels)) => {
                 self.writer = Some(writer);
