@@ -220,7 +220,6 @@ pub fn check_robustness(cfg: &Config, ctl: &ControllerMatrices) -> Result<(), Da
     }
     let unstable: Vec<String> = report
         .unstable()
-        .skip_while(|_| false)
         .map(|(p, r)| format!("{p} ({}, radius {:.6})", r.regime, r.radius))
         .collect();
     let (worst_r, worst_z) = report.worst();

@@ -31,7 +31,7 @@ use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_st
 use crate::devices::{Amplifiers, MotorDrive, SensorModel, Sensors, sensor_matrix};
 use crate::dynamics::{self, Drive, Dynamics, LinkError, LinkParams};
 use crate::inject::{Injection, Injector};
-use crate::watchdog::Watchdog;
+use crate::watchdog::{self, Watchdog};
 
 /// How a [`Plant`] is set up beyond the config.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -241,7 +241,7 @@ impl Plant {
         let period = params.period;
         let period_ns = (period * 1e9).round() as u64;
         let pl = &cfg.plant;
-        let watchdog = Watchdog::new(pl.watchdog_timeout);
+        let watchdog = watchdog::from_seconds(pl.watchdog_timeout);
         if !opts.lockstep && watchdog.timeout_ns() < period_ns {
             return Err(PlantError::WatchdogBelowPeriod {
                 timeout: pl.watchdog_timeout,

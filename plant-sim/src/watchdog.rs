@@ -1,7 +1,7 @@
 //! The plant's command watchdog: the driver kit's
-//! ([`flexlink_driver::Watchdog`]), with the interface [`crate::plant::Plant`]
-//! uses when it is stepped directly with [`crate::plant::Watch`]
-//! (benchmarks, tests).
+//! ([`flexlink_driver::Watchdog`]), built from `plant.watchdog_timeout` in
+//! seconds, for when [`crate::plant::Plant`] is stepped directly with
+//! [`crate::plant::Watch`] (benchmarks, tests).
 //!
 //! `flexlink-plant` itself runs the kit's loop, whose own watchdog governs
 //! the outputs ([`crate::hardware`]); the plant is then stepped with
@@ -30,55 +30,22 @@
 //! last command act for the timeout *plus* the lateness. In lockstep the
 //! plant advances one period per command, so the watchdog is inert there.
 
+pub use flexlink_driver::Watchdog;
 use flexlink_protocol::MAX_WATCHDOG_TIMEOUT_NS;
 
-/// The command watchdog.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Watchdog(flexlink_driver::Watchdog);
-
-impl Watchdog {
-    /// A watchdog with `timeout` [s] (`plant.watchdog_timeout`), rounded to
-    /// whole ns. The configuration refuses timeouts of 10 ms or more, and
-    /// so does `flexlink-plant`; a plant built around such a value anyway
-    /// gets the longest timeout the protocol allows.
-    pub fn new(timeout: f64) -> Self {
-        let ns = (timeout * 1e9).round();
-        let ns = if ns.is_finite() && ns >= 1.0 {
-            (ns as u64).min(MAX_WATCHDOG_TIMEOUT_NS - 1)
-        } else {
-            1
-        };
-        Self(flexlink_driver::Watchdog::new(ns).expect("a timeout within the protocol's bound"))
-    }
-
-    /// The timeout [ns].
-    pub fn timeout_ns(&self) -> u64 {
-        self.0.timeout_ns()
-    }
-
-    /// The controller was heard for the period starting at `period_start_ns`
-    /// (plant time): re-arm and clear any trip.
-    pub fn feed(&mut self, period_start_ns: u64) {
-        self.0.feed(period_start_ns);
-    }
-
-    /// Whether the period [`period_start_ns`, `period_start_ns + period_ns`]
-    /// of plant time is to run with zeroed outputs: it trips once the period
-    /// would end more than the timeout after the controller was last heard,
-    /// and stays tripped until [`Self::feed`].
-    pub fn check(&mut self, period_start_ns: u64, period_ns: u64) -> bool {
-        self.0.check(period_start_ns, period_ns)
-    }
-
-    /// Whether it is tripped now (as of the last check).
-    pub fn tripped(&self) -> bool {
-        self.0.tripped()
-    }
-
-    /// How many times it has tripped.
-    pub fn trips(&self) -> u64 {
-        self.0.trips()
-    }
+/// The kit's watchdog with `timeout` [s] (`plant.watchdog_timeout`),
+/// rounded to whole ns. The configuration refuses timeouts of 10 ms or
+/// more, and so does `flexlink-plant`; a plant built around such a value
+/// anyway gets the longest timeout the protocol allows (and a timeout
+/// below 1 ns gets 1 ns).
+pub fn from_seconds(timeout: f64) -> Watchdog {
+    let ns = (timeout * 1e9).round();
+    let ns = if ns.is_finite() && ns >= 1.0 {
+        (ns as u64).min(MAX_WATCHDOG_TIMEOUT_NS - 1)
+    } else {
+        1
+    };
+    Watchdog::new(ns).expect("a timeout within the protocol's bound")
 }
 
 #[cfg(test)]
@@ -90,7 +57,7 @@ mod tests {
 
     #[test]
     fn trips_when_a_period_would_end_past_the_timeout_and_clears_on_command() {
-        let mut w = Watchdog::new(0.005);
+        let mut w = from_seconds(0.005);
         // Unarmed: never trips before the first command.
         assert!(!w.check(1_000 * MS, T));
         w.feed(1_000 * MS);
@@ -116,7 +83,7 @@ mod tests {
         // Any rate, the largest timeout the config accepts: the last driven
         // period ends within the timeout of the last command.
         for period in [50_000, 100_000, 2_000_000, 3_000_000, 7_000_000] {
-            let mut w = Watchdog::new(0.00999);
+            let mut w = from_seconds(0.00999);
             w.feed(0);
             let mut start = 0;
             while !w.check(start, period) {

@@ -174,26 +174,18 @@ fn soak_config(a: &SoakArgs, total_s: f64) -> Result<PathBuf, Failure> {
     rt.insert("preflight".into(), toml::Value::String("warn".into()));
     t.insert("rt".into(), toml::Value::Table(rt));
     let mut control = table(&mut t, "control")?;
-    if let Some(piezo) = control.get_mut("piezo").and_then(|v| v.as_table_mut()) {
-        piezo.insert(
-            "gains".into(),
-            toml::Value::String(gains.display().to_string()),
-        );
-    }
-    match control.get_mut("flexlink").and_then(|v| v.as_table_mut()) {
-        Some(f) => {
-            f.insert(
+    // [control.piezo] is required and [control.flexlink] defaults: create
+    // the table if it is missing, then point it at the absolute path.
+    for (section, path) in [("piezo", &gains), ("flexlink", &flexlink_gains)] {
+        if let Some(tab) = control
+            .entry(section)
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+        {
+            tab.insert(
                 "gains".into(),
-                toml::Value::String(flexlink_gains.display().to_string()),
+                toml::Value::String(path.display().to_string()),
             );
-        }
-        None => {
-            let mut f = toml::Table::new();
-            f.insert(
-                "gains".into(),
-                toml::Value::String(flexlink_gains.display().to_string()),
-            );
-            control.insert("flexlink".into(), toml::Value::Table(f));
         }
     }
     t.insert("control".into(), toml::Value::Table(control));
