@@ -13,8 +13,19 @@ use common::*;
 /// Runs flexlinkd in lockstep against the driver started by `driver` and
 /// returns its log.
 fn run_against(p: &str, driver: &mut Command) -> String {
-    let _driver = Kid::spawn(driver.stdout(Stdio::null()).stderr(Stdio::null()));
-    wait_for_driver(p, Duration::from_secs(60));
+    // The driver's log goes to a file, shown if the driver never appears
+    // (a driver that dies at start-up would otherwise fail the test with
+    // no reason).
+    let log_path = std::env::temp_dir().join(format!("{p}.driver.log"));
+    let log_file = std::fs::File::create(&log_path).expect("driver log file");
+    let mut driver = Kid::spawn(driver.stdout(Stdio::null()).stderr(log_file));
+    if !try_wait_for_driver(p, Duration::from_secs(60)) {
+        let status = driver.wait(Duration::from_millis(100));
+        let log = std::fs::read_to_string(&log_path).unwrap_or_default();
+        panic!(
+            "no driver published {p}/measurement within 60 s (driver exit: {status:?}); its log:\n{log}"
+        );
+    }
     let out = Kid::spawn(
         Command::new(daemon())
             // The example drivers model a rigid arm on a soft, damped
@@ -39,6 +50,8 @@ fn run_against(p: &str, driver: &mut Command) -> String {
     .wait_output(Duration::from_secs(300));
     let log = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(out.status.success(), "flexlinkd failed: {log}");
+    drop(driver);
+    let _ = std::fs::remove_file(&log_path);
     log
 }
 

@@ -174,3 +174,131 @@ fn an_explicit_config_or_the_environment_names_another_domain() {
         "the shared-domain plant shows in the private domain"
     );
 }
+
+/// The `*.node_monitor` files under a domain's `nodes/` directory: one per
+/// node that iceoryx2 still knows, alive or dead.
+fn node_monitors(nodes: &std::path::Path) -> Vec<String> {
+    std::fs::read_dir(nodes)
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".node_monitor"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Kills a fake-hardware driver with SIGKILL in the domain of `config`
+/// and deletes its node's details file, the state a process leaves when it
+/// is killed while its node is being created or cleaned up. iceoryx2 0.10
+/// cleans such a node with its *global* config, not with the one it was
+/// listed under.
+fn leave_a_dead_node_without_details(config: &std::path::Path, nodes: &std::path::Path) {
+    let p = prefix("dead");
+    let mut kid = Kid::spawn(
+        Command::new(driver_example("fake_hardware"))
+            .args(["--prefix", &p, "--lockstep"])
+            .env("FLEXLINK_ICEORYX_CONFIG", config)
+            .stderr(Stdio::null()),
+    );
+    let details = || -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(nodes)
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.path().is_dir())
+                    .flat_map(|e| std::fs::read_dir(e.path()).into_iter().flatten().flatten())
+                    .map(|e| e.path())
+                    .filter(|p| p.to_string_lossy().ends_with("node.details"))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let start = std::time::Instant::now();
+    while details().is_empty() && start.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    kid.signal(libc::SIGKILL);
+    kid.wait(Duration::from_secs(10)).expect("the driver died");
+    let files = details();
+    assert!(!files.is_empty(), "the driver's node never appeared");
+    for f in files {
+        std::fs::remove_file(f).unwrap();
+    }
+    assert_eq!(node_monitors(nodes).len(), 1, "one dead node is left");
+}
+
+#[test]
+fn a_dead_node_without_details_is_cleaned_quietly_by_rust_and_python() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("domain.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[global]\nroot-path = \"{}/\"\nprefix = \"flexlink_dead_{}_\"\n",
+            dir.path().join("iox").display(),
+            std::process::id()
+        ),
+    )
+    .unwrap();
+    let nodes = dir.path().join("iox").join("nodes");
+
+    // The CLI cleans it, in the right domain, without iceoryx2's warning.
+    leave_a_dead_node_without_details(&config, &nodes);
+    let o = Command::new(cli())
+        .args([
+            "status",
+            "--timeout-ms",
+            "200",
+            "--prefix",
+            &prefix("dead-cli"),
+        ])
+        .env("FLEXLINK_ICEORYX_CONFIG", &config)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !err.contains("No config file was loaded") && !err.contains("WARN"),
+        "flexlink status printed: {err}"
+    );
+    assert!(
+        node_monitors(&nodes).is_empty(),
+        "the dead node is still there after flexlink status: {:?}",
+        node_monitors(&nodes)
+    );
+
+    // So does the Python example driver, which must come up regardless.
+    let Some(script) = python_driver() else {
+        return;
+    };
+    leave_a_dead_node_without_details(&config, &nodes);
+    let log_path = dir.path().join("python.log");
+    let p = prefix("dead-py");
+    let mut py = Kid::spawn(
+        Command::new("python3")
+            .arg(&script)
+            .args(["--prefix", &p, "--lockstep"])
+            .env("FLEXLINK_ICEORYX_CONFIG", &config)
+            .stderr(std::fs::File::create(&log_path).unwrap()),
+    );
+    let start = std::time::Instant::now();
+    let mut log = String::new();
+    while start.elapsed() < Duration::from_secs(60) {
+        log = std::fs::read_to_string(&log_path).unwrap_or_default();
+        let exited =
+            py.0.as_mut()
+                .is_some_and(|c| matches!(c.try_wait(), Ok(Some(_))));
+        if log.contains("lockstep at") || exited {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        log.contains("lockstep at") && !log.contains("Traceback"),
+        "the Python driver did not come up: {log}"
+    );
+    // Its own node is the only one left.
+    assert_eq!(node_monitors(&nodes).len(), 1, "{log}");
+    py.signal(libc::SIGTERM);
+    py.wait(Duration::from_secs(10));
+}

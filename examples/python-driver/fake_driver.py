@@ -253,11 +253,20 @@ class Driver:
         self.args = args
         explicit = args.iceoryx_config or os.environ.get("FLEXLINK_ICEORYX_CONFIG")
         self.config_path = explicit or private_config_file()
-        config = iox2.config.from_file(iox2.FilePath.new(self.config_path))
+        # The global config too: iceoryx2 0.10 cleans a dead node whose
+        # details are gone with the global config, not with the one it was
+        # listed under (flexlink-protocol's domain::load says more).
+        config = iox2.config.setup_global_config_from_file(iox2.FilePath.new(self.config_path))
         # §1: remove the resources of dead nodes (a driver killed with -9).
+        # Another process may be cleaning the same node at the same time,
+        # or have just finished: that is not an error of this driver.
         for state in iox2.Node.list(iox2.ServiceType.Ipc, config):
             if isinstance(state, iox2.NodeState.Dead):
-                state[0].try_remove_stale_resources()
+                try:
+                    state[0].try_remove_stale_resources()
+                except iox2.NodeCleanupFailure as e:
+                    print(f"fake_driver: a dead iceoryx2 node was not cleaned: {e}",
+                          file=sys.stderr)
         self.node = (
             iox2.NodeBuilder.new()
             .config(config)

@@ -307,6 +307,15 @@ pub fn python_driver() -> Option<PathBuf> {
 /// service of another payload type, the service does). A watchdog against
 /// hangs, not a timing check.
 pub fn wait_for_driver(prefix: &str, timeout: Duration) {
+    assert!(
+        try_wait_for_driver(prefix, timeout),
+        "no driver published {prefix}/measurement within {timeout:?}"
+    );
+}
+
+/// As [`wait_for_driver`], but says whether a driver appeared instead of
+/// panicking, so that the caller can show the driver's own log.
+pub fn try_wait_for_driver(prefix: &str, timeout: Duration) -> bool {
     use iceoryx2::prelude::*;
     let config = flexlink::io::ipc::IpcOptions::new(prefix)
         .load_config()
@@ -331,12 +340,12 @@ pub fn wait_for_driver(prefix: &str, timeout: Duration) {
                 .publish_subscribe::<flexlink::protocol::Measurement>()
                 .open()
             {
-                Ok(s) if s.dynamic_config().number_of_publishers() > 0 => return,
+                Ok(s) if s.dynamic_config().number_of_publishers() > 0 => return true,
                 Ok(_) => {}
-                Err(_) => return,
+                Err(_) => return true,
             }
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    panic!("no driver published {prefix}/measurement within {timeout:?}");
+    false
 }

@@ -357,11 +357,36 @@ pub fn resolve(explicit: Option<&Path>) -> Result<Source, DomainError> {
     private_config_file().map(Source::Private)
 }
 
-/// Resolves and loads the config in one step.
+/// Resolves and loads the config in one step, and makes it the process's
+/// global iceoryx2 config if none is set yet.
+///
+/// Why the global one: iceoryx2 0.10 cleans a dead node whose details file
+/// is gone (a process killed while its node was being created or removed)
+/// with `Config::global_config()`, not with the config it was listed under
+/// (`DeadNodeView::try_remove_stale_resources`). Left unset, that falls
+/// back to iceoryx2's own file search, prints "No config file was loaded"
+/// and looks for the node in the default root, so the node is never
+/// cleaned and every later start warns again. A process uses one domain,
+/// so the first config it loads is the right fallback.
 pub fn load(explicit: Option<&Path>) -> Result<(Config, Source), DomainError> {
     let source = resolve(explicit)?;
     let config = load_file(source.path())?;
+    install_global(source.path());
     Ok((config, source))
+}
+
+/// Sets `path` as iceoryx2's global config unless one is already set (then
+/// it is a no-op). A failure only loses the fallback described at [`load`].
+fn install_global(path: &Path) {
+    let text = path.to_string_lossy();
+    if let Ok(file) = FilePath::new(text.as_bytes())
+        && let Err(e) = Config::setup_global_config_from_file(&file)
+    {
+        tracing::debug!(
+            "{}: not set as the global iceoryx2 config: {e:?}",
+            path.display()
+        );
+    }
 }
 
 /// Where POSIX shared memory lives on Linux.
