@@ -195,11 +195,14 @@ fn node_monitors(nodes: &std::path::Path) -> Vec<String> {
 /// listed under.
 fn leave_a_dead_node_without_details(config: &std::path::Path, nodes: &std::path::Path) {
     let p = prefix("dead");
+    // Killed only once it is fully up (it logs its start line after its
+    // node and services exist), so that exactly one dead node is left.
+    let log_path = config.with_file_name(format!("{p}.log"));
     let mut kid = Kid::spawn(
         Command::new(driver_example("fake_hardware"))
             .args(["--prefix", &p, "--lockstep"])
             .env("FLEXLINK_ICEORYX_CONFIG", config)
-            .stderr(Stdio::null()),
+            .stderr(std::fs::File::create(&log_path).unwrap()),
     );
     let details = || -> Vec<std::path::PathBuf> {
         std::fs::read_dir(nodes)
@@ -213,10 +216,16 @@ fn leave_a_dead_node_without_details(config: &std::path::Path, nodes: &std::path
             })
             .unwrap_or_default()
     };
+    let up = || std::fs::read_to_string(&log_path).is_ok_and(|l| l.contains("fake hardware on"));
     let start = std::time::Instant::now();
-    while details().is_empty() && start.elapsed() < Duration::from_secs(60) {
+    while !up() && start.elapsed() < Duration::from_secs(60) {
         std::thread::sleep(Duration::from_millis(20));
     }
+    assert!(
+        up(),
+        "fake_hardware did not start: {}",
+        std::fs::read_to_string(&log_path).unwrap_or_default()
+    );
     kid.signal(libc::SIGKILL);
     kid.wait(Duration::from_secs(10)).expect("the driver died");
     let files = details();

@@ -260,7 +260,13 @@ class Driver:
         # §1: remove the resources of dead nodes (a driver killed with -9).
         # Another process may be cleaning the same node at the same time,
         # or have just finished: that is not an error of this driver.
-        for state in iox2.Node.list(iox2.ServiceType.Ipc, config):
+        try:
+            nodes = iox2.Node.list(iox2.ServiceType.Ipc, config)
+        except iox2.NodeListFailure as e:
+            print(f"fake_driver: cannot list iceoryx2 nodes to clean dead ones: {e}",
+                  file=sys.stderr)
+            nodes = []
+        for state in nodes:
             if isinstance(state, iox2.NodeState.Dead):
                 try:
                     state[0].try_remove_stale_resources()
