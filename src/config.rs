@@ -547,16 +547,102 @@ pub struct IpcConfig {
     pub prefix: String,
 }
 
-/// The piezo gain matrices G1 and G2 (Eq. 10), m×m, as stored in a gains file.
+/// The piezo gain matrices G1 and G2 (Eq. 10), m×m, as stored in a gains
+/// file and parsed once: each is a [`SquareGain`], so no consumer reads rows
+/// again. Whether m matches the configured channels, and symmetry and
+/// semi-definiteness, are checked by [`validate_gains`], which needs the
+/// config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Gains {
     /// Where the gains came from (free text).
     pub source: String,
-    /// G1 [V/V], row-major.
-    pub g1: Vec<Vec<f64>>,
-    /// G2 [V·s/V], row-major.
-    pub g2: Vec<Vec<f64>>,
+    /// G1 [V/V]: row i is piezo actuator i's voltage per volt of sensor j.
+    pub g1: SquareGain,
+    /// G2 [V·s/V]: as G1, per volt per second of sensor j.
+    pub g2: SquareGain,
+}
+
+/// A square, finite gain matrix: in a file, one TOML array per row
+/// (row-major); in memory, a `DMatrix`. Both rules are checked when the file
+/// is parsed, so an error names the key (`gains.g1`) and the row.
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "Vec<Vec<f64>>", into = "Vec<Vec<f64>>")]
+pub struct SquareGain(nalgebra::DMatrix<f64>);
+
+impl SquareGain {
+    /// Checks that `m` is square and finite.
+    pub fn new(m: nalgebra::DMatrix<f64>) -> Result<Self, String> {
+        if !m.is_square() {
+            return Err(format!(
+                "expected a square matrix, got {}x{}",
+                m.nrows(),
+                m.ncols()
+            ));
+        }
+        if let Some(k) = m.iter().position(|x| !x.is_finite()) {
+            let (j, i) = (k / m.nrows(), k % m.nrows());
+            return Err(format!(
+                "expected finite entries, got {} in row {} column {}",
+                m[(i, j)],
+                i + 1,
+                j + 1
+            ));
+        }
+        Ok(Self(m))
+    }
+
+    /// `x` times the n×n identity.
+    pub fn diagonal(n: usize, x: f64) -> Self {
+        Self(nalgebra::DMatrix::from_diagonal_element(n, n, x))
+    }
+
+    /// The matrix.
+    pub fn matrix(&self) -> &nalgebra::DMatrix<f64> {
+        &self.0
+    }
+
+    /// Its size, m (rows = columns).
+    pub fn channels(&self) -> usize {
+        self.0.nrows()
+    }
+}
+
+impl TryFrom<Vec<Vec<f64>>> for SquareGain {
+    type Error = String;
+    fn try_from(rows: Vec<Vec<f64>>) -> Result<Self, String> {
+        let m = rows.len();
+        if let Some((i, r)) = rows.iter().enumerate().find(|(_, r)| r.len() != m) {
+            return Err(format!(
+                "expected a square matrix of {m} rows of {m} entries, got row {} with {} entries",
+                i + 1,
+                r.len()
+            ));
+        }
+        Self::new(nalgebra::DMatrix::from_fn(m, m, |i, j| rows[i][j]))
+    }
+}
+
+impl From<SquareGain> for Vec<Vec<f64>> {
+    fn from(g: SquareGain) -> Self {
+        g.0.row_iter()
+            .map(|r| r.iter().copied().collect())
+            .collect()
+    }
+}
+
+/// Rows, as the file writes them (a `DMatrix`'s own `Debug` shows its
+/// storage, which an error message should not).
+impl fmt::Debug for SquareGain {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_list()
+            .entries(
+                self.0
+                    .row_iter()
+                    .map(|r| r.iter().copied().collect::<Vec<f64>>()),
+            )
+            .finish()
+    }
 }
 
 /// The flexlink profile's gains (`control.flexlink.gains`), as written by
@@ -1427,12 +1513,13 @@ fn prefix_gains(e: ConfigError) -> ConfigError {
     }
 }
 
-/// Checks that G1 and G2 are m×m, finite, symmetric and positive
-/// semi-definite (G = 0 is allowed: it switches the term off).
+/// Checks that G1 and G2 (square and finite since parsing) are m×m,
+/// symmetric and positive semi-definite (G = 0 is allowed: it switches the
+/// term off).
 pub fn validate_gains(g: &Gains, m: usize) -> Result<(), ConfigErrors> {
     let mut v = Validator::default();
     for (name, mat) in [("gains.g1", &g.g1), ("gains.g2", &g.g2)] {
-        if mat.len() != m || mat.iter().any(|r| r.len() != m) {
+        if mat.channels() != m {
             v.fail(
                 name,
                 mat,
@@ -1440,11 +1527,8 @@ pub fn validate_gains(g: &Gains, m: usize) -> Result<(), ConfigErrors> {
             );
             continue;
         }
-        if mat.iter().flatten().any(|x| !x.is_finite()) {
-            v.fail(name, mat, "must be finite");
-            continue;
-        }
-        let dm = nalgebra::DMatrix::from_fn(m, m, |i, j| mat[i][j]);
+        // Square and finite already (SquareGain).
+        let dm = mat.matrix().clone();
         let scale = dm.amax().max(f64::MIN_POSITIVE);
         if (&dm - dm.transpose()).amax() > 1e-9 * scale {
             v.fail(name, mat, "must be symmetric");
@@ -1606,17 +1690,42 @@ mod tests {
     fn gains_must_be_spd() {
         let g = Gains {
             source: "t".into(),
-            g1: vec![vec![1.0, 2.0], vec![2.0, 1.0]],
-            g2: vec![vec![0.0; 2]; 2],
+            g1: vec![vec![1.0, 2.0], vec![2.0, 1.0]].try_into().unwrap(),
+            g2: SquareGain::diagonal(2, 0.0),
         };
         let e = validate_gains(&g, 2).unwrap_err();
         assert_eq!(e.0[0].key(), "gains.g1");
+        assert!(e.to_string().contains("positive semi-definite"), "{e}");
         let g = Gains {
             source: "t".into(),
-            g1: vec![vec![1.0]],
-            g2: vec![vec![1.0]],
+            g1: SquareGain::diagonal(1, 1.0),
+            g2: SquareGain::diagonal(1, 1.0),
         };
-        assert!(validate_gains(&g, 2).is_err());
+        let e = validate_gains(&g, 2).unwrap_err();
+        assert!(e.to_string().contains("must be 2x2"), "{e}");
+        // An error shows the rows, not the DMatrix's storage.
+        assert!(e.to_string().contains("[[1.0]]"), "{e}");
+    }
+
+    #[test]
+    fn gain_matrices_are_checked_square_and_finite_when_parsed() {
+        let ragged = "source = \"t\"\ng1 = [[1.0, 0.0], [0.0]]\ng2 = [[0.0, 0.0], [0.0, 0.0]]\n";
+        let e = parse_toml::<Gains>(ragged).unwrap_err();
+        assert_eq!(e.key(), "g1", "{e}");
+        assert!(e.to_string().contains("row 2 with 1 entries"), "{e}");
+        let e = SquareGain::new(nalgebra::DMatrix::from_row_slice(
+            2,
+            2,
+            &[1.0, 0.0, f64::NAN, 1.0],
+        ))
+        .unwrap_err();
+        assert!(e.contains("row 2 column 1"), "{e}");
+        assert!(SquareGain::new(nalgebra::DMatrix::zeros(2, 3)).is_err());
+        // Written back as rows, and read again to the same matrices.
+        let g = parse_toml::<Gains>(DEFAULT_GAINS_TOML).unwrap();
+        let again = parse_toml::<Gains>(&toml::to_string(&g).unwrap()).unwrap();
+        assert_eq!(g, again);
+        assert_eq!(g.g1.channels(), 4);
     }
 
     #[test]

@@ -48,7 +48,7 @@ use crate::law::rate_feedback::{
     Y_THETA_DOT, Y_VPS,
 };
 use crate::law::saturation::Limits;
-use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, gain_matrix};
+use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, padded_gain};
 use crate::protocol::{Command, Measurement, param};
 use crate::stability::force_margin::KpfLimits;
 use crate::supervisor::{
@@ -174,8 +174,8 @@ impl ControllerParams {
         config.validate()?;
         let m = config.channels();
         validate_gains(gains, m)?;
-        let pad = |g: &Vec<Vec<f64>>, key: &str| {
-            gain_matrix(g).ok_or_else(|| {
+        let pad = |g: &crate::config::SquareGain, key: &str| {
+            padded_gain(g.matrix()).ok_or_else(|| {
                 ParamsError::Config(ConfigErrors(vec![crate::config::ConfigError::Invalid {
                     key: key.into(),
                     value: format!("{g:?}"),
@@ -803,22 +803,17 @@ fn law_input(s: &crate::supervisor::Sample, channels: usize) -> LawInput {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::parse_toml;
+    use crate::config::{SquareGain, parse_toml};
     use crate::protocol::{fault, mode, plant_status, request_kind};
     use crate::supervisor::Cause;
 
     const T: f64 = 1e-4;
 
     fn gains(g1: f64, g2: f64) -> Gains {
-        let diag = |x: f64| {
-            (0..4)
-                .map(|i| (0..4).map(|j| if i == j { x } else { 0.0 }).collect())
-                .collect()
-        };
         Gains {
             source: "test".into(),
-            g1: diag(g1),
-            g2: diag(g2),
+            g1: SquareGain::diagonal(4, g1),
+            g2: SquareGain::diagonal(4, g2),
         }
     }
 
@@ -890,7 +885,7 @@ mod tests {
         let e = ControllerParams::from_config(&cfg, &gains(1.0, 1.0), None, true);
         assert!(e.is_ok());
         let bad = Gains {
-            g1: vec![vec![1.0]],
+            g1: SquareGain::diagonal(1, 1.0),
             ..gains(1.0, 1.0)
         };
         let e = ControllerParams::from_config(&cfg, &bad, None, true).unwrap_err();

@@ -10,7 +10,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use flexlink::config::{Config, Gains, Profile};
+use flexlink::config::{Config, Gains, Profile, SquareGain};
 use flexlink::controller::{Controller, ControllerParams, ParamUpdate};
 use flexlink::protocol::{MAX_CHANNELS, Measurement, request_kind};
 use flexlink::stability::force_margin::KpfLimits;
@@ -103,15 +103,10 @@ fn drive(profile: Profile) {
     let mut cfg = loaded.config.clone();
     cfg.control.profile = profile;
     let m = cfg.channels();
-    let diag = |x: f64| -> Vec<Vec<f64>> {
-        (0..m)
-            .map(|i| (0..m).map(|j| if i == j { x } else { 0.0 }).collect())
-            .collect()
-    };
     let gains = Gains {
         source: "test".into(),
-        g1: diag(2.0),
-        g2: diag(1e-3),
+        g1: SquareGain::diagonal(m, 2.0),
+        g2: SquareGain::diagonal(m, 1e-3),
     };
     let params = ControllerParams::from_config(&cfg, &gains, loaded.flexlink.as_ref(), true)
         .unwrap()

@@ -65,14 +65,22 @@ pub fn mask(values: &[f64; MAX_CHANNELS], channels: usize) -> ChannelVector {
 /// not per cycle.
 pub fn gain_matrix(rows: &[Vec<f64>]) -> Option<GainMatrix> {
     let m = rows.len();
-    if m > MAX_CHANNELS || rows.iter().any(|r| r.len() != m) {
+    if rows.iter().any(|r| r.len() != m) {
         return None;
     }
-    if rows.iter().flatten().any(|x| !x.is_finite()) {
+    padded_gain(&nalgebra::DMatrix::from_fn(m, m, |i, j| rows[i][j]))
+}
+
+/// Builds a zero-padded [`GainMatrix`] from an m×m matrix (as a parsed
+/// gains file holds it); `None` under the same rules as [`gain_matrix`].
+/// Start-up only.
+pub fn padded_gain(g: &nalgebra::DMatrix<f64>) -> Option<GainMatrix> {
+    let m = g.nrows();
+    if m > MAX_CHANNELS || !g.is_square() || g.iter().any(|x| !x.is_finite()) {
         return None;
     }
     Some(GainMatrix::from_fn(|i, j| {
-        if i < m && j < m { rows[i][j] } else { 0.0 }
+        if i < m && j < m { g[(i, j)] } else { 0.0 }
     }))
 }
 

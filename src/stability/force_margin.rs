@@ -115,17 +115,13 @@ impl ForceLoopParams {
     /// from `config`; with `structural`, the piezo loop with `gains`, the
     /// model's `alpha` and the configured derivative cut-off.
     pub fn from_config(config: &Config, gains: &Gains, alpha: f64, structural: bool) -> Self {
-        let to_mat = |g: &Vec<Vec<f64>>| {
-            let m = g.len();
-            DMatrix::from_fn(m, m, |i, j| g[i].get(j).copied().unwrap_or(f64::NAN))
-        };
         Self {
             contact_stiffness: config.contact.stiffness,
             desired_force: config.control.force.desired,
             lever: config.hub.radius + config.beam.length,
             piezo: structural.then(|| PiezoLoop {
-                g1: to_mat(&gains.g1),
-                g2: to_mat(&gains.g2),
+                g1: gains.g1.matrix().clone(),
+                g2: gains.g2.matrix().clone(),
                 alpha,
                 derivative_cutoff: Some(
                     2.0 * core::f64::consts::PI * config.control.piezo.derivative_cutoff_hz,

@@ -5,8 +5,6 @@
 //! from the one [`impact_metrics`] function, so the numbers the demo prints
 //! are the numbers the report shows.
 
-use nalgebra::DMatrix;
-
 use crate::config::{Config, Gains};
 use crate::metrics::{ImpactMetrics, MetricParams, MetricsError, RunTrace, impact_metrics};
 use crate::model::{ModelError, StructuralModel, modal};
@@ -161,13 +159,11 @@ pub fn model_report(
 ) -> Result<(ReportModes, DesignSummary), AnalysisError> {
     let design = StructuralModel::design(cfg).map_err(AnalysisError::Model)?;
     let plant = StructuralModel::plant(cfg).map_err(AnalysisError::Model)?;
-    let m = cfg.channels();
-    let g = |rows: &[Vec<f64>]| DMatrix::from_fn(m, m, |i, j| rows[i][j]);
-    let (g1, g2) = (g(&gains.g1), g(&gains.g2));
+    let (g1, g2) = (gains.g1.matrix(), gains.g2.matrix());
     let d_open = modal::open_loop(&design).map_err(AnalysisError::Modal)?;
-    let d_closed = modal::closed_loop(&design, &g1, &g2).map_err(AnalysisError::Modal)?;
+    let d_closed = modal::closed_loop(&design, g1, g2).map_err(AnalysisError::Modal)?;
     let p_open = modal::open_loop(&plant).map_err(AnalysisError::Modal)?;
-    let p_closed = modal::closed_loop(&plant, &g1, &g2).map_err(AnalysisError::Modal)?;
+    let p_closed = modal::closed_loop(&plant, g1, g2).map_err(AnalysisError::Modal)?;
     let modes = ReportModes {
         design_open: poles(&d_open),
         design_closed: poles(&d_closed),
@@ -179,7 +175,7 @@ pub fn model_report(
     let problem = crate::design::objective::Problem::new(&design)
         .map_err(|e| AnalysisError::Design(e.to_string()))?;
     let mut ws = crate::design::objective::Workspace::new(&problem);
-    ws.evaluate_gains(&problem, &g1, &g2, crate::design::KappaVariant::Paper)
+    ws.evaluate_gains(&problem, g1, g2, crate::design::KappaVariant::Paper)
         .map_err(|e| AnalysisError::Design(e.to_string()))?;
     let rows = d_open
         .modes

@@ -141,8 +141,8 @@ fn renderings_round_trip() {
     assert!(g.source.contains("feasible"));
     for i in 0..4 {
         for j in 0..4 {
-            assert_eq!(g.g1[i][j].to_bits(), r.g1[(i, j)].to_bits());
-            assert_eq!(g.g2[i][j].to_bits(), r.g2[(i, j)].to_bits());
+            assert_eq!(g.g1.matrix()[(i, j)].to_bits(), r.g1[(i, j)].to_bits());
+            assert_eq!(g.g2.matrix()[(i, j)].to_bits(), r.g2[(i, j)].to_bits());
         }
     }
     config::validate_gains(&g, 4).unwrap();
@@ -190,8 +190,8 @@ fn committed_gains_file_is_the_default_design() {
     );
     assert!(g.source.starts_with(&prefix), "{}", g.source);
     assert!(g.source.ends_with(", feasible"), "{}", g.source);
-    let g1 = DMatrix::from_fn(4, 4, |i, j| g.g1[i][j]);
-    let g2 = DMatrix::from_fn(4, 4, |i, j| g.g2[i][j]);
+    let g1 = g.g1.matrix().clone();
+    let g2 = g.g2.matrix().clone();
     assert!((&g2 - &r.g2).norm() <= 2e-2 * r.g2.norm(), "G2 differs");
     assert!((&g1 - &r.g1).amax() <= 0.2, "G1 differs");
     // The committed gains meet the default constraints on the design model.

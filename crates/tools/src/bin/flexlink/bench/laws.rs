@@ -4,7 +4,7 @@
 //! direction-preserving clamp).
 
 use clap::Args;
-use flexlink::config::{Config, DEFAULT_TOML, FlexlinkGains, Gains, Profile};
+use flexlink::config::{Config, DEFAULT_TOML, FlexlinkGains, Gains, Profile, SquareGain};
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::protocol::{MAX_CHANNELS, Measurement};
 use flexlink::rt::now_ns;
@@ -70,15 +70,6 @@ fn laws_config(channels: usize) -> Result<(Config, Gains, Option<FlexlinkGains>)
     let text = toml::to_string(&t).map_err(|e| Failure::runtime(e.to_string()))?;
     let cfg = Config::from_toml(&text)
         .map_err(|e| Failure::runtime(format!("{channels}-channel config: {e}")))?;
-    let diag = |x: f64| -> Vec<Vec<f64>> {
-        (0..channels)
-            .map(|i| {
-                (0..channels)
-                    .map(|j| if i == j { x } else { 0.0 })
-                    .collect()
-            })
-            .collect()
-    };
     let rate_gain = (0..=channels)
         .map(|i| {
             (0..channels + 2)
@@ -90,8 +81,8 @@ fn laws_config(channels: usize) -> Result<(Config, Gains, Option<FlexlinkGains>)
         cfg,
         Gains {
             source: "bench: synthetic diagonal".into(),
-            g1: diag(2.0),
-            g2: diag(1e-3),
+            g1: SquareGain::diagonal(channels, 2.0),
+            g2: SquareGain::diagonal(channels, 1e-3),
         },
         Some(FlexlinkGains {
             source: "bench: synthetic".into(),
