@@ -117,19 +117,26 @@ fn the_default_domain_is_private_to_the_user() {
     }
 }
 
-#[test]
-fn an_explicit_config_or_the_environment_names_another_domain() {
-    let dir = tempfile::tempdir().unwrap();
-    let shared = dir.path().join("shared.toml");
+/// Writes `<dir>/<name>.toml`, an iceoryx2 config of a domain of its own:
+/// root `<dir>/iox/`, a prefix unique to this test process.
+fn explicit_domain(dir: &std::path::Path, name: &str) -> std::path::PathBuf {
+    let file = dir.join(format!("{name}.toml"));
     std::fs::write(
-        &shared,
+        &file,
         format!(
-            "[global]\nroot-path = \"{}/\"\nprefix = \"flexlink_shared_{}_\"\n",
-            dir.path().join("iox").display(),
+            "[global]\nroot-path = \"{}/\"\nprefix = \"flexlink_{name}_{}_\"\n",
+            dir.join("iox").display(),
             std::process::id()
         ),
     )
     .unwrap();
+    file
+}
+
+#[test]
+fn an_explicit_config_or_the_environment_names_another_domain() {
+    let dir = tempfile::tempdir().unwrap();
+    let shared = explicit_domain(dir.path(), "shared");
     // The environment variable points every process at the file (the way
     // to share a domain on purpose); the CLI says which file it uses.
     let o = Command::new(cli())
@@ -239,16 +246,7 @@ fn leave_a_dead_node_without_details(config: &std::path::Path, nodes: &std::path
 #[test]
 fn a_dead_node_without_details_is_cleaned_quietly_by_rust_and_python() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("domain.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[global]\nroot-path = \"{}/\"\nprefix = \"flexlink_dead_{}_\"\n",
-            dir.path().join("iox").display(),
-            std::process::id()
-        ),
-    )
-    .unwrap();
+    let config = explicit_domain(dir.path(), "dead");
     let nodes = dir.path().join("iox").join("nodes");
 
     // The CLI cleans it, in the right domain, without iceoryx2's warning.
