@@ -1,10 +1,12 @@
 //! CSV export of a recording, for spreadsheets, pandas and gnuplot.
 
 use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use crate::protocol::{MAX_CHANNELS, plant_status};
 
-use super::reader::Recording;
+use super::TelemetryError;
+use super::reader::{Recording, read_recording};
 use super::schema::mode_name;
 
 /// The number of piezo channels a CSV export shows: the largest `channels`
@@ -85,6 +87,114 @@ pub fn export_csv(rec: &Recording, mut out: impl Write) -> std::io::Result<()> {
     let m = csv_channels(rec);
     writeln!(out, "{}", csv_header(m).join(","))?;
     let t0 = rec.records.first().map_or(0, |r| r.time_ns);
+    write_rows(rec, m, t0, &mut out)?;
+    out.flush()
+}
+
+/// Why a segmented run could not be exported whole.
+#[derive(Debug)]
+pub enum RunExportError {
+    /// A segment could not be read.
+    Read {
+        /// The segment's file.
+        path: PathBuf,
+        /// What the reader said.
+        source: TelemetryError,
+    },
+    /// The chain does not go on as a run's does: a segment's number is not
+    /// the next one, or its configuration is not the first file's.
+    Chain {
+        /// The segment's file.
+        path: PathBuf,
+        /// What was expected of it.
+        expected: String,
+        /// What it holds.
+        got: String,
+    },
+    /// Writing the CSV failed.
+    Write(std::io::Error),
+}
+
+impl std::fmt::Display for RunExportError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Read { path, source } => write!(f, "{}: {source}", path.display()),
+            Self::Chain {
+                path,
+                expected,
+                got,
+            } => write!(
+                f,
+                "{}: not the next segment of the run: expected {expected}, got {got}",
+                path.display()
+            ),
+            Self::Write(e) => write!(f, "writing the CSV: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for RunExportError {}
+
+/// Writes a whole segmented run as one CSV: the first file's header, then
+/// the rows of every segment in order, following each file's
+/// `next_segment` (a file beside it). `t_s` counts from the first
+/// segment's first record, and the channels are the first segment's.
+///
+/// Why not one [`Recording`] of the whole run: a run of an hour at 10 kHz
+/// holds 36 million cycles. Here one segment at a time is in memory (as
+/// flexlinkd writes them: `flexlink::telemetry::SEGMENT_CHUNKS` chunks).
+/// `seen` is called with every segment read, before its rows are written,
+/// so that the caller can print its loss note. Returns the number of
+/// segments written.
+pub fn export_csv_run(
+    first: &Path,
+    mut out: impl Write,
+    mut seen: impl FnMut(&Path, &Recording),
+) -> Result<u32, RunExportError> {
+    let read = |path: &Path| {
+        read_recording(path).map_err(|source| RunExportError::Read {
+            path: path.to_path_buf(),
+            source,
+        })
+    };
+    let rec = read(first)?;
+    seen(first, &rec);
+    let m = csv_channels(&rec);
+    let t0 = rec.records.first().map_or(0, |r| r.time_ns);
+    let config = rec.config_toml.clone();
+    writeln!(out, "{}", csv_header(m).join(",")).map_err(RunExportError::Write)?;
+    write_rows(&rec, m, t0, &mut out).map_err(RunExportError::Write)?;
+    let (mut segment, mut next) = (rec.segment, rec.next_segment.clone());
+    let mut written = 1;
+    drop(rec);
+    while let Some(name) = next {
+        let path = first.with_file_name(&name);
+        let rec = read(&path)?;
+        seen(&path, &rec);
+        if rec.segment != segment + 1 {
+            return Err(RunExportError::Chain {
+                path,
+                expected: format!("segment {}", segment + 1),
+                got: format!("segment {}", rec.segment),
+            });
+        }
+        if rec.config_toml != config {
+            return Err(RunExportError::Chain {
+                path,
+                expected: "the configuration of the first file".into(),
+                got: "another configuration".into(),
+            });
+        }
+        write_rows(&rec, m, t0, &mut out).map_err(RunExportError::Write)?;
+        (segment, next) = (rec.segment, rec.next_segment.clone());
+        written += 1;
+    }
+    out.flush().map_err(RunExportError::Write)?;
+    Ok(written)
+}
+
+/// The data rows of `rec`: `m` channels, `t_s` from `t0`.
+fn write_rows(rec: &Recording, m: usize, t0: u64, out: &mut impl Write) -> std::io::Result<()> {
     let mut row: Vec<String> = Vec::with_capacity(64);
     for r in &rec.records {
         row.clear();
@@ -127,5 +237,5 @@ pub fn export_csv(rec: &Recording, mut out: impl Write) -> std::io::Result<()> {
         row.push(r.timing.write_ns.to_string());
         writeln!(out, "{}", row.join(","))?;
     }
-    out.flush()
+    Ok(())
 }

@@ -12,7 +12,7 @@
 pub mod csv;
 pub mod reader;
 
-pub use csv::{csv_channels, csv_header, export_csv};
+pub use csv::{RunExportError, csv_channels, csv_header, export_csv, export_csv_run};
 pub use flexlink::telemetry::*;
 pub use reader::{Recording, read_recording};
 

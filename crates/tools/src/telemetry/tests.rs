@@ -397,6 +397,36 @@ fn a_long_recording_is_split_into_segments_that_each_read_on_their_own() {
     for (a, b) in recs.iter().zip(&back) {
         assert!(a.bit_eq(b), "cycle {}", a.cycle);
     }
+    // Exported whole, segment by segment, it is the CSV of the whole run
+    // in one piece, and every segment was seen once.
+    let mut run_csv = Vec::new();
+    let mut seen = Vec::new();
+    let n = crate::telemetry::export_csv_run(&base, &mut run_csv, |p, r| {
+        seen.push((p.to_path_buf(), r.segment));
+    })
+    .unwrap();
+    assert_eq!(n, summary.segments);
+    assert_eq!(
+        seen,
+        (0..summary.segments)
+            .map(|k| (segment_path(&base, k), k))
+            .collect::<Vec<_>>()
+    );
+    let whole = Recording {
+        records: back.clone(),
+        ..read_recording(&base).unwrap()
+    };
+    let mut one_csv = Vec::new();
+    crate::telemetry::export_csv(&whole, &mut one_csv).unwrap();
+    assert!(run_csv == one_csv, "the run's CSV differs from the whole");
+    // A missing segment stops the export with its name.
+    std::fs::remove_file(segment_path(&base, 1)).unwrap();
+    let e = crate::telemetry::export_csv_run(&base, std::io::sink(), |_, _| {}).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains(&*segment_path(&base, 1).to_string_lossy()),
+        "{e}"
+    );
     assert_eq!(
         segment_path(&base, 2)
             .file_name()

@@ -319,6 +319,10 @@ pub struct ExportArgs {
     /// Output file (default: stdout).
     #[arg(long, short)]
     out: Option<PathBuf>,
+    /// Export the whole run of a segmented recording: FILE (its first
+    /// segment) and every segment after it, as one CSV.
+    #[arg(long)]
+    all_segments: bool,
 }
 
 /// Reads a recording; a cut or unfinished one is read up to its last
@@ -330,14 +334,43 @@ fn read(path: &PathBuf) -> Result<Recording, Failure> {
         eprintln!("warning: {}: {note}", path.display());
     }
     if let Some(note) = rec.segment_note() {
-        eprintln!("note: {}: {note}", path.display());
+        eprintln!(
+            "note: {}: {note}; `flexlink export --all-segments` writes the whole run",
+            path.display()
+        );
     }
     Ok(rec)
+}
+
+/// `flexlink export --all-segments`: one segment in memory at a time, each
+/// one's loss note printed as it is read.
+fn export_run(a: &ExportArgs, out: impl std::io::Write) -> Result<(), Failure> {
+    let n = flexlink_tools::telemetry::export_csv_run(&a.file, out, |path, rec| {
+        if let Some(note) = rec.loss_note() {
+            eprintln!("warning: {}: {note}", path.display());
+        }
+    })
+    .map_err(|e| match e {
+        flexlink_tools::telemetry::RunExportError::Write(_) => Failure::runtime(e.to_string()),
+        _ => Failure::input(e.to_string()),
+    })?;
+    eprintln!("{}: {n} segment(s) exported", a.file.display());
+    Ok(())
 }
 
 pub fn export(a: &ExportArgs) -> Result<(), Failure> {
     if !a.csv {
         return Err(Failure::input("choose a format: --csv"));
+    }
+    if a.all_segments {
+        return match &a.out {
+            Some(p) => {
+                let f = std::fs::File::create(p)
+                    .map_err(|e| Failure::runtime(format!("{}: {e}", p.display())))?;
+                export_run(a, std::io::BufWriter::new(f))
+            }
+            None => export_run(a, std::io::BufWriter::new(std::io::stdout().lock())),
+        };
     }
     let rec = read(&a.file)?;
     let result = match &a.out {
