@@ -78,8 +78,14 @@ fn private_namespace() -> bool {
 
 #[test]
 fn a_hostile_global_mgmt_segment_in_the_shared_domain_breaks_nothing() {
-    // Build (or find) the binaries before the mounts change.
-    let (cli, daemon, plant) = (cli(), daemon(), plant());
+    // Build (or find) the binaries, and open them, before the mounts
+    // change: a checkout under /tmp (CI's clone may be one) is hidden by
+    // the private /tmp, so they are copied into it from the open files.
+    let open = |p: std::path::PathBuf| {
+        let name = p.file_name().expect("binary name").to_owned();
+        (name, std::fs::File::open(&p).expect("open a binary"))
+    };
+    let bins = [open(cli()), open(daemon()), open(plant())];
     if !private_namespace() {
         eprintln!(
             "SKIPPED: needs root to run in a private mount namespace (a hostile segment in the \
@@ -87,6 +93,16 @@ fn a_hostile_global_mgmt_segment_in_the_shared_domain_breaks_nothing() {
         );
         return;
     }
+    let bin_dir = std::path::Path::new("/tmp/flexlink-hostile-bin");
+    std::fs::create_dir(bin_dir).unwrap();
+    let [cli, daemon, plant] = bins.map(|(name, mut from)| {
+        let to = bin_dir.join(name);
+        let mut f = std::fs::File::create(&to).unwrap();
+        std::io::copy(&mut from, &mut f).unwrap();
+        f.set_permissions(std::fs::Permissions::from_mode(0o755))
+            .unwrap();
+        to
+    });
     // The shared default domain's segment, as another user would plant it:
     // find its name by creating it once, then replace it by an empty,
     // world-writable file that belongs to "nobody".
