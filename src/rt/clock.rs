@@ -12,36 +12,10 @@
 //! The arithmetic lives in the pure [`Schedule`] so that tests inject times
 //! instead of asserting on the wall clock.
 
-/// `CLOCK_MONOTONIC` now [ns] (since an arbitrary fixed point, typically boot).
-///
-/// Costs one vDSO call; no allocation, no lock. Returns 0 only if the clock
-/// is unavailable, which Linux never reports for `CLOCK_MONOTONIC`.
-#[inline]
-pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    timespec_to_ns(&ts)
-}
-
-fn timespec_to_ns(ts: &libc::timespec) -> u64 {
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
-
-fn ns_to_timespec(ns: u64) -> libc::timespec {
-    libc::timespec {
-        tv_sec: (ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-    }
-}
+/// The contract's clock (`CLOCK_MONOTONIC` [ns] and absolute sleeps), from
+/// the protocol crate: the plant simulator and every Rust driver use the
+/// same functions.
+pub use flexlink_protocol::clock::{now_ns, sleep_until};
 
 /// What one call of [`PeriodicClock::wait_next`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -236,29 +210,6 @@ impl PeriodicClock {
             self.missed_total += planned.missed;
         }
         tick
-    }
-}
-
-/// Sleeps until `deadline_ns` on `CLOCK_MONOTONIC` (absolute,
-/// `TIMER_ABSTIME`), restarting on `EINTR`. Shared with the plant simulator's
-/// real-time pacing.
-pub fn sleep_until(deadline_ns: u64) {
-    let ts = ns_to_timespec(deadline_ns);
-    loop {
-        // SAFETY: `ts` is a valid timespec; the remainder pointer may be
-        // null for TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                core::ptr::null_mut(),
-            )
-        };
-        // clock_nanosleep returns the error number instead of setting errno.
-        if rc != libc::EINTR {
-            return;
-        }
     }
 }
 

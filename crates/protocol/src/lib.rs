@@ -46,6 +46,7 @@
 
 #![deny(missing_docs)]
 
+pub mod clock;
 pub mod domain;
 pub mod ports;
 pub mod rt_service;
