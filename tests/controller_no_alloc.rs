@@ -6,52 +6,17 @@
 //! operator requests, refusals and a fault, against a small rigid-link
 //! plant with Hertz contact. Zero allocations are allowed.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use flexlink::config::{Config, Gains, Profile, SquareGain};
 use flexlink::controller::{Controller, ControllerParams, ParamUpdate};
 use flexlink::protocol::{MAX_CHANNELS, Measurement, request_kind};
+use flexlink::rt::alloc::{enter_rt_section, leave_rt_section, thread_rt_counts};
 use flexlink::stability::force_margin::KpfLimits;
 use flexlink::supervisor::{Event, Mode};
 
-struct Counting;
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    // try_with: never touch a thread-local that is being torn down.
-    if ARMED.try_with(Cell::get).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards every call to the system allocator unchanged.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
+// The project's counting allocator (`rt::alloc`), as flexlinkd installs
+// it: this thread's calls inside its RT section are counted.
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: flexlink::rt::alloc::CountingAlloc = flexlink::rt::alloc::CountingAlloc::new();
 
 /// A rigid link against a Hertz surface: J θ̈ = τ − b θ̇ − ℓ f,
 /// f = K_e·max(ℓθ − y_s, 0)^1.5, ten semi-implicit Euler sub-steps per
@@ -98,7 +63,6 @@ fn step_never_allocates_flexlink_profile() {
 
 /// Drives every mode of a controller of `profile` (see the module docs).
 fn drive(profile: Profile) {
-    ALLOCATIONS.store(0, Ordering::Relaxed);
     let loaded = Config::load(None).unwrap();
     let mut cfg = loaded.config.clone();
     cfg.control.profile = profile;
@@ -137,7 +101,8 @@ fn drive(profile: Profile) {
     let mut checksum = 0.0f64;
     const STEPS: u64 = 120_000;
 
-    ARMED.with(|a| a.set(true));
+    let (allocations_before, _) = thread_rt_counts();
+    enter_rt_section();
     for k in 0..STEPS {
         seq += 1;
         let mut meas = Measurement {
@@ -194,10 +159,10 @@ fn drive(profile: Profile) {
         plant.advance(applied, period);
     }
     let counters = c.counters();
-    ARMED.with(|a| a.set(false));
+    leave_rt_section();
 
     assert_eq!(
-        ALLOCATIONS.load(Ordering::Relaxed),
+        thread_rt_counts().0 - allocations_before,
         0,
         "allocations in the RT path"
     );

@@ -2,13 +2,10 @@
 //! allocate: `read`, `write`, `read_command` and `publish`, over 100 000
 //! lockstep cycles after a warm-up, with a counting global allocator.
 //!
-//! The allocator counts per thread (only while a thread has switched
-//! counting on), so other tests running in parallel cannot disturb the
+//! The allocator counts per thread (only inside a thread's RT section),
+//! so other tests running in parallel cannot disturb the
 //! count, and the count is of calls, not bytes: one allocation of any size
 //! fails the test.
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
 use flexlink::io::conformance::{sample_command, sample_measurement};
 use flexlink::io::ipc::{
@@ -17,59 +14,17 @@ use flexlink::io::ipc::{
 use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
 use flexlink::protocol::ControllerStatus;
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-struct CountingAllocator;
-
-impl CountingAllocator {
-    fn note() {
-        // `try_with`: the allocator may run while a thread's locals are torn
-        // down; those allocations are not ours to count.
-        let _ = COUNTING.try_with(|on| {
-            if on.get() {
-                let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-            }
-        });
-    }
-}
-
-// SAFETY: every call is forwarded unchanged to the system allocator; the
-// bookkeeping touches only const-initialised thread-locals, which never
-// allocate.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        Self::note();
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        Self::note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        Self::note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
+// The project's counting allocator (counts per thread inside an RT
+// section; `rt::alloc`), as flexlinkd installs it.
 #[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+static GLOBAL: flexlink::rt::alloc::CountingAlloc = flexlink::rt::alloc::CountingAlloc::new();
 
 /// Allocations made by this thread while `f` runs.
 fn allocations_in(f: impl FnOnce()) -> u64 {
-    ALLOCATIONS.with(|n| n.set(0));
-    COUNTING.with(|on| on.set(true));
-    f();
-    COUNTING.with(|on| on.set(false));
-    ALLOCATIONS.with(|n| n.get())
+    use flexlink::rt::alloc::{rt_section, thread_rt_counts};
+    let (before, _) = thread_rt_counts();
+    rt_section(f);
+    thread_rt_counts().0 - before
 }
 
 const WARM_UP: u64 = 1_000;

@@ -5,60 +5,32 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use common::*;
+use flexlink::rt::alloc::{CountingAlloc, enter_rt_section, leave_rt_section, thread_rt_counts};
 use plant_sim::inject::Injection;
 use plant_sim::{Plant, PlantOptions, Watch};
 
-struct Counting;
-
-static EVENTS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if ARMED.with(Cell::get) {
-        EVENTS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-}
-
+// The project's counting allocator (`flexlink::rt::alloc`): this thread's
+// allocator calls inside its RT section are counted (a realloc as two).
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc::new();
+
+/// This thread's allocator calls (allocations and frees) in RT sections.
+fn events() -> u64 {
+    let (a, f) = thread_rt_counts();
+    a + f
+}
 
 #[test]
 fn a_period_never_allocates() {
     // The counter itself works: an armed allocation is seen.
-    ARMED.with(|a| a.set(true));
+    let before = events();
+    enter_rt_section();
     let probe = std::hint::black_box(vec![1u8; 16]);
     drop(probe);
-    ARMED.with(|a| a.set(false));
+    leave_rt_section();
     assert!(
-        EVENTS.swap(0, Ordering::Relaxed) >= 2,
+        events() - before >= 2,
         "the counting allocator is not counting"
     );
 
@@ -83,7 +55,8 @@ fn a_period_never_allocates() {
     let periods = 100_000_u64;
     let mut onsets = 0;
     let mut checksum = 0.0;
-    ARMED.with(|a| a.set(true));
+    let before = events();
+    enter_rt_section();
     for k in 0..periods {
         let cmd = ctl.answer(&m);
         // Realtime-style so the watchdog path runs too; every 1000th period
@@ -94,8 +67,8 @@ fn a_period_never_allocates() {
         onsets = m.truth.contact_onsets;
         checksum += m.truth.energy;
     }
-    ARMED.with(|a| a.set(false));
-    let events = EVENTS.load(Ordering::Relaxed);
+    leave_rt_section();
+    let events = events() - before;
     assert!(onsets >= 1, "the run should hit the surface");
     assert!(checksum.is_finite());
     assert!((plant.time() - 10.0).abs() < 1e-9);
