@@ -87,6 +87,21 @@ fn plant_config(dir: &Path) -> std::path::PathBuf {
     )
 }
 
+/// A lockstep flexlink-plant on `p` with `cfg` and `extra` arguments,
+/// once it publishes.
+fn lockstep_plant(cfg: &Path, p: &str, extra: &[&str]) -> Kid {
+    let plant = Kid::spawn(
+        Command::new(plant())
+            .arg("--config")
+            .arg(cfg)
+            .args(["--prefix", p, "--lockstep"])
+            .args(extra)
+            .stderr(Stdio::null()),
+    );
+    wait_for_driver(p, Duration::from_secs(60));
+    plant
+}
+
 const RT: [&str; 8] = [
     "--realtime",
     "--rate",
@@ -105,14 +120,7 @@ fn passes_against_flexlink_plant_in_lockstep_and_real_time() {
     let cfg = plant_config(dir.path());
     // Lockstep, with a second plant on the prefix that must refuse.
     let p = prefix("chk-plant-ls");
-    let _plant = Kid::spawn(
-        Command::new(plant())
-            .arg("--config")
-            .arg(&cfg)
-            .args(["--prefix", &p, "--lockstep"])
-            .stderr(Stdio::null()),
-    );
-    wait_for_driver(&p, Duration::from_secs(60));
+    let _plant = lockstep_plant(&cfg, &p, &[]);
     let second = format!(
         "{} --config {} --prefix {p} --lockstep",
         plant().display(),
@@ -284,28 +292,14 @@ fn fails_on_channels_pacing_and_domain_mismatches() {
     let cfg = plant_config(dir.path());
     // Three published channels against a controller of four.
     let p = prefix("chk-channels");
-    let _plant = Kid::spawn(
-        Command::new(plant())
-            .arg("--config")
-            .arg(&cfg)
-            .args(["--prefix", &p, "--lockstep", "--channels", "3"])
-            .stderr(Stdio::null()),
-    );
-    wait_for_driver(&p, Duration::from_secs(60));
+    let _plant = lockstep_plant(&cfg, &p, &["--channels", "3"]);
     let v = check(&p, &["--lockstep", "--rate", "1000", "--channels", "4"]);
     assert_failures("--channels 3", &v, &["channels"]);
     drop(_plant);
     // A lockstep plant, checked as a real-time one: the pacing flags differ
     // (and a lockstep plant never trips its watchdog).
     let p = prefix("chk-pacing");
-    let _plant = Kid::spawn(
-        Command::new(plant())
-            .arg("--config")
-            .arg(&cfg)
-            .args(["--prefix", &p, "--lockstep"])
-            .stderr(Stdio::null()),
-    );
-    wait_for_driver(&p, Duration::from_secs(60));
+    let _plant = lockstep_plant(&cfg, &p, &[]);
     let v = check(&p, &[&RT[..], &["1"]].concat());
     assert!(v.failed.contains("pacing.flag"), "{:#}", v.json);
     drop(_plant);
