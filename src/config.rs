@@ -113,6 +113,11 @@ pub struct HubConfig {
     pub damping: f64,
     /// r_h [m], from the joint axis to the clamp.
     pub radius: f64,
+    /// Coulomb (dry) friction of the joint [N·m]: a torque of this size
+    /// against the joint rate (plant simulator only; the controller's model
+    /// has viscous damping alone). 0: none.
+    #[serde(default)]
+    pub coulomb_friction: f64,
 }
 
 /// The tip body.
@@ -291,10 +296,45 @@ pub struct ForceConfig {
     pub desired: f64,
     /// K_pf [-].
     pub kpf: f64,
-    /// Measured force that counts as contact [N].
+    /// The floor of the contact threshold [N]: contact needs a tared force
+    /// of at least max(this, `contact_sigmas`·σ̂).
     pub contact_threshold: f64,
     /// Relative band around f_d for "settled" [-].
     pub settle_band: f64,
+    /// The tare at the start of every approach [s]: the force offset and
+    /// noise σ̂ are measured over this much free motion, and contact
+    /// detection is armed after it.
+    #[serde(default = "default_tare_seconds")]
+    pub tare_seconds: f64,
+    /// Largest |offset| the tare accepts [N]; more faults `force sensor`.
+    #[serde(default = "default_max_tare_offset")]
+    pub max_tare_offset: f64,
+    /// The contact threshold in units of the tared noise σ̂ [-].
+    #[serde(default = "default_contact_sigmas")]
+    pub contact_sigmas: f64,
+    /// Samples in a row above the threshold that make a contact [-].
+    #[serde(default = "default_contact_debounce")]
+    pub contact_debounce: u32,
+    /// Flight (tared force below half the threshold) for this long is a lost
+    /// contact: back to the approach law [s].
+    #[serde(default = "default_contact_loss_seconds")]
+    pub contact_loss_seconds: f64,
+}
+
+fn default_tare_seconds() -> f64 {
+    0.1
+}
+fn default_max_tare_offset() -> f64 {
+    5.0
+}
+fn default_contact_sigmas() -> f64 {
+    5.0
+}
+fn default_contact_debounce() -> u32 {
+    3
+}
+fn default_contact_loss_seconds() -> f64 {
+    0.15
 }
 
 /// Piezo damping law.
@@ -343,6 +383,37 @@ pub struct SupervisorConfig {
     pub max_consecutive_rejects: u32,
     /// Start the approach without an operator `start`.
     pub autostart: bool,
+    /// The health monitor (limit cycles and sustained oscillation).
+    #[serde(default)]
+    pub health: HealthConfig,
+}
+
+/// The supervisor's health monitor (`src/supervisor/health.rs`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HealthConfig {
+    /// The judging window [s].
+    pub window: f64,
+    /// Unhealthy windows in a row that raise an alarm [-].
+    pub windows: u32,
+    /// Largest healthy share of cycles with a clamped output [-].
+    pub saturation_share: f64,
+    /// Largest healthy share of Regulate samples outside the settle band [-].
+    pub band_share: f64,
+    /// Largest healthy RMS of the commanded plate voltages in Regulate [V].
+    pub voltage_rms: f64,
+}
+
+impl Default for HealthConfig {
+    fn default() -> Self {
+        Self {
+            window: 0.1,
+            windows: 2,
+            saturation_share: 0.5,
+            band_share: 0.5,
+            voltage_rms: 50.0,
+        }
+    }
 }
 
 /// Gain synthesis.
@@ -468,6 +539,11 @@ pub struct PlantConfig {
     /// previous one still acts.
     #[serde(default)]
     pub output_delay: f64,
+    /// Bandwidth of the motor drive's current loop [Hz]: the applied
+    /// torque follows the (clamped) request as a first-order lag; 0 applies
+    /// it at once (an ideal drive).
+    #[serde(default)]
+    pub torque_bandwidth_hz: f64,
     /// Sensor imperfections (off by default).
     pub sensors: SensorNoiseConfig,
 }
@@ -486,6 +562,21 @@ pub struct SensorNoiseConfig {
     pub vps_noise: f64,
     /// Encoder resolution [rad/count]; 0 is exact.
     pub encoder_resolution: f64,
+    /// Bandwidth of the force cell (first-order low-pass on the true
+    /// force, ahead of bias, drift, noise and ADC) [Hz]; 0 is ideal
+    /// (unlimited).
+    #[serde(default)]
+    pub force_bandwidth_hz: f64,
+    /// ADC step of the force reading [N/count]; 0 is exact.
+    #[serde(default)]
+    pub force_resolution: f64,
+    /// ADC step of each sensor-voltage reading [V/count]; 0 is exact.
+    #[serde(default)]
+    pub vps_resolution: f64,
+    /// Slow drift of the force reading's offset [N/s], + in compression:
+    /// the bias at plant time t is `force_bias + force_drift·t`.
+    #[serde(default)]
+    pub force_drift: f64,
 }
 
 /// Real-time set-up.
@@ -1083,6 +1174,52 @@ impl Config {
         v.non_negative("control.force.kpf", c.force.kpf);
         v.positive("control.force.contact_threshold", c.force.contact_threshold);
         v.range("control.force.settle_band", c.force.settle_band, 1e-6, 1.0);
+        let fc = &c.force;
+        v.range("control.force.tare_seconds", fc.tare_seconds, 0.0, 10.0);
+        if fc.tare_seconds * c.rate_hz < 1.0 {
+            v.fail(
+                "control.force.tare_seconds",
+                fc.tare_seconds,
+                "must cover at least one control period",
+            );
+        }
+        v.positive("control.force.max_tare_offset", fc.max_tare_offset);
+        v.range("control.force.contact_sigmas", fc.contact_sigmas, 0.0, 100.0);
+        if !(1..=1000).contains(&fc.contact_debounce) {
+            v.fail(
+                "control.force.contact_debounce",
+                fc.contact_debounce,
+                "must be in 1..=1000 samples",
+            );
+        }
+        v.range(
+            "control.force.contact_loss_seconds",
+            fc.contact_loss_seconds,
+            0.0,
+            10.0,
+        );
+        if fc.contact_loss_seconds * c.rate_hz < 1.0 {
+            v.fail(
+                "control.force.contact_loss_seconds",
+                fc.contact_loss_seconds,
+                "must cover at least one control period",
+            );
+        }
+        let hc = &self.supervisor.health;
+        v.range("supervisor.health.window", hc.window, 0.0, 60.0);
+        if hc.window * c.rate_hz < 1.0 {
+            v.fail(
+                "supervisor.health.window",
+                hc.window,
+                "must cover at least one control period",
+            );
+        }
+        if !(1..=1000).contains(&hc.windows) {
+            v.fail("supervisor.health.windows", hc.windows, "must be in 1..=1000");
+        }
+        v.range("supervisor.health.saturation_share", hc.saturation_share, 0.0, 1.0);
+        v.range("supervisor.health.band_share", hc.band_share, 0.0, 1.0);
+        v.positive("supervisor.health.voltage_rms", hc.voltage_rms);
         if c.force.contact_threshold >= c.force.desired {
             v.fail(
                 "control.force.contact_threshold",
@@ -1293,6 +1430,12 @@ impl Config {
         v.finite("plant.sensors.force_bias", n.force_bias);
         v.non_negative("plant.sensors.vps_noise", n.vps_noise);
         v.non_negative("plant.sensors.encoder_resolution", n.encoder_resolution);
+        v.range("plant.sensors.force_bandwidth_hz", n.force_bandwidth_hz, 0.0, 1e7);
+        v.non_negative("plant.sensors.force_resolution", n.force_resolution);
+        v.non_negative("plant.sensors.vps_resolution", n.vps_resolution);
+        v.finite("plant.sensors.force_drift", n.force_drift);
+        v.range("plant.torque_bandwidth_hz", pl.torque_bandwidth_hz, 0.0, 1e7);
+        v.non_negative("hub.coulomb_friction", self.hub.coulomb_friction);
         if !(1..=99).contains(&self.rt.priority) {
             v.fail("rt.priority", self.rt.priority, "must be in 1..=99");
         }

@@ -52,6 +52,7 @@ use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, padded_gain};
 use crate::protocol::{Command, Measurement, param};
 use crate::stability::force_margin::KpfLimits;
 use crate::supervisor::{
+    Degrade,
     Event, Events, Mode, Operator, OperatorRefusal, Supervisor, SupervisorParams,
 };
 
@@ -456,8 +457,10 @@ pub struct Controller {
     rate_feedback: Option<RateFeedback>,
     seq: u64,
     prev_mode: Mode,
-    /// (t₀ [s], θ₀ [rad]) of the current approach.
-    approach_origin: Option<(f64, f64)>,
+    /// (t₀ [s], θ₀ [rad], v₀ [m/s]) of the current approach: its start
+    /// time, angle and tip speed (0 from rest; a lost contact resumes at
+    /// the hub's speed, capped to the ramp's v_max).
+    approach_origin: Option<(f64, f64, f64)>,
     prime_piezo: bool,
     events: Events,
     pending: Events,
@@ -512,6 +515,11 @@ impl Controller {
     /// The fault bit that latched first, 0 if none.
     pub fn first_fault(&self) -> u32 {
         self.supervisor.first_fault()
+    }
+
+    /// The supervisor, read-only (tare, contact threshold, health).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.supervisor
     }
 
     /// The counters.
@@ -696,14 +704,27 @@ impl Controller {
                 if mode == Mode::Approach
                     && (self.prev_mode != Mode::Approach || self.approach_origin.is_none())
                 {
-                    self.approach_origin = Some((now_s, s.theta));
+                    // From rest, or resumed after a lost contact at the
+                    // hub's speed, never faster than the ramp's v_max.
+                    let v0 = if self.prev_mode.is_active() {
+                        let a = &self.params.approach;
+                        (s.theta_dot * a.lever).clamp(0.0, a.ramp.speed)
+                    } else {
+                        0.0
+                    };
+                    self.approach_origin = Some((now_s, s.theta, v0));
                 }
                 torque = match mode {
                     Mode::Approach => {
-                        let (t0, theta0) = self.approach_origin.unwrap_or((now_s, s.theta));
-                        self.params
-                            .approach
-                            .torque(now_s - t0, theta0, s.theta, s.theta_dot)
+                        let (t0, theta0, v0) =
+                            self.approach_origin.unwrap_or((now_s, s.theta, 0.0));
+                        self.params.approach.torque_from(
+                            now_s - t0,
+                            theta0,
+                            v0,
+                            s.theta,
+                            s.theta_dot,
+                        )
                     }
                     _ => self.force.torque(s.force),
                 };
@@ -728,7 +749,15 @@ impl Controller {
                             }
                             let u = rf.step(&y);
                             if mode != Mode::Approach {
-                                torque += u[0];
+                                // The torque row's request stays within
+                                // the drive: a fast impact's ḟ would ask
+                                // for ten times the drive's range (and trip
+                                // torque_fault), of which only ±limit can
+                                // act. The row is a static gain on its
+                                // filtered rates, so clipping its output
+                                // winds nothing up.
+                                let limit = self.params.limits.torque;
+                                torque += u[0].clamp(-limit, limit);
                             }
                             for i in 0..self.params.channels {
                                 v_pa[i] = u[1 + i];
@@ -740,6 +769,35 @@ impl Controller {
             mode = self
                 .supervisor
                 .check_request(torque, &v_pa, seq, &mut self.events);
+        }
+
+        let mut out = None;
+        if mode.is_active() {
+            let o = match self.params.profile {
+                Profile::Paper => self
+                    .params
+                    .limits
+                    .apply(torque, &v_pa, self.params.channels),
+                Profile::Flexlink => {
+                    self.params
+                        .limits
+                        .apply_direction(torque, &v_pa, self.params.channels)
+                }
+            };
+            let v_sq = o.v_pa.iter().map(|v| v * v).sum();
+            let (m, degrade) = self.supervisor.outputs(
+                o.report.any(),
+                v_sq,
+                self.live.structural,
+                &mut self.events,
+            );
+            mode = m;
+            if degrade == Some(Degrade::StructuralOff) {
+                // Eq. 9 alone from the next cycle (the supervisor logged
+                // why); an operator `set structural=on` brings it back.
+                self.live.structural = false;
+            }
+            out = Some(o);
         }
 
         let mut cmd = Command {
@@ -757,18 +815,7 @@ impl Controller {
             mode: mode.wire(),
             faults: self.supervisor.faults(),
         };
-        if mode.is_active() {
-            let out = match self.params.profile {
-                Profile::Paper => self
-                    .params
-                    .limits
-                    .apply(torque, &v_pa, self.params.channels),
-                Profile::Flexlink => {
-                    self.params
-                        .limits
-                        .apply_direction(torque, &v_pa, self.params.channels)
-                }
-            };
+        if let Some(out) = out.filter(|_| mode.is_active()) {
             if out.report.any() {
                 self.counters.saturation_cycles += 1;
             }
@@ -823,6 +870,9 @@ mod tests {
         let mut cfg = Config::embedded_default().unwrap();
         cfg.control.profile = Profile::Paper;
         cfg.supervisor.autostart = autostart;
+        // A one-sample tare: these cases are about the laws, computed by
+        // hand from the first samples (the tare has tests of its own).
+        cfg.control.force.tare_seconds = cfg.period();
         edit(&mut cfg);
         let p = ControllerParams::from_config(&cfg, &gains(1.0, 1e-3), None, true)
             .unwrap()
@@ -915,12 +965,17 @@ mod tests {
         assert_eq!(&cmd.v_pa[..4], &[-1.0, -2.0, 1.0, -0.5]);
         assert!(cmd.v_pa[4..].iter().all(|&v| v == 0.0));
         assert_eq!(
-            c.events(),
-            &[Event::ModeChanged {
+            c.events()[0],
+            Event::ModeChanged {
                 from: Mode::Idle,
                 to: Mode::Approach,
                 cause: Cause::Autostart
-            }]
+            }
+        );
+        assert!(
+            matches!(c.events()[1], Event::TareFinished { tare, .. } if tare.offset == 0.0),
+            "the one-sample tare: {:?}",
+            c.events()
         );
         // t = 0.1 s (law test): θ_ref = 0.00735758882342885, θ̇_ref =
         // 0.126424111765712; θ = 0.005, θ̇ = 0.1 → τ = 0.121139289412569.
@@ -1041,7 +1096,7 @@ mod tests {
     #[test]
     fn nan_measurement_never_reaches_the_command() {
         let mut c = controller();
-        c.step(Some(&meas(1, 0.0, 0.0, 1.0, V)), 0.0);
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
         let good = c.step(Some(&meas(2, 0.0, 0.0, 1.0, V)), T);
         assert_eq!(good.mode, mode::CONTACT);
         let mut m = meas(3, f64::NAN, f64::NAN, f64::NAN, [f64::NAN; 4]);
@@ -1137,7 +1192,7 @@ mod tests {
     #[test]
     fn staged_parameters_apply_at_the_next_step() {
         let mut c = controller();
-        c.step(Some(&meas(1, 0.0, 0.0, 1.0, V)), 0.0);
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
         c.step(Some(&meas(2, 0.0, 0.0, 1.0, V)), T);
         assert_eq!(c.mode(), Mode::Contact);
         // f_d = 3, K_pf = 0.3 staged: τ = 0.5·[0.3·(3 − 1) + 3] = 1.8 N·m.
@@ -1325,4 +1380,80 @@ mod tests {
             }
         }
     }
+
+    /// Drives `c` (the paper profile, structural on) through a tare and a
+    /// contact into Regulate with f = f_d held, and returns the next k.
+    fn into_regulate(c: &mut Controller) -> u64 {
+        let mut k = 1;
+        c.step(Some(&meas(k, 0.0, 0.0, 0.0, V)), 0.0);
+        while c.mode() != Mode::Regulate {
+            k += 1;
+            c.step(Some(&meas(k, 0.0, 0.0, 2.0, V)), k as f64 * T);
+            assert!(k < 1000, "no Regulate");
+        }
+        k + 1
+    }
+
+    #[test]
+    fn health_monitor_names_a_limit_cycle_and_degrades_in_order() {
+        // The fixture: the 0.2 %-damping plant's limit cycle as measured,
+        // ±0.22 N at 25 Hz around f_d in Regulate (the band is ±0.1 N).
+        let mut c = controller();
+        let mut k = into_regulate(&mut c);
+        let t_start = k as f64 * T;
+        let mut steps = Vec::new();
+        while steps.len() < 2 && k < 20_000 {
+            let t = k as f64 * T;
+            let f = 2.0 + 0.22 * (2.0 * std::f64::consts::PI * 25.0 * (t - t_start)).sin();
+            let cmd = c.step(Some(&meas(k, 0.0, 0.0, f, V)), t);
+            for e in c.events() {
+                if let Event::Health { symptom, action } = e {
+                    steps.push((t - t_start, *symptom, *action, cmd.mode));
+                }
+            }
+            k += 1;
+        }
+        use crate::supervisor::{HealthAction, Symptom};
+        assert_eq!(steps.len(), 2, "{steps:?}");
+        let (t1, s1, a1, m1) = steps[0];
+        assert!(matches!(s1, Symptom::ForceBand(x) if x > 0.5), "{s1:?}");
+        assert_eq!((a1, m1), (HealthAction::StructuralOff, mode::REGULATE));
+        assert!(t1 <= 0.5, "named within 0.5 s: {t1}");
+        assert!(!c.live().structural, "Eq. 9 alone after the first step");
+        assert!(c.supervisor().degraded());
+        let (t2, _, a2, m2) = steps[1];
+        assert_eq!((a2, m2), (HealthAction::SafeStop, mode::FAULT));
+        assert!(t2 > t1 && t2 - t1 <= 0.5, "{t1} {t2}");
+        assert_eq!(c.faults(), fault::LIMIT_CYCLE);
+        // The safe stop's command is safe.
+        let cmd = c.step(Some(&meas(k, 0.0, 0.0, 2.0, V)), k as f64 * T);
+        assert_safe(&cmd);
+    }
+
+    #[test]
+    fn health_monitor_stays_quiet_on_a_noisy_healthy_regulation() {
+        // 10 s in Regulate with ±0.04 N (2σ of 0.02 N noise) of jitter and
+        // the plates answering it with a few volts: no alarm.
+        let mut c = controller();
+        let mut k = into_regulate(&mut c);
+        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+        for _ in 0..100_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let u = (x >> 11) as f64 / (1u64 << 53) as f64;
+            let f = 2.0 + 0.08 * (u - 0.5);
+            let v = [1.0 + u, -1.0, 0.5, -u];
+            c.step(Some(&meas(k, 0.0, 0.0, f, v)), k as f64 * T);
+            assert!(
+                !c.events().iter().any(|e| matches!(e, Event::Health { .. })),
+                "false alarm at {k}: {:?}",
+                c.events()
+            );
+            k += 1;
+        }
+        assert_eq!(c.mode(), Mode::Regulate);
+        assert_eq!(c.supervisor().health().1, 0);
+    }
+
 }

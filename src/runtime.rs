@@ -289,6 +289,37 @@ impl core::fmt::Display for LoopEvent {
                     f,
                     "measurement rejected: seq {seq}: {reason} (t = {time_s:.4} s)"
                 ),
+                Event::TareFinished { tare, threshold } => write!(
+                    f,
+                    "force tare: offset {:.4} N, noise sigma {:.4} N over {} samples{}; \
+                     contact threshold {threshold:.4} N (t = {time_s:.4} s)",
+                    tare.offset,
+                    tare.sigma,
+                    tare.samples,
+                    if tare.cut_by_contact {
+                        ", cut short by a contact"
+                    } else {
+                        ""
+                    }
+                ),
+                Event::TareRefused(r) => write!(f, "{r} (t = {time_s:.4} s)"),
+                Event::Health { symptom, action } => {
+                    write!(f, "health alarm: sustained {} (", symptom.name())?;
+                    match symptom {
+                        crate::supervisor::Symptom::PiezoRms(v) => write!(f, "{v:.1} V")?,
+                        s => write!(f, "{:.0} % of the window", 100.0 * s.value())?,
+                    }
+                    let what = match action {
+                        crate::supervisor::HealthAction::StructuralOff => {
+                            "structural control off, Eq. 9 alone"
+                        }
+                        crate::supervisor::HealthAction::SafeStop => "safe stop, outputs zero",
+                    };
+                    write!(
+                        f,
+                        ") over supervisor.health.windows windows in a row: {what} (t = {time_s:.4} s)"
+                    )
+                }
             },
             Self::Io { phase, time_s } => write!(
                 f,
@@ -316,6 +347,7 @@ fn cause_text(c: crate::supervisor::Cause) -> &'static str {
         Operator(Operator::Reset) => "operator reset",
         Autostart => "autostart",
         ContactDetected => "contact detected",
+        ContactLost => "contact lost: back to the approach law",
         Settled => "force settled",
         Fault => "a fault latched",
         RunFinished => "the plant finished its run",
@@ -334,9 +366,13 @@ impl Loggable for LoopEvent {
                 ..
             } => EventLevel::Info,
             Self::Supervisor {
-                event: Event::FaultLatched { .. },
+                event: Event::FaultLatched { .. } | Event::TareRefused(_),
                 ..
             } => EventLevel::Error,
+            Self::Supervisor {
+                event: Event::TareFinished { .. },
+                ..
+            } => EventLevel::Info,
             _ => EventLevel::Warn,
         }
     }
@@ -630,4 +666,14 @@ fn fill_status(
     s.faults = ctrl.faults();
     s.first_fault = ctrl.first_fault();
     s.rejected_measurements = ctrl.counters().rejections;
+    let sup = ctrl.supervisor();
+    let (offset, sigma, state) = sup.tare();
+    s.tare_offset = offset;
+    s.tare_sigma = sigma;
+    s.tare_state = state;
+    s.contact_threshold = sup.contact_threshold();
+    let (symptom, alarms) = sup.health();
+    s.health = symptom.map_or(0, |x| x.code());
+    s.health_alarms = alarms;
+    s.degraded = u32::from(sup.degraded());
 }

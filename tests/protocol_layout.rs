@@ -200,6 +200,14 @@ fn status_table_matches() {
             preflight_limit_ns: "u64",
             recorder_errno: "i32",
             preflight: "u32",
+            tare_offset: "f64",
+            tare_sigma: "f64",
+            contact_threshold: "f64",
+            health_alarms: "u64",
+            tare_state: "u32",
+            health: "u32",
+            degraded: "u32",
+            reserved: "u32",
         }),
     );
 }
@@ -316,6 +324,8 @@ fn flag_and_enum_tables_match() {
         (bit(fault::CHANNEL_MISMATCH), "CHANNEL_MISMATCH"),
         (bit(fault::PLANT_WATCHDOG), "PLANT_WATCHDOG"),
         (bit(fault::NON_FINITE_OUTPUT), "NON_FINITE_OUTPUT"),
+        (bit(fault::FORCE_SENSOR), "FORCE_SENSOR"),
+        (bit(fault::LIMIT_CYCLE), "LIMIT_CYCLE"),
         (mode::IDLE, "IDLE"),
         (mode::APPROACH, "APPROACH"),
         (mode::CONTACT, "CONTACT"),

@@ -11,10 +11,11 @@
 //! - amplifiers: first-order lag at `amplifier_bandwidth_hz`, output clamped
 //!   to ±`amplifier_limit` (the clamp acts on the target; a first-order lag
 //!   never overshoots it, so the output stays inside too);
-//! - motor drive: torque clamped to ±`torque_limit`, applied at once (the
-//!   current loop is much faster than the control rate);
-//! - sensors: ideal unless `[plant.sensors]` enables noise, bias or encoder
-//!   quantisation; noise is seeded (`plant.sensors.seed`), so runs repeat.
+//! - motor drive: torque clamped to ±`torque_limit`, applied at once, or
+//!   through a first-order current loop at `torque_bandwidth_hz`;
+//! - sensors: ideal unless `[plant.sensors]` enables noise, bias, drift,
+//!   the force cell's bandwidth, ADC steps or encoder quantisation; noise
+//!   is seeded (`plant.sensors.seed`), so runs repeat.
 //!
 //! A non-finite request (NaN, ±∞) for torque or a voltage is applied as 0:
 //! a digital drive refuses a value it cannot represent, and 0 is the safe
@@ -139,35 +140,73 @@ impl Amplifiers {
     }
 }
 
-/// The motor drive: torque clamped to ±limit, applied at once.
+/// The motor drive: torque clamped to ±limit, then a first-order lag for
+/// the current loop.
+///
+/// With `bandwidth_hz` = 0 the clamped request is applied at once (an
+/// ideal current loop). With a bandwidth f_bw > 0 the applied torque over a
+/// period with target u follows τ(t) = u + (τ(0) − u)·e^(−t/T),
+/// T = 1/(2π·f_bw), the response of a current loop closed to that
+/// bandwidth (torque ∝ current), and the link integrates exactly that curve
+/// ([`Drive::torque_transient`]), as it does the amplifiers'.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotorDrive {
     limit: f64,
-    applied: f64,
+    /// 2π·f_bw [1/s]; 0: ideal.
+    rate: f64,
+    target: f64,
+    out: f64,
 }
 
 impl MotorDrive {
-    /// A drive with limit ±`limit` [N·m], starting at 0.
-    pub fn new(limit: f64) -> Self {
+    /// A drive with limit ±`limit` [N·m] and current-loop bandwidth
+    /// `bandwidth_hz` [Hz] (0: ideal), starting at 0.
+    pub fn new(limit: f64, bandwidth_hz: f64) -> Self {
         Self {
             limit,
-            applied: 0.0,
+            rate: 2.0 * core::f64::consts::PI * bandwidth_hz.max(0.0),
+            target: 0.0,
+            out: 0.0,
         }
     }
 
-    /// Requests `torque` [N·m]: clamped, non-finite → 0.
+    /// Requests `torque` [N·m]: clamped, non-finite → 0. An ideal drive
+    /// applies it at once.
     pub fn command(&mut self, torque: f64) {
-        self.applied = finite_or_zero(torque).clamp(-self.limit, self.limit);
+        self.target = finite_or_zero(torque).clamp(-self.limit, self.limit);
+        if self.rate == 0.0 {
+            self.out = self.target;
+        }
     }
 
-    /// Zero torque.
+    /// Zero torque requested (disable, watchdog, shutdown); a lagging drive
+    /// decays to it with its own time constant.
     pub fn off(&mut self) {
-        self.applied = 0.0;
+        self.command(0.0);
     }
 
-    /// The torque applied [N·m], + towards the surface.
+    /// The torque applied now [N·m], + towards the surface.
     pub fn applied(&self) -> f64 {
-        self.applied
+        self.out
+    }
+
+    /// The clamped request [N·m].
+    pub fn target(&self) -> f64 {
+        self.target
+    }
+
+    /// The torque curve of the coming period, for the link.
+    pub fn drive_into(&self, d: &mut Drive) {
+        d.torque = self.target;
+        d.torque_transient = self.out - self.target;
+        d.torque_rate = self.rate;
+    }
+
+    /// Moves the applied torque along its curve by `dt` [s].
+    pub fn advance(&mut self, dt: f64) {
+        if self.rate > 0.0 {
+            self.out = self.target + (self.out - self.target) * (-self.rate * dt).exp();
+        }
     }
 }
 
@@ -202,24 +241,82 @@ impl Gaussian {
     }
 }
 
-/// The force sensor at the tip: exact Hertz force + bias + white noise.
+/// Rounds `x` to the nearest multiple of `step` (an ADC of that
+/// resolution); `step` = 0 is exact.
+#[inline]
+pub fn quantise(x: f64, step: f64) -> f64 {
+    if step > 0.0 {
+        (x / step).round() * step
+    } else {
+        x
+    }
+}
+
+/// The force cell at the tip and its readout.
+///
+/// The reading at plant time t of the true Hertz force f(t) is, in order
+/// along the signal path:
+/// 1. the cell's own dynamics, a first-order low-pass at `bandwidth_hz`
+///    (0: none), y_k = a·y_{k−1} + (1 − a)·f_k with a = e^(−2π·f_c·Δt): the
+///    matched-pole form, whose step response equals the continuous one,
+///    1 − e^(−2π·f_c·t), at every sample; it starts settled on the first
+///    force it sees;
+/// 2. the offset `bias + drift·t` [N] (tare error and thermal drift);
+/// 3. white noise of standard deviation `noise` [N];
+/// 4. the ADC, rounding to `resolution` [N/count] (0: exact).
+///
+/// Sign: + in compression, as the wire's `force`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ForceSensor {
     /// Noise standard deviation [N].
     pub noise: f64,
-    /// Bias [N].
+    /// Bias at t = 0 [N].
     pub bias: f64,
+    /// Drift of the bias [N/s].
+    pub drift: f64,
+    /// Bandwidth of the cell's first-order low-pass [Hz]; 0: unlimited.
+    pub bandwidth_hz: f64,
+    /// ADC step [N/count]; 0: exact.
+    pub resolution: f64,
+    /// The low-pass state [N], `None` before the first reading.
+    filtered: Option<f64>,
 }
 
 impl ForceSensor {
-    /// The reading for the exact force `f` [N], + in compression.
-    pub fn measure(&self, f: f64, g: &mut Gaussian) -> f64 {
+    /// A force cell with the given imperfections (see the type's docs).
+    pub fn new(noise: f64, bias: f64, drift: f64, bandwidth_hz: f64, resolution: f64) -> Self {
+        Self {
+            noise,
+            bias,
+            drift,
+            bandwidth_hz,
+            resolution,
+            filtered: None,
+        }
+    }
+
+    /// An ideal cell: the true force, exactly.
+    pub fn ideal() -> Self {
+        Self::new(0.0, 0.0, 0.0, 0.0, 0.0)
+    }
+
+    /// The reading for the exact force `f` [N] at plant time `t` [s], `dt`
+    /// [s] after the previous reading.
+    pub fn measure(&mut self, f: f64, t: f64, dt: f64, g: &mut Gaussian) -> f64 {
+        let y = match self.filtered {
+            Some(prev) if self.bandwidth_hz > 0.0 => {
+                let a = (-2.0 * core::f64::consts::PI * self.bandwidth_hz * dt.max(0.0)).exp();
+                a * prev + (1.0 - a) * f
+            }
+            _ => f,
+        };
+        self.filtered = Some(y);
         let n = if self.noise > 0.0 {
             self.noise * g.sample()
         } else {
             0.0
         };
-        f + self.bias + n
+        quantise(y + self.bias + self.drift * t + n, self.resolution)
     }
 }
 
@@ -261,11 +358,14 @@ impl Encoder {
     }
 }
 
-/// The piezo sensor plates' voltage readout: exact + white noise.
+/// The piezo sensor plates' voltage readout: exact + white noise, then the
+/// ADC (rounding to `resolution` [V/count]; 0: exact).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PiezoSensors {
     /// Noise standard deviation per channel [V].
     pub noise: f64,
+    /// ADC step [V/count]; 0: exact.
+    pub resolution: f64,
     /// The number of channels present.
     pub channels: usize,
 }
@@ -281,7 +381,7 @@ impl PiezoSensors {
             } else {
                 0.0
             };
-            *o = v[i] + n;
+            *o = quantise(v[i] + n, self.resolution);
         }
         out
     }
@@ -317,13 +417,17 @@ impl Sensors {
     /// Sensors from `[plant.sensors]` for `channels` piezo channels.
     pub fn new(cfg: &flexlink::config::SensorNoiseConfig, channels: usize) -> Self {
         Self {
-            force: ForceSensor {
-                noise: cfg.force_noise,
-                bias: cfg.force_bias,
-            },
+            force: ForceSensor::new(
+                cfg.force_noise,
+                cfg.force_bias,
+                cfg.force_drift,
+                cfg.force_bandwidth_hz,
+                cfg.force_resolution,
+            ),
             encoder: Encoder::new(cfg.encoder_resolution),
             piezo: PiezoSensors {
                 noise: cfg.vps_noise,
+                resolution: cfg.vps_resolution,
                 channels,
             },
             noise: Gaussian::new(cfg.seed),
@@ -334,7 +438,9 @@ impl Sensors {
     /// previous reading.
     pub fn read(&mut self, truth: &LinkOutput, dt: f64) -> Readings {
         let (theta, theta_dot) = self.encoder.measure(truth.theta, truth.theta_dot, dt);
-        let force = self.force.measure(truth.contact_force, &mut self.noise);
+        let force = self
+            .force
+            .measure(truth.contact_force, truth.time, dt, &mut self.noise);
         let v_ps = self.piezo.measure(&truth.v_ps, &mut self.noise);
         Readings {
             theta,
@@ -387,7 +493,7 @@ mod tests {
 
     #[test]
     fn motor_drive_clamps() {
-        let mut m = MotorDrive::new(5.0);
+        let mut m = MotorDrive::new(5.0, 0.0);
         m.command(10.0);
         assert_eq!(m.applied(), 5.0);
         m.command(-7.0);
@@ -398,6 +504,35 @@ mod tests {
         assert_eq!(m.applied(), 1.5);
         m.off();
         assert_eq!(m.applied(), 0.0);
+    }
+
+    #[test]
+    fn motor_drive_current_loop_is_a_first_order_lag() {
+        // f_bw = 1 kHz: after t the torque is u·(1 − e^(−2π·1000·t)); at
+        // t = 1/(2π·1000) s (one time constant) that is u·(1 − e^−1).
+        let mut m = MotorDrive::new(5.0, 1000.0);
+        m.command(2.0);
+        assert_eq!(m.applied(), 0.0, "a lagging drive does not jump");
+        let tc = 1.0 / (2.0 * core::f64::consts::PI * 1000.0);
+        m.advance(tc);
+        assert!((m.applied() - 2.0 * (1.0 - (-1.0f64).exp())).abs() < 1e-12);
+        for _ in 0..100 {
+            m.advance(1e-4);
+        }
+        assert!((m.applied() - 2.0).abs() < 1e-9);
+        // The clamp acts on the target, so the lag never overshoots it.
+        m.command(9.0);
+        let mut d = Drive::default();
+        m.drive_into(&mut d);
+        assert_eq!((d.torque, d.torque_rate), (5.0, 2.0 * core::f64::consts::PI * 1000.0));
+        assert!((d.torque_transient - (m.applied() - 5.0)).abs() < 1e-15);
+        for _ in 0..100 {
+            m.advance(1e-4);
+        }
+        assert!((m.applied() - 5.0).abs() < 1e-9);
+        m.off();
+        m.advance(tc);
+        assert!((m.applied() - 5.0 * (-1.0f64).exp()).abs() < 1e-6);
     }
 
     #[test]
@@ -438,17 +573,93 @@ mod tests {
     #[test]
     fn force_sensor_adds_bias_and_noise() {
         let mut g = Gaussian::new(1);
-        let ideal = ForceSensor {
-            noise: 0.0,
-            bias: 0.0,
-        };
-        assert_eq!(ideal.measure(2.5, &mut g), 2.5);
-        let biased = ForceSensor {
-            noise: 0.1,
-            bias: 0.3,
-        };
+        let mut ideal = ForceSensor::ideal();
+        assert_eq!(ideal.measure(2.5, 0.3, 1e-4, &mut g), 2.5);
+        let mut biased = ForceSensor::new(0.1, 0.3, 0.0, 0.0, 0.0);
         let n = 50_000;
-        let mean: f64 = (0..n).map(|_| biased.measure(2.0, &mut g)).sum::<f64>() / n as f64;
+        let xs: Vec<f64> = (0..n).map(|_| biased.measure(2.0, 0.0, 1e-4, &mut g)).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
         assert!((mean - 2.3).abs() < 0.005, "{mean}");
+        assert!((var.sqrt() - 0.1).abs() < 0.002, "{}", var.sqrt());
+    }
+
+    #[test]
+    fn force_sensor_drifts_linearly() {
+        // bias(t) = 0.1 + 0.02·t: at t = 2.5 s the offset is 0.15 N.
+        let mut g = Gaussian::new(1);
+        let mut s = ForceSensor::new(0.0, 0.1, 0.02, 0.0, 0.0);
+        assert!((s.measure(1.0, 0.0, 1e-4, &mut g) - 1.1).abs() < 1e-15);
+        assert!((s.measure(1.0, 2.5, 1e-4, &mut g) - 1.15).abs() < 1e-15);
+    }
+
+    #[test]
+    fn force_sensor_bandwidth_is_a_first_order_low_pass() {
+        // A step of 1 N after a settled 0 N: the reading k samples on is
+        // 1 − e^(−2π·f_c·k·Δt), the continuous step response, exactly.
+        let mut g = Gaussian::new(1);
+        let (fc, dt) = (1000.0, 1e-4);
+        let mut s = ForceSensor::new(0.0, 0.0, 0.0, fc, 0.0);
+        assert_eq!(s.measure(0.0, 0.0, dt, &mut g), 0.0);
+        for k in 1..=20 {
+            let y = s.measure(1.0, k as f64 * dt, dt, &mut g);
+            let expect = 1.0 - (-2.0 * core::f64::consts::PI * fc * dt * k as f64).exp();
+            assert!((y - expect).abs() < 1e-12, "k {k}: {y} vs {expect}");
+        }
+        // A catch-up over two periods advances the filter by 2Δt.
+        let mut a = ForceSensor::new(0.0, 0.0, 0.0, fc, 0.0);
+        let mut b = a.clone();
+        a.measure(0.0, 0.0, dt, &mut g);
+        b.measure(0.0, 0.0, dt, &mut g);
+        a.measure(1.0, dt, dt, &mut g);
+        let ya = a.measure(1.0, 2.0 * dt, dt, &mut g);
+        let yb = b.measure(1.0, 2.0 * dt, 2.0 * dt, &mut g);
+        assert!((ya - yb).abs() < 1e-12);
+        // At the corner frequency the gain is 1/√2 (−3 dB): the RMS of a
+        // sine there, filtered, over many periods.
+        let mut c = ForceSensor::new(0.0, 0.0, 0.0, 100.0, 0.0);
+        let dt = 1e-5;
+        let (mut sum_in, mut sum_out) = (0.0, 0.0);
+        for k in 0..200_000 {
+            let t = k as f64 * dt;
+            let x = (2.0 * core::f64::consts::PI * 100.0 * t).sin();
+            let y = c.measure(x, t, dt, &mut g);
+            if k >= 100_000 {
+                sum_in += x * x;
+                sum_out += y * y;
+            }
+        }
+        let gain = (sum_out / sum_in).sqrt();
+        assert!((gain - core::f64::consts::FRAC_1_SQRT_2).abs() < 2e-3, "{gain}");
+    }
+
+    #[test]
+    fn adc_rounds_to_the_nearest_count() {
+        assert_eq!(quantise(0.0031, 0.0015), 0.003);
+        assert_eq!(quantise(-0.0008, 0.0015), -0.0015);
+        assert_eq!(quantise(1.234, 0.0), 1.234);
+        let mut g = Gaussian::new(1);
+        let mut s = ForceSensor::new(0.0, 0.0, 0.0, 0.0, 0.0015);
+        // 2.0004 / 0.0015 = 1333.6 counts: 1334, i.e. 2.001 N.
+        let y = s.measure(2.0004, 0.0, 1e-4, &mut g);
+        assert!((y - 2.001).abs() < 1e-12, "{y}");
+        let p = PiezoSensors {
+            noise: 0.0,
+            resolution: 0.003,
+            channels: 2,
+        };
+        let mut v = [0.0; MAX_CHANNELS];
+        v[0] = 1.0;
+        v[1] = -0.0049;
+        v[2] = 7.0;
+        let out = p.measure(&v, &mut g);
+        assert!((out[0] - 333.0 * 0.003).abs() < 1e-12);
+        assert!((out[1] + 0.006).abs() < 1e-12);
+        assert_eq!(out[2], 0.0, "channels beyond the count read 0");
+        // The quantisation error is within half a count, whatever the value.
+        for k in 0..1000 {
+            let x = -5.0 + 0.01237 * k as f64;
+            assert!((quantise(x, 0.003) - x).abs() <= 0.0015 + 1e-12);
+        }
     }
 }

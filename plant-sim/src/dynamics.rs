@@ -114,7 +114,23 @@ pub struct LinkParams {
     pub period: f64,
     /// RK4 sub-steps per control period.
     pub substeps: u32,
+    /// Coulomb friction of the joint, F_c [N·m] (`hub.coulomb_friction`),
+    /// ≥ 0: a torque −F_c·tanh(θ̇/ω_s) on the joint, ω_s =
+    /// [`COULOMB_REGULARISATION`]. 0: viscous damping only.
+    pub coulomb_friction: f64,
 }
+
+/// The joint rate ω_s [rad/s] over which the Coulomb friction torque
+/// −F_c·tanh(θ̇/ω_s) changes sign.
+///
+/// A discontinuous sign(θ̇) would make RK4 chatter at rest; tanh makes it
+/// smooth. 1e-3 rad/s is 0.5 mm/s at the tip of the 0.5 m link, far below
+/// any approach speed, so that above a few ω_s the torque is F_c, and a
+/// joint held by a net torque |τ| < F_c creeps at ω_s·atanh(|τ|/F_c): a
+/// stiction band, in effect. Its stiffness F_c/ω_s (50 N·m·s/rad at F_c =
+/// 0.05) stays well inside RK4's stability region at 10 µs sub-steps.
+/// Written by hand: no crate models joint friction for this integrator.
+pub const COULOMB_REGULARISATION: f64 = 1e-3;
 
 impl LinkParams {
     /// The link dimension D = 1 + N.
@@ -125,14 +141,21 @@ impl LinkParams {
 
 /// What the actuators do over one control period.
 ///
-/// The joint torque is held (zero-order hold, the drive's current loop is
-/// taken as ideal). Each piezo voltage follows the amplifier's first-order
-/// response from the period start: v_i(t) = `v_hold[i]` +
-/// `v_transient[i]`·e^(−`rate`·t), t ∈ [0, period].
+/// Each piezo voltage follows the amplifier's first-order response from the
+/// period start: v_i(t) = `v_hold[i]` + `v_transient[i]`·e^(−`rate`·t),
+/// t ∈ [0, period]; the joint torque likewise follows the drive's current
+/// loop: τ(t) = `torque` + `torque_transient`·e^(−`torque_rate`·t) (an
+/// ideal drive has `torque_transient` = 0, a held torque).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Drive {
-    /// Joint torque τ [N·m], + towards the surface.
+    /// The joint torque the drive relaxes to [N·m] (its clamped target), +
+    /// towards the surface.
     pub torque: f64,
+    /// Applied torque minus target at the start of the period [N·m].
+    pub torque_transient: f64,
+    /// The current-loop pole 2π·f_bw [1/s]; 0 holds `torque +
+    /// torque_transient`.
+    pub torque_rate: f64,
     /// The voltage each amplifier relaxes to [V] (its clamped target).
     pub v_hold: [f64; MAX_CHANNELS],
     /// Output minus target at the start of the period [V].
@@ -350,9 +373,10 @@ struct State<const D: usize> {
 }
 
 /// The generalised forces of one period: at stage time t the input is
-/// `base + p_trans·e(t)` (torque and piezo), of which the piezo part is
-/// `p_hold + p_trans·e(t)`, with e(t) = e^(−rate·t). In the dense path
-/// `base_a`, `p_trans_a` are the same premultiplied by M⁻¹.
+/// `base + p_trans·e(t) + t_trans·e_τ(t)` (torque and piezo), of which the
+/// piezo part is `p_hold + p_trans·e(t)`, with e(t) = e^(−rate·t) and
+/// e_τ(t) = e^(−torque_rate·t). In the dense path `base_a`, `p_trans_a`,
+/// `t_trans_a` are the same premultiplied by M⁻¹.
 struct Forcing<const D: usize> {
     base: SVector<f64, D>,
     p_hold: SVector<f64, D>,
@@ -360,6 +384,18 @@ struct Forcing<const D: usize> {
     base_a: SVector<f64, D>,
     p_trans_a: SVector<f64, D>,
     rate: f64,
+    /// B_τ·(τ(0) − τ_target): the drive's transient, times e^(−torque_rate·t).
+    t_trans: SVector<f64, D>,
+    t_trans_a: SVector<f64, D>,
+    torque_rate: f64,
+}
+
+/// The transient factors at one stage: e^(−rate·t) of the amplifiers and
+/// e^(−torque_rate·t) of the drive.
+#[derive(Debug, Clone, Copy)]
+struct Stage {
+    amp: f64,
+    torque: f64,
 }
 
 /// How q̈ is computed from the generalised force.
@@ -416,11 +452,17 @@ pub struct Link<const D: usize> {
     /// λ = hc / v_i of the current contact [s/m].
     lambda: f64,
     ys: f64,
+    /// F_c of the joint's Coulomb friction [N·m].
+    coulomb: f64,
+    /// M⁻¹·e₀ (the dense path's response to a unit joint torque).
+    minv_e0: SVector<f64, D>,
     period: f64,
     substeps: u32,
     h: f64,
     /// (rate, e^(−rate·h/2), e^(−rate·h)) of the last drive, cached.
     decay: (f64, f64, f64),
+    /// The same for the drive's torque_rate.
+    torque_decay: (f64, f64, f64),
     // Mutable state.
     state: State<D>,
     periods: u64,
@@ -535,6 +577,12 @@ impl<const D: usize> Link<D> {
             p.substeps > 0,
             "must be >= 1",
         )?;
+        param(
+            "hub.coulomb_friction",
+            p.coulomb_friction,
+            p.coulomb_friction.is_finite() && p.coulomb_friction >= 0.0,
+            "must be finite and >= 0",
+        )?;
 
         let sym = |a: &DMatrix<f64>| (a + a.transpose()) * 0.5;
         let mass = sym(&rm.mass);
@@ -553,6 +601,8 @@ impl<const D: usize> Link<D> {
             return Err(LinkError::NegativeStiffness { eigenvalue: l });
         }
 
+        let minv_full = chol.inverse();
+        let minv_e0 = SVector::<f64, D>::from_fn(|i, _| minv_full[(i, 0)]);
         let arrowhead = !dense
             && diagonal_from(&mass, 1)
             && diagonal_from(&rm.damping, 0)
@@ -583,7 +633,7 @@ impl<const D: usize> Link<D> {
                 inv_sigma: 1.0 / sigma,
             }
         } else {
-            let minv = chol.inverse();
+            let minv = minv_full;
             let stat = |a: &DMatrix<f64>| SMatrix::<f64, D, D>::from_fn(|i, j| a[(i, j)]);
             let minv_je = &minv * &rm.j_e;
             Solver::Dense {
@@ -616,10 +666,13 @@ impl<const D: usize> Link<D> {
             hc: 1.5 * (1.0 - p.restitution),
             lambda: 0.0,
             ys: p.surface_y,
+            coulomb: p.coulomb_friction,
+            minv_e0,
             period: p.period,
             substeps: p.substeps,
             h: p.period / f64::from(p.substeps),
             decay: (0.0, 1.0, 1.0),
+            torque_decay: (0.0, 1.0, 1.0),
             state: State {
                 x: SVector::zeros(),
                 v: SVector::zeros(),
@@ -654,9 +707,16 @@ impl<const D: usize> Link<D> {
         x: &SVector<f64, D>,
         v: &SVector<f64, D>,
         f: &Forcing<D>,
-        e: f64,
+        st: Stage,
     ) -> (SVector<f64, D>, f64) {
+        let e = st.amp;
         let fc = hunt_crossley_force(self.ke, self.lambda, self.delta(x), self.je.dot(v));
+        // Joint Coulomb friction, −F_c·tanh(θ̇/ω_s), on the θ row only.
+        let friction = if self.coulomb > 0.0 {
+            -self.coulomb * (v[0] / COULOMB_REGULARISATION).tanh()
+        } else {
+            0.0
+        };
         // The transient part of the piezo power into the structure,
         // e·p_transᵀq̇; the held part p_holdᵀq̇ integrates exactly to
         // p_holdᵀΔq, which RK4's own q update supplies (`rk4`).
@@ -675,7 +735,10 @@ impl<const D: usize> Link<D> {
                 // kept as y_free − J_eᵀ f_e so that the Schur-complement dot
                 // product runs in parallel with the contact force (the
                 // stage is latency-bound, not flop-bound).
-                let y = f.base + f.p_trans * e - b.component_mul(v) - k.component_mul(x);
+                let mut y = f.base + f.p_trans * e + f.t_trans * st.torque
+                    - b.component_mul(v)
+                    - k.component_mul(x);
+                y[0] += friction;
                 let sy = s_over_m.dot(&y) - s_je * fc;
                 // M q̈ = y by the Schur complement of the arrowhead M.
                 let a0 = inv_sigma * (y[0] - self.je[0] * fc - sy);
@@ -689,7 +752,8 @@ impl<const D: usize> Link<D> {
                 minv_je,
                 ..
             } => {
-                let mut a = f.base_a + f.p_trans_a * e - minv_je * fc;
+                let mut a = f.base_a + f.p_trans_a * e + f.t_trans_a * st.torque - minv_je * fc
+                    + self.minv_e0 * friction;
                 a.gemv(-1.0, minv_b, v, 1.0);
                 a.gemv(-1.0, minv_k, x, 1.0);
                 a
@@ -698,10 +762,18 @@ impl<const D: usize> Link<D> {
         (acc, wdot)
     }
 
-    /// One classical RK4 step of length h; `e0, em, e1` are the amplifier
-    /// transient factors e^(−rate·t) at the start, middle and end.
+    /// One classical RK4 step of length h; `e0, em, e1` are the transient
+    /// factors ([`Stage`]) at the start, middle and end.
     #[inline(always)]
-    fn rk4(&self, s: &State<D>, h: f64, f: &Forcing<D>, e0: f64, em: f64, e1: f64) -> State<D> {
+    fn rk4(
+        &self,
+        s: &State<D>,
+        h: f64,
+        f: &Forcing<D>,
+        e0: Stage,
+        em: Stage,
+        e1: Stage,
+    ) -> State<D> {
         let hh = 0.5 * h;
         let (a1, w1) = self.deriv(&s.x, &s.v, f, e0);
         let (x2, v2) = (s.x + s.v * hh, s.v + a1 * hh);
@@ -721,10 +793,13 @@ impl<const D: usize> Link<D> {
         }
     }
 
-    /// RK4 over [s0, s0 + h] of the period, amplifier factors computed
+    /// RK4 over [s0, s0 + h] of the period, transient factors computed
     /// directly (used for event-split steps only).
     fn rk4_at(&self, s: &State<D>, s0: f64, h: f64, f: &Forcing<D>) -> State<D> {
-        let e = |t: f64| (-f.rate * t).exp();
+        let e = |t: f64| Stage {
+            amp: (-f.rate * t).exp(),
+            torque: (-f.torque_rate * t).exp(),
+        };
         self.rk4(s, h, f, e(s0), e(s0 + 0.5 * h), e(s0 + h))
     }
 
@@ -774,7 +849,7 @@ impl<const D: usize> Link<D> {
 
     /// One sub-step [s0, s0 + h] of the period, splitting it at any
     /// located contact event.
-    fn substep(&mut self, f: &Forcing<D>, s0: f64, h: f64, e: (f64, f64, f64)) {
+    fn substep(&mut self, f: &Forcing<D>, s0: f64, h: f64, e: (Stage, Stage, Stage)) {
         let t_period = self.periods as f64 * self.period;
         let mut cur = self.state;
         let mut next = self.rk4(&cur, h, f, e.0, e.1, e.2);
@@ -818,9 +893,10 @@ impl<const D: usize> Link<D> {
         let p_hold = self.bp * SVector::<f64, MAX_CHANNELS>::from(d.v_hold);
         let p_trans = self.bp * SVector::<f64, MAX_CHANNELS>::from(d.v_transient);
         let base = self.btau * d.torque + p_hold;
-        let (base_a, p_trans_a) = match &self.solver {
-            Solver::Dense { minv, .. } => (minv * base, minv * p_trans),
-            Solver::Arrowhead { .. } => (SVector::zeros(), SVector::zeros()),
+        let t_trans = self.btau * d.torque_transient;
+        let (base_a, p_trans_a, t_trans_a) = match &self.solver {
+            Solver::Dense { minv, .. } => (minv * base, minv * p_trans, minv * t_trans),
+            Solver::Arrowhead { .. } => (SVector::zeros(), SVector::zeros(), SVector::zeros()),
         };
         Forcing {
             base,
@@ -829,6 +905,9 @@ impl<const D: usize> Link<D> {
             base_a,
             p_trans_a,
             rate: d.rate,
+            t_trans,
+            t_trans_a,
+            torque_rate: d.torque_rate,
         }
     }
 
@@ -850,10 +929,28 @@ impl<const D: usize> Link<D> {
                     (-drive.rate * h).exp(),
                 );
             }
+            if drive.torque_rate.to_bits() != self.torque_decay.0.to_bits() {
+                self.torque_decay = (
+                    drive.torque_rate,
+                    (-drive.torque_rate * 0.5 * h).exp(),
+                    (-drive.torque_rate * h).exp(),
+                );
+            }
             let (_, q_half, q_full) = self.decay;
-            let mut e0 = 1.0;
+            let (_, t_half, t_full) = self.torque_decay;
+            let mut e0 = Stage {
+                amp: 1.0,
+                torque: 1.0,
+            };
             for k in from..to {
-                let (em, e1) = (e0 * q_half, e0 * q_full);
+                let em = Stage {
+                    amp: e0.amp * q_half,
+                    torque: e0.torque * t_half,
+                };
+                let e1 = Stage {
+                    amp: e0.amp * q_full,
+                    torque: e0.torque * t_full,
+                };
                 self.substep(&f, f64::from(k) * h, h, (e0, em, e1));
                 e0 = e1;
             }

@@ -217,6 +217,7 @@ impl Plant {
             surface_y: cfg.scenario.surface_y,
             period,
             substeps: cfg.plant.substeps,
+            coulomb_friction: cfg.hub.coulomb_friction,
         };
         Self::from_params(&params, cfg, opts)
     }
@@ -254,7 +255,7 @@ impl Plant {
         Ok(Self {
             link,
             amps: Amplifiers::new(channels, pl.amplifier_limit, pl.amplifier_bandwidth_hz),
-            motor: MotorDrive::new(pl.torque_limit),
+            motor: MotorDrive::new(pl.torque_limit, pl.torque_bandwidth_hz),
             sensors: Sensors::new(&pl.sensors, channels),
             watchdog,
             injector: Injector::new(&opts.injections),
@@ -315,8 +316,9 @@ impl Plant {
         let split = self.delay_substeps;
         if split > 0 {
             self.amps.drive_into(&mut self.drive_before);
-            self.drive_before.torque = self.motor.applied();
+            self.motor.drive_into(&mut self.drive_before);
             self.amps.advance(f64::from(split) * self.substep);
+            self.motor.advance(f64::from(split) * self.substep);
         }
         if let Some(c) = command {
             self.latch(c);
@@ -340,17 +342,19 @@ impl Plant {
             self.motor.off();
         }
         self.amps.drive_into(&mut self.drive);
-        self.drive.torque = self.motor.applied();
+        self.motor.drive_into(&mut self.drive);
         if split > 0 {
             self.link
                 .advance_split(&self.drive_before, split, &self.drive);
             let rest = self.period - f64::from(split) * self.substep;
             if rest > 0.0 {
                 self.amps.advance(rest);
+                self.motor.advance(rest);
             }
         } else {
             self.link.advance(&self.drive);
             self.amps.advance(self.period);
+            self.motor.advance(self.period);
         }
         self.periods += 1;
         self.last_status = if enabled {
@@ -424,7 +428,7 @@ impl Plant {
                 contact_force: out.contact_force,
                 energy: out.energy,
                 piezo_energy_removed: out.piezo_energy_removed,
-                applied_torque: self.drive.torque,
+                applied_torque: self.motor.applied(),
                 applied_v_pa: *self.amps.output(),
                 contact_onsets: out.onsets,
                 reserved: 0,

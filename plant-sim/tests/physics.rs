@@ -476,3 +476,83 @@ fn half_period_output_delay_lies_between_none_and_one_period() {
         );
     }
 }
+
+/// The generalised momentum of the joint, (M·q̇)₀ [N·m·s], of a link.
+fn joint_momentum(link: &dyn plant_sim::Dynamics, mass: &nalgebra::DMatrix<f64>) -> f64 {
+    let d = link.dof();
+    let (mut q, mut v) = (vec![0.0; d], vec![0.0; d]);
+    link.state(&mut q, &mut v).unwrap();
+    (0..d).map(|j| mass[(0, j)] * v[j]).sum()
+}
+
+#[test]
+fn drive_transient_is_integrated_exactly() {
+    // B = 0 and K₀ = 0 (the joint is unsprung): row 0 of Eq. 4 is
+    // d/dt (M·q̇)₀ = τ(t). With the drive's current loop τ(t) = 1 − e^(−r·t),
+    // (M·q̇)₀(T) = T − (1 − e^(−r·T))/r exactly.
+    let c = cfg();
+    let (_, p) = undamped(&c, 8, c.plant.substeps);
+    let mut link = dynamics::build(&p).unwrap();
+    let r = 2.0 * std::f64::consts::PI * 1000.0;
+    let drive = Drive {
+        torque: 1.0,
+        torque_transient: -1.0,
+        torque_rate: r,
+        ..Drive::default()
+    };
+    // One period with the transient. The curve is evaluated exactly at
+    // each RK4 stage; what remains is RK4's quadrature error of e^(−r·t),
+    // O((r·h)⁴) relative per sub-step: 1.6e-8 here, where a torque held at
+    // its start value (0) would be 100 % off and one held at its target
+    // 41 % off (r·T = 0.63).
+    link.advance(&drive);
+    let t = p.period;
+    let expect = t - (1.0 - (-r * t).exp()) / r;
+    let got = joint_momentum(link.as_ref(), &p.model.mass);
+    assert!(
+        (got - expect).abs() < 1e-6 * expect,
+        "{got} vs {expect}"
+    );
+}
+
+#[test]
+fn coulomb_friction_holds_below_and_subtracts_above_its_level() {
+    // F_c = 0.05 N·m on the undamped link, from rest.
+    let c = cfg();
+    let (_, mut p) = undamped(&c, 8, c.plant.substeps);
+    p.coulomb_friction = 0.05;
+    let omega_s = plant_sim::dynamics::COULOMB_REGULARISATION;
+    // Below: τ = 0.025 N·m = F_c/2. The joint creeps at most at
+    // ω_s·atanh(1/2) (the flexible modes ring around it, bounded).
+    let mut link = dynamics::build(&p).unwrap();
+    let drive = Drive {
+        torque: 0.025,
+        ..Drive::default()
+    };
+    let mut max_rate: f64 = 0.0;
+    for _ in 0..5_000 {
+        link.advance(&drive);
+        max_rate = max_rate.max(link.output().theta_dot.abs());
+    }
+    assert!(
+        max_rate < 2.0 * omega_s * 0.5f64.atanh(),
+        "creep {max_rate} rad/s"
+    );
+    // Above: τ = 0.2 N·m. Once moving, d/dt (M·q̇)₀ = τ − F_c, so over
+    // 0.5 s the momentum grows by (0.2 − 0.05)·0.5 = 0.075 N·m·s (less
+    // the few ms it takes to leave the stiction band).
+    let mut link = dynamics::build(&p).unwrap();
+    let drive = Drive {
+        torque: 0.2,
+        ..Drive::default()
+    };
+    for _ in 0..5_000 {
+        link.advance(&drive);
+        assert!(link.output().theta_dot > -1e-3, "never slides backwards");
+    }
+    let got = joint_momentum(link.as_ref(), &p.model.mass);
+    assert!(
+        (got - 0.075).abs() < 0.01 * 0.075,
+        "momentum {got} vs 0.075 N·m·s"
+    );
+}

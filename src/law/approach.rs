@@ -39,11 +39,31 @@ impl TipSpeedRamp {
     /// Tip travel s(t) = v_max·(t − T·(1 − e^{−t/T})) [m]; 0 for t ≤ 0.
     #[inline]
     pub fn distance(&self, t: f64) -> f64 {
+        self.distance_from(t, 0.0)
+    }
+
+    /// Tip speed [m/s] of the ramp that starts at speed `v0` instead of
+    /// rest: v(t) = v_max + (v0 − v_max)·e^{−t/T}; `v0` for t ≤ 0. (An
+    /// approach resumed after a lost contact continues from the hub's
+    /// speed, capped to [0, v_max] by the caller.)
+    #[inline]
+    pub fn speed_from(&self, t: f64, v0: f64) -> f64 {
+        if t <= 0.0 {
+            return v0;
+        }
+        // v_max + (v0 − v_max)·e^{−t/T} = v0 + (v_max − v0)·(1 − e^{−t/T}).
+        v0 + (self.speed - v0) * -(-t / self.time_constant).exp_m1()
+    }
+
+    /// Tip travel [m] of the ramp from `v0`:
+    /// s(t) = v_max·t − (v_max − v0)·T·(1 − e^{−t/T}); 0 for t ≤ 0.
+    #[inline]
+    pub fn distance_from(&self, t: f64, v0: f64) -> f64 {
         if t <= 0.0 {
             return 0.0;
         }
         let rise = -(-t / self.time_constant).exp_m1();
-        self.speed * (t - self.time_constant * rise)
+        self.speed * t - (self.speed - v0) * self.time_constant * rise
     }
 }
 
@@ -73,9 +93,16 @@ impl ApproachLaw {
     /// The joint reference at `t` [s] since the approach began.
     #[inline]
     pub fn reference(&self, t: f64) -> JointReference {
+        self.reference_from(t, 0.0)
+    }
+
+    /// The joint reference at `t` [s] since an approach began at tip speed
+    /// `v0` [m/s].
+    #[inline]
+    pub fn reference_from(&self, t: f64, v0: f64) -> JointReference {
         JointReference {
-            theta: self.ramp.distance(t) / self.lever,
-            theta_dot: self.ramp.speed(t) / self.lever,
+            theta: self.ramp.distance_from(t, v0) / self.lever,
+            theta_dot: self.ramp.speed_from(t, v0) / self.lever,
         }
     }
 
@@ -84,7 +111,14 @@ impl ApproachLaw {
     /// and `theta_dot` [rad/s].
     #[inline]
     pub fn torque(&self, t: f64, theta0: f64, theta: f64, theta_dot: f64) -> f64 {
-        let r = self.reference(t);
+        self.torque_from(t, theta0, 0.0, theta, theta_dot)
+    }
+
+    /// The PD torque τ [N·m] of an approach that began at `theta0` [rad]
+    /// with tip speed `v0` [m/s] ([`TipSpeedRamp::speed_from`]).
+    #[inline]
+    pub fn torque_from(&self, t: f64, theta0: f64, v0: f64, theta: f64, theta_dot: f64) -> f64 {
+        let r = self.reference_from(t, v0);
         self.kp * (theta0 + r.theta - theta) + self.kd * (r.theta_dot - theta_dot)
     }
 }
@@ -102,6 +136,24 @@ mod tests {
         kp: 20.0,
         kd: 2.8,
     };
+
+    #[test]
+    fn resumes_from_a_speed() {
+        // v0 = 0.05, v_max = 0.1, T = 0.1, t = T: e^{−1} = 0.36787944117144233;
+        // v = 0.1 − 0.05·e^{−1} = 0.08160602794142788;
+        // s = 0.1·0.1 − 0.05·0.1·(1 − e^{−1}) = 0.01 − 0.005·0.6321205588285577
+        //   = 0.006839397205857212.
+        let r = LAW.ramp;
+        assert_eq!(r.speed_from(0.0, 0.05), 0.05);
+        assert!((r.speed_from(0.1, 0.05) - 0.081_606_027_941_427_88).abs() < 1e-15);
+        assert!((r.distance_from(0.1, 0.05) - 0.006_839_397_205_857_212).abs() < 1e-15);
+        // From v_max it stays there; from 0 it is the ramp.
+        assert!((r.speed_from(0.37, 0.1) - 0.1).abs() < 1e-15);
+        assert!((r.distance_from(0.37, 0.1) - 0.037).abs() < 1e-15);
+        assert_eq!(r.speed_from(0.2, 0.0), r.speed(0.2));
+        // The PD at t = 0 holds the hub at v0/lever: no torque step.
+        assert!(LAW.torque_from(0.0, 0.0, 0.05, 0.0, 0.1).abs() < 1e-15);
+    }
 
     #[test]
     fn starts_at_rest() {

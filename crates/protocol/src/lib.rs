@@ -136,11 +136,17 @@ pub mod fault {
     pub const PLANT_WATCHDOG: u32 = 1 << 7;
     /// A law produced a non-finite output (a bug guard; never expected).
     pub const NON_FINITE_OUTPUT: u32 = 1 << 8;
+    /// The force sensor's tare at the start of the approach was refused:
+    /// its offset or its noise is too large for contact detection.
+    pub const FORCE_SENSOR: u32 = 1 << 9;
+    /// The health monitor saw a sustained oscillation (limit cycle) that
+    /// switching the structural loop off did not end: a safe stop.
+    pub const LIMIT_CYCLE: u32 = 1 << 10;
 
     /// The one table of fault names, `(bit, name)` for every bit above:
     /// the daemon's log (`fault: <name>`), `flexlink status` and every other
     /// place that names a fault read it through [`name`].
-    pub const NAMES: [(u32, &str); 9] = [
+    pub const NAMES: [(u32, &str); 11] = [
         (STALE_MEASUREMENT, "stale measurement"),
         (INVALID_MEASUREMENT, "invalid measurement"),
         (SEQUENCE, "sequence error"),
@@ -150,6 +156,8 @@ pub mod fault {
         (CHANNEL_MISMATCH, "piezo channel count differs from config"),
         (PLANT_WATCHDOG, "plant watchdog tripped"),
         (NON_FINITE_OUTPUT, "non-finite law output"),
+        (FORCE_SENSOR, "force sensor tare refused"),
+        (LIMIT_CYCLE, "limit cycle"),
     ];
 
     /// The name of one fault bit (`"unknown fault"` for anything else,
@@ -364,7 +372,7 @@ pub const STATUS_PERCENTILES: usize = 4;
 /// The controller's health and timing, published at a low rate (about 10 Hz
 /// in real time, and on every mode change).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/status/v2")]
+#[type_name("flexlink/status/v3")]
 #[repr(C)]
 pub struct ControllerStatus {
     /// Increments by 1 per status sample.
@@ -413,6 +421,26 @@ pub struct ControllerStatus {
     pub recorder_errno: i32,
     /// The pre-flight outcome, a [`preflight`] value.
     pub preflight: u32,
+    /// The force tare's offset, subtracted from every force reading [N]:
+    /// the running mean while the tare runs, 0 before the first approach.
+    pub tare_offset: f64,
+    /// The force noise σ̂ the tare measured [N].
+    pub tare_sigma: f64,
+    /// The contact threshold armed [N] (`max(contact_threshold,
+    /// contact_sigmas·σ̂)` after a tare, the floor before).
+    pub contact_threshold: f64,
+    /// Health alarms (sustained oscillation) raised since start-up.
+    pub health_alarms: u64,
+    /// The tare: 0 none yet, 1 running, 2 final.
+    pub tare_state: u32,
+    /// The health monitor's last window: 0 healthy, else the symptom
+    /// (1 saturation, 2 force outside the settle band, 3 piezo voltage RMS).
+    pub health: u32,
+    /// 1 once the health monitor switched structural control off in this
+    /// activation (a `start` after a stop or reset clears it).
+    pub degraded: u32,
+    /// Always 0 (alignment).
+    pub reserved: u32,
 }
 
 /// [`ControllerStatus::preflight`] values: how the pre-flight latency check

@@ -26,6 +26,7 @@ pub fn params(cfg: &Config, modes: usize, substeps: u32) -> (StructuralModel, Li
         surface_y: c.scenario.surface_y,
         period: 1.0 / c.control.rate_hz,
         substeps,
+        coulomb_friction: c.hub.coulomb_friction,
     };
     (model, p)
 }

@@ -101,6 +101,10 @@ fn print_status(s: &ControllerStatus, json: bool) {
                 "faults": faults_text(s.faults), "first_fault": faults_text(s.first_fault),
                 "rejected_measurements": s.rejected_measurements, "f_d": s.f_d, "kpf": s.kpf,
                 "structural": s.structural_enabled == 1,
+                "tare": {"state": tare_text(s.tare_state), "offset_n": s.tare_offset, "sigma_n": s.tare_sigma,
+                         "contact_threshold_n": s.contact_threshold},
+                "health": {"last_window": health_text(s.health), "alarms": s.health_alarms,
+                           "structural_off_by_monitor": s.degraded == 1},
                 "recording": {"cycles": s.recorded_cycles, "lost_cycles": s.recorder_lost_cycles,
                               "error": recorder_error(s.recorder_errno)},
                 "preflight": {"result": preflight_text(s.preflight),
@@ -148,6 +152,23 @@ fn print_status(s: &ControllerStatus, json: bool) {
         );
     }
     println!(
+        "force tare   {}: offset {:.4} N, noise sigma {:.4} N, contact threshold {:.4} N",
+        tare_text(s.tare_state),
+        s.tare_offset,
+        s.tare_sigma,
+        s.contact_threshold
+    );
+    println!(
+        "health       last window {}, {} alarms{}",
+        health_text(s.health),
+        s.health_alarms,
+        if s.degraded == 1 {
+            "; structural control switched off by the monitor"
+        } else {
+            ""
+        }
+    );
+    println!(
         "parameters   f_d = {} N, K_pf = {}, structural {}",
         s.f_d,
         s.kpf,
@@ -157,6 +178,24 @@ fn print_status(s: &ControllerStatus, json: bool) {
             "off"
         }
     );
+}
+
+fn tare_text(state: u32) -> &'static str {
+    match state {
+        1 => "running",
+        2 => "final",
+        _ => "none yet",
+    }
+}
+
+fn health_text(code: u32) -> &'static str {
+    match code {
+        0 => "healthy",
+        1 => "saturation",
+        2 => "force outside the settle band",
+        3 => "piezo voltage RMS",
+        _ => "unknown",
+    }
 }
 
 pub fn status(a: &StatusArgs) -> Result<(), Failure> {

@@ -94,7 +94,15 @@
 //! The plant's FINISHED flag in an active mode moves to Stopped (the end of
 //! the run).
 
+pub mod contact;
+pub mod health;
+pub mod tare;
+
 use core::fmt;
+
+pub use contact::{ContactDetector, DetectorParams};
+pub use health::{Alarm, HealthMonitor, HealthParams, Symptom};
+pub use tare::{ForceTare, Tare, TareParams, TareRefusal, TareStep};
 
 use crate::config::Config;
 use crate::law::{ChannelVector, MAX_CHANNELS, mask};
@@ -213,8 +221,12 @@ pub enum Cause {
     Operator(Operator),
     /// `supervisor.autostart` on the first accepted measurement.
     Autostart,
-    /// The measured force exceeded `control.force.contact_threshold`.
+    /// The tared force stayed above the contact threshold for
+    /// `control.force.contact_debounce` samples ([`contact`]).
     ContactDetected,
+    /// In contact, the tared force stayed below half the threshold for
+    /// `control.force.contact_loss_seconds`: back to the approach law.
+    ContactLost,
     /// The force stayed in the settle band for [`SETTLE_DWELL_S`].
     Settled,
     /// A fault latched.
@@ -254,7 +266,9 @@ pub enum Rejection {
     NonFinite(Field),
     /// A field was beyond its configured range.
     OutOfRange(Field),
-    /// The force was below −`control.force.contact_threshold`.
+    /// The tared force was below −max(`control.force.contact_threshold`,
+    /// 8σ̂) (before a tare: below −(`max_tare_offset` +
+    /// `contact_threshold`), beyond any offset a tare accepts).
     NegativeForce,
     /// `channels` exceeded [`MAX_CHANNELS`].
     ChannelCount {
@@ -323,7 +337,8 @@ impl fmt::Display for Rejection {
             Self::OutOfRange(field) => write!(f, "{field} is out of its supervisor range"),
             Self::NegativeForce => write!(
                 f,
-                "force is below -control.force.contact_threshold: expected >= 0 within noise"
+                "tared force is below -max(control.force.contact_threshold, 8 x sigma): \
+                 expected >= 0 within the tared noise"
             ),
             Self::ChannelCount { got } => {
                 write!(f, "channels = {got}: expected at most {MAX_CHANNELS}")
@@ -369,6 +384,38 @@ pub enum Event {
         /// Why.
         reason: Rejection,
     },
+    /// The force sensor's tare finished; contact detection is armed.
+    TareFinished {
+        /// The tare.
+        tare: Tare,
+        /// The contact threshold it gives [N].
+        threshold: f64,
+    },
+    /// The tare was refused ([`fault::FORCE_SENSOR`] latches).
+    TareRefused(TareRefusal),
+    /// The health monitor raised an alarm and the supervisor degraded.
+    Health {
+        /// What it saw.
+        symptom: Symptom,
+        /// What the supervisor did.
+        action: HealthAction,
+    },
+}
+
+/// The degrade step taken on a health alarm, in this order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HealthAction {
+    /// Structural control off: Eq. 9 (and the approach law) alone.
+    StructuralOff,
+    /// A safe stop: [`fault::LIMIT_CYCLE`] latches, outputs safe.
+    SafeStop,
+}
+
+/// What the controller must change after [`Supervisor::outputs`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Degrade {
+    /// Switch structural control off.
+    StructuralOff,
 }
 
 /// A fixed-capacity event buffer; overflow is counted, never allocated.
@@ -433,10 +480,16 @@ pub struct SupervisorParams {
     pub theta_dot_range: f64,
     /// `supervisor.vps_range` [V].
     pub vps_range: f64,
-    /// Forces below −this are invalid [N] (`control.force.contact_threshold`).
-    pub negative_force_tolerance: f64,
-    /// `control.force.contact_threshold` [N].
+    /// `control.force.contact_threshold` [N]: the floor of the contact
+    /// threshold and of the negative-force tolerance.
     pub contact_threshold: f64,
+    /// The force sensor's tare.
+    pub tare: TareParams,
+    /// Contact detection.
+    pub detector: DetectorParams,
+    /// The health monitor.
+    pub health: HealthParams,
+
     /// `control.force.settle_band` [-].
     pub settle_band: f64,
     /// The desired force f_d at start-up [N] (`control.force.desired`).
@@ -452,6 +505,9 @@ impl SupervisorParams {
     pub fn from_config(config: &Config) -> Self {
         let s = &config.supervisor;
         let f = &config.control.force;
+        let rate = config.control.rate_hz;
+        // A duration as whole control periods, at least one.
+        let cycles = |t: f64| ((t * rate).round().clamp(1.0, f64::from(u32::MAX))) as u32;
         Self {
             channels: config.channels() as u32,
             stale_cycles: s.stale_cycles,
@@ -462,8 +518,27 @@ impl SupervisorParams {
             theta_range: s.theta_range,
             theta_dot_range: s.theta_dot_range,
             vps_range: s.vps_range,
-            negative_force_tolerance: f.contact_threshold,
             contact_threshold: f.contact_threshold,
+            tare: TareParams {
+                samples: cycles(f.tare_seconds),
+                max_offset: f.max_tare_offset,
+                floor: f.contact_threshold,
+                sigmas: f.contact_sigmas,
+                max_threshold: 0.5 * f.desired,
+                debounce: f.contact_debounce,
+            },
+            detector: DetectorParams {
+                debounce: f.contact_debounce,
+                loss_samples: cycles(f.contact_loss_seconds),
+            },
+            health: HealthParams {
+                window_cycles: cycles(s.health.window),
+                windows: s.health.windows,
+                saturation_share: s.health.saturation_share,
+                band_share: s.health.band_share,
+                voltage_rms: s.health.voltage_rms,
+            },
+
             settle_band: f.settle_band,
             desired_force: f.desired,
             settle_dwell: SETTLE_DWELL_S,
@@ -569,6 +644,13 @@ pub struct Supervisor {
     settle_since: Option<f64>,
     /// Seq of the first command sent in this activation, 0 if none yet.
     armed_seq: u64,
+    tare: ForceTare,
+    detector: ContactDetector,
+    health: HealthMonitor,
+    /// The monitor switched structural control off in this activation.
+    degraded: bool,
+    /// Health alarms since construction.
+    alarms: u64,
     /// The plant's watchdog trip count as last seen, and the `seq` of the
     /// sample that carried it (protocol v2).
     trips_seen: Option<(u64, u64)>,
@@ -595,6 +677,53 @@ impl Supervisor {
             armed_seq: 0,
             trips_seen: None,
             desired_force: params.desired_force,
+            tare: ForceTare::new(params.tare),
+            detector: ContactDetector::new(params.detector, params.contact_threshold),
+            health: HealthMonitor::new(params.health),
+            degraded: false,
+            alarms: 0,
+        }
+    }
+
+    /// The force tare in use: `(offset, σ̂)` [N] and its state: 0 no
+    /// sample yet, 1 running (the offset is the running mean), 2 final
+    /// (`ControllerStatus::tare_state`).
+    pub fn tare(&self) -> (f64, f64, u32) {
+        let state = if self.tare.result().is_some() {
+            2
+        } else if self.tare.samples() > 0 {
+            1
+        } else {
+            0
+        };
+        (self.tare.offset(), self.tare.sigma(), state)
+    }
+
+    /// The contact threshold armed now [N] (the floor before a tare).
+    pub fn contact_threshold(&self) -> f64 {
+        self.detector.on()
+    }
+
+    /// The health monitor's last unhealthy symptom, if the last window was,
+    /// and the alarms raised since construction.
+    pub fn health(&self) -> (Option<Symptom>, u64) {
+        (self.health.symptom(), self.alarms)
+    }
+
+    /// True once the health monitor switched structural control off in
+    /// this activation.
+    pub fn degraded(&self) -> bool {
+        self.degraded
+    }
+
+    /// The tolerance below zero of a tared force [N]: the single-sample
+    /// contact level mirrored, max(floor, 8σ̂), which Gaussian noise never
+    /// reaches; before a tare, any offset the tare would accept.
+    fn negative_tolerance(&self) -> f64 {
+        let p = &self.params;
+        match self.tare.result() {
+            Some(t) => p.contact_threshold.max(contact::FAST_SIGMAS * t.sigma),
+            None => p.tare.max_offset + p.contact_threshold,
         }
     }
 
@@ -638,11 +767,53 @@ impl Supervisor {
         self.desired_force
     }
 
-    /// Sets the desired force [N] used for the settle band (a live f_d
-    /// change, applied by the controller at a cycle boundary).
+    /// Sets the desired force [N] used for the settle band and the tare's
+    /// largest usable threshold (a live f_d change, applied by the
+    /// controller at a cycle boundary).
     pub fn set_desired_force(&mut self, f_d: f64) {
+        self.tare.set_max_threshold(0.5 * f_d);
         self.desired_force = f_d;
         self.settle_since = None;
+    }
+
+    /// Phase 3 of an active cycle: tells the health monitor whether an
+    /// output was clamped (`saturated`) and Σ v_pa,i² of the commanded
+    /// plate voltages (`v_sq` [V²]), with `structural` control on or not.
+    /// On an alarm it degrades one step: returns
+    /// [`Degrade::StructuralOff`] for the controller to apply, or, if
+    /// structural control is already off, latches
+    /// [`fault::LIMIT_CYCLE`]. Returns the mode the command must carry.
+    pub fn outputs(
+        &mut self,
+        saturated: bool,
+        v_sq: f64,
+        structural: bool,
+        events: &mut Events,
+    ) -> (Mode, Option<Degrade>) {
+        if !self.mode.is_active() {
+            return (self.mode, None);
+        }
+        let Some(alarm) = self
+            .health
+            .cycle(saturated, self.mode == Mode::Regulate, v_sq)
+        else {
+            return (self.mode, None);
+        };
+        self.alarms += 1;
+        if structural && !self.degraded {
+            self.degraded = true;
+            events.push(Event::Health {
+                symptom: alarm.symptom,
+                action: HealthAction::StructuralOff,
+            });
+            return (self.mode, Some(Degrade::StructuralOff));
+        }
+        events.push(Event::Health {
+            symptom: alarm.symptom,
+            action: HealthAction::SafeStop,
+        });
+        self.latch(fault::LIMIT_CYCLE, events);
+        (self.mode, None)
     }
 
     fn transition(&mut self, to: Mode, cause: Cause, events: &mut Events) {
@@ -660,6 +831,19 @@ impl Supervisor {
         if self.mode == Mode::Idle {
             self.autostart_pending = false;
         }
+        // A new approach (from a passive mode) tares again and starts with
+        // structural control as configured; a lost contact keeps the tare.
+        if to == Mode::Approach && !self.mode.is_active() {
+            self.tare.reset();
+            let floor = self.params.contact_threshold;
+            self.detector.arm(floor, floor);
+            self.degraded = false;
+        }
+        if to == Mode::Approach && self.tare.result().is_some() {
+            let (on, fast) = (self.detector.on(), self.detector.fast());
+            self.detector.arm(on, fast);
+        }
+        self.health.reset();
         self.settle_since = None;
         self.mode = to;
     }
@@ -760,7 +944,7 @@ impl Supervisor {
         if !m.force.is_finite() {
             return Err(Rejection::NonFinite(Field::Force));
         }
-        if m.force < -p.negative_force_tolerance {
+        if m.force - self.tare.offset() < -self.negative_tolerance() {
             return Err(Rejection::NegativeForce);
         }
         for i in 0..m.channels as usize {
@@ -789,6 +973,7 @@ impl Supervisor {
     ) -> Observation {
         let mut accepted = None;
         let mut rejection = None;
+        let mut raw_force = 0.0;
         // Protocol v2: a rise of the trip count counts whatever the sample's
         // fate below (a frozen controller's first sample after the thaw
         // jumps by more than stale_cycles and is rejected).
@@ -797,7 +982,11 @@ impl Supervisor {
             tripped_since =
                 self.trips_rose(m) && self.armed_seq != 0 && m.command_seq >= self.armed_seq;
             match self.screen(m) {
-                Ok(s) => {
+                Ok(mut s) => {
+                    // The laws, the interlocks and the detector see the
+                    // tared force; the raw one goes to the tare.
+                    raw_force = s.force;
+                    s.force -= self.tare.offset();
                     self.last_good = Some(s);
                     self.cycles_since_accept = 0;
                     self.consecutive_rejects = 0;
@@ -856,8 +1045,11 @@ impl Supervisor {
             if self.mode == Mode::Idle && self.autostart_pending {
                 self.transition(Mode::Approach, Cause::Autostart, events);
             }
-            if self.mode == Mode::Approach && s.force > self.params.contact_threshold {
-                self.transition(Mode::Contact, Cause::ContactDetected, events);
+            self.detect_contact(&s, raw_force, events);
+            if self.mode == Mode::Regulate {
+                let band = self.params.settle_band * self.desired_force;
+                self.health
+                    .sample_in_regulate((s.force - self.desired_force).abs() > band);
             }
             if self.mode == Mode::Contact {
                 let band = self.params.settle_band * self.desired_force;
@@ -875,6 +1067,41 @@ impl Supervisor {
             mode: self.mode,
             fresh: accepted.is_some(),
             sample: self.last_good,
+        }
+    }
+
+    /// The approach's tare and contact detection, and the loss of a
+    /// contact, on an accepted sample `s` (tared force) whose raw force
+    /// was `raw` [N].
+    fn detect_contact(&mut self, s: &Sample, raw: f64, events: &mut Events) {
+        match self.mode {
+            Mode::Approach if self.tare.result().is_none() => match self.tare.push(raw) {
+                TareStep::Collecting => {}
+                TareStep::Finished(Ok(t)) => {
+                    let threshold = t.threshold(&self.params.tare);
+                    let fast = self.params.contact_threshold.max(contact::FAST_SIGMAS * t.sigma);
+                    self.detector.arm(threshold, fast);
+                    events.push(Event::TareFinished { tare: t, threshold });
+                    if t.cut_by_contact {
+                        self.transition(Mode::Contact, Cause::ContactDetected, events);
+                    }
+                }
+                TareStep::Finished(Err(r)) => {
+                    events.push(Event::TareRefused(r));
+                    self.latch(fault::FORCE_SENSOR, events);
+                }
+            },
+            Mode::Approach => {
+                if self.detector.onset(s.force) {
+                    self.transition(Mode::Contact, Cause::ContactDetected, events);
+                }
+            }
+            Mode::Contact | Mode::Regulate => {
+                if self.detector.lost(s.force) {
+                    self.transition(Mode::Approach, Cause::ContactLost, events);
+                }
+            }
+            _ => {}
         }
     }
 
@@ -969,8 +1196,12 @@ impl Supervisor {
 mod tests {
     use super::*;
 
+    /// The default parameters with a one-sample tare (these cases are
+    /// about the mode logic; the tare's own cases use [`tare_params`]).
     fn params() -> SupervisorParams {
-        SupervisorParams::from_config(&Config::embedded_default().unwrap())
+        let mut p = SupervisorParams::from_config(&Config::embedded_default().unwrap());
+        p.tare.samples = 1;
+        p
     }
 
     /// A valid measurement: seq k, stamp k·100 µs, 4 channels.
@@ -1010,9 +1241,10 @@ mod tests {
         let mut s = Supervisor::new(params());
         let (o, ev) = cycle(&mut s, Some(&meas(1, 0.0)), 0.0);
         assert_eq!(o.mode, Mode::Approach);
+        assert!(matches!(ev[1], Event::TareFinished { .. }), "{ev:?}");
         assert_eq!(
-            ev,
-            vec![Event::ModeChanged {
+            ev[..1],
+            [Event::ModeChanged {
                 from: Mode::Idle,
                 to: Mode::Approach,
                 cause: Cause::Autostart
