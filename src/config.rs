@@ -489,6 +489,13 @@ pub struct RobustnessConfig {
     pub tip_mass_scale: Vec<f64>,
     /// Extra output delay in control periods, each in [0, 1] [-].
     pub output_delay_periods: Vec<f64>,
+    /// Open-loop modal damping relative to `model.modal_damping` [-]: a
+    /// real link's structural damping is known only once measured.
+    #[serde(default = "unit_scale")]
+    pub modal_damping_scale: Vec<f64>,
+    /// E_b·I_b relative to `beam.flexural_rigidity` [-].
+    #[serde(default = "unit_scale")]
+    pub flexural_rigidity_scale: Vec<f64>,
     /// Every oscillatory closed-loop pole must keep at least this damping
     /// ratio, free and in contact [-].
     pub min_damping: f64,
@@ -499,6 +506,10 @@ pub struct RobustnessConfig {
     pub enforce: bool,
 }
 
+fn unit_scale() -> Vec<f64> {
+    vec![1.0]
+}
+
 impl Default for RobustnessConfig {
     fn default() -> Self {
         Self {
@@ -507,6 +518,8 @@ impl Default for RobustnessConfig {
             contact_stiffness_scale: vec![0.8, 1.0, 1.2],
             tip_mass_scale: vec![0.8, 1.0, 1.2],
             output_delay_periods: vec![0.0, 0.5, 1.0],
+            modal_damping_scale: unit_scale(),
+            flexural_rigidity_scale: unit_scale(),
             min_damping: 0.005,
             enforce: true,
         }
@@ -757,6 +770,36 @@ pub struct FlexlinkGains {
     pub torque_rolloff_damping: f64,
     /// ω_w of the θ̇ washout on the piezo rows [rad/s].
     pub washout_rad_s: f64,
+    /// The plants the gains were synthesised and verified on, in absolute
+    /// values (written by `flexlink design`; absent in older files). A
+    /// configured plant inside these ranges starts after a check of the
+    /// configured plant alone (`crate::stability::verified`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verified: Option<VerifiedRanges>,
+}
+
+/// The absolute plant ranges a gain set was verified on
+/// (`[verified]` of a flexlink gains file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifiedRanges {
+    /// Plant mode counts [min, max] [-].
+    pub modes: [usize; 2],
+    /// Sensor models verified: false = Eq. 7, true = exact.
+    pub exact_sensor: Vec<bool>,
+    /// K_e [min, max] [N/m^1.5].
+    pub contact_stiffness: [f64; 2],
+    /// Tip mass [min, max] [kg].
+    pub tip_mass: [f64; 2],
+    /// Output delay [min, max] [s].
+    pub output_delay: [f64; 2],
+    /// Open-loop modal damping ratio [min, max] [-].
+    pub modal_damping: [f64; 2],
+    /// E_b·I_b [min, max] [N·m²].
+    pub flexural_rigidity: [f64; 2],
+    /// Everything else the loop depends on, held at one value in the
+    /// synthesis: key → value (SI units of that key).
+    pub fixed: std::collections::BTreeMap<String, f64>,
 }
 
 /// A configuration error: where, what value, which rule.
@@ -1184,7 +1227,12 @@ impl Config {
             );
         }
         v.positive("control.force.max_tare_offset", fc.max_tare_offset);
-        v.range("control.force.contact_sigmas", fc.contact_sigmas, 0.0, 100.0);
+        v.range(
+            "control.force.contact_sigmas",
+            fc.contact_sigmas,
+            0.0,
+            100.0,
+        );
         if !(1..=1000).contains(&fc.contact_debounce) {
             v.fail(
                 "control.force.contact_debounce",
@@ -1215,9 +1263,18 @@ impl Config {
             );
         }
         if !(1..=1000).contains(&hc.windows) {
-            v.fail("supervisor.health.windows", hc.windows, "must be in 1..=1000");
+            v.fail(
+                "supervisor.health.windows",
+                hc.windows,
+                "must be in 1..=1000",
+            );
         }
-        v.range("supervisor.health.saturation_share", hc.saturation_share, 0.0, 1.0);
+        v.range(
+            "supervisor.health.saturation_share",
+            hc.saturation_share,
+            0.0,
+            1.0,
+        );
         v.range("supervisor.health.band_share", hc.band_share, 0.0, 1.0);
         v.positive("supervisor.health.voltage_rms", hc.voltage_rms);
         if c.force.contact_threshold >= c.force.desired {
@@ -1396,6 +1453,11 @@ impl Config {
                 &r.contact_stiffness_scale,
             ),
             ("robustness.tip_mass_scale", &r.tip_mass_scale),
+            ("robustness.modal_damping_scale", &r.modal_damping_scale),
+            (
+                "robustness.flexural_rigidity_scale",
+                &r.flexural_rigidity_scale,
+            ),
         ] {
             if list.is_empty()
                 || list
@@ -1420,7 +1482,9 @@ impl Config {
             * r.exact_sensor.len()
             * r.contact_stiffness_scale.len()
             * r.tip_mass_scale.len()
-            * r.output_delay_periods.len();
+            * r.output_delay_periods.len()
+            * r.modal_damping_scale.len()
+            * r.flexural_rigidity_scale.len();
         if plants > MAX_ROBUST_PLANTS {
             v.fail("robustness", plants, format!("the set has {plants} plants: at most {MAX_ROBUST_PLANTS} (each is analysed at start-up)"));
         }
@@ -1430,11 +1494,21 @@ impl Config {
         v.finite("plant.sensors.force_bias", n.force_bias);
         v.non_negative("plant.sensors.vps_noise", n.vps_noise);
         v.non_negative("plant.sensors.encoder_resolution", n.encoder_resolution);
-        v.range("plant.sensors.force_bandwidth_hz", n.force_bandwidth_hz, 0.0, 1e7);
+        v.range(
+            "plant.sensors.force_bandwidth_hz",
+            n.force_bandwidth_hz,
+            0.0,
+            1e7,
+        );
         v.non_negative("plant.sensors.force_resolution", n.force_resolution);
         v.non_negative("plant.sensors.vps_resolution", n.vps_resolution);
         v.finite("plant.sensors.force_drift", n.force_drift);
-        v.range("plant.torque_bandwidth_hz", pl.torque_bandwidth_hz, 0.0, 1e7);
+        v.range(
+            "plant.torque_bandwidth_hz",
+            pl.torque_bandwidth_hz,
+            0.0,
+            1e7,
+        );
         v.non_negative("hub.coulomb_friction", self.hub.coulomb_friction);
         if !(1..=99).contains(&self.rt.priority) {
             v.fail("rt.priority", self.rt.priority, "must be in 1..=99");

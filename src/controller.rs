@@ -52,8 +52,7 @@ use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, padded_gain};
 use crate::protocol::{Command, Measurement, param};
 use crate::stability::force_margin::KpfLimits;
 use crate::supervisor::{
-    Degrade,
-    Event, Events, Mode, Operator, OperatorRefusal, Supervisor, SupervisorParams,
+    Degrade, Event, Events, Mode, Operator, OperatorRefusal, Supervisor, SupervisorParams,
 };
 
 /// Why [`ControllerParams`] could not be built.
@@ -1455,5 +1454,4 @@ mod tests {
         assert_eq!(c.mode(), Mode::Regulate);
         assert_eq!(c.supervisor().health().1, 0);
     }
-
 }

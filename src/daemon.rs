@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 
 use crate::bridge::OperatorBridge;
 use crate::config::PreflightMode;
-use crate::config::{Config, Loaded, Profile};
+use crate::config::{Config, Loaded, Profile, VerifiedRanges};
 use crate::controller::{Controller, ControllerParams};
 use crate::io::ipc::{ControlCall, ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
 use crate::law::differentiator::Coefficients;
@@ -46,7 +46,8 @@ use crate::runtime::{
 };
 use crate::stability::closed_loop::{ControllerMatrices, paper_controller};
 use crate::stability::force_margin::{ForceLoopParams, check_kpf, kpf_limits};
-use crate::stability::robust::{robustness_report, sampled_kpf_limits};
+use crate::stability::robust::{configured_report, robustness_report, sampled_kpf_limits};
+use crate::stability::verified::outside;
 use crate::telemetry::{Recorder, RecordingInfo};
 
 /// What `flexlinkd` was asked to do (its command line).
@@ -191,8 +192,38 @@ pub fn loop_controller(params: &ControllerParams, structural: bool) -> Controlle
 /// Refuses `ctl` if its loop is unstable on the configured plant (always)
 /// or on any plant of the robustness set (unless `robustness.enforce =
 /// false`); warns about plants below `robustness.min_damping`.
-pub fn check_robustness(cfg: &Config, ctl: &ControllerMatrices) -> Result<(), DaemonError> {
-    let report = robustness_report(cfg, ctl).map_err(|e| DaemonError::Input(e.to_string()))?;
+pub fn check_robustness(
+    cfg: &Config,
+    ctl: &ControllerMatrices,
+    verified: Option<&VerifiedRanges>,
+) -> Result<(), DaemonError> {
+    // Gains whose recorded ranges hold the configured plant were verified
+    // on its neighbourhood when they were made: check the configured plant
+    // alone. Otherwise re-centre the set on the configured plant, and say why.
+    let fast = match verified {
+        Some(r) => {
+            let out = outside(r, cfg);
+            if out.is_empty() {
+                true
+            } else {
+                let list: Vec<String> = out.iter().map(ToString::to_string).collect();
+                tracing::warn!(
+                    "the configured plant lies outside the ranges the gains were verified on: {}; \
+                     checking the robustness set around the configured plant instead (run \
+                     `flexlink design` for gains made for this plant)",
+                    list.join(", ")
+                );
+                false
+            }
+        }
+        None => false,
+    };
+    let report = if fast {
+        configured_report(cfg, ctl)
+    } else {
+        robustness_report(cfg, ctl)
+    }
+    .map_err(|e| DaemonError::Input(e.to_string()))?;
     let configured = &report.plants[0];
     if let Some(r) = configured.regimes.iter().find(|r| r.radius >= 1.0) {
         // In contact the loop closes Eq. 9 too: name its gain, the one
@@ -223,6 +254,14 @@ pub fn check_robustness(cfg: &Config, ctl: &ControllerMatrices) -> Result<(), Da
         .map(|(p, r)| format!("{p} ({}, radius {:.6})", r.regime, r.radius))
         .collect();
     let (worst_r, worst_z) = report.worst();
+    if fast {
+        let (r, z) = report.worst();
+        tracing::info!(
+            "gains stable on the configured plant (radius {r:.6}, least ζ = {z:.4}), which lies \
+             inside the ranges they were verified on"
+        );
+        return Ok(());
+    }
     if !unstable.is_empty() {
         let msg = format!(
             "control.profile = {:?}: the gains are unstable on {} of the {} plant loops of the \
@@ -299,7 +338,13 @@ pub fn run(
     // on every plant of the robustness set: refuse gains it shows unstable
     // before anything moves.
     let ctl = loop_controller(&params, structural);
-    check_robustness(cfg, &ctl)?;
+    // The recorded ranges belong to the flexlink gains; the paper's
+    // have none.
+    let verified = match cfg.control.profile {
+        Profile::Flexlink => loaded.flexlink.as_ref().and_then(|g| g.verified.as_ref()),
+        Profile::Paper => None,
+    };
+    check_robustness(cfg, &ctl, verified)?;
     let limits = match cfg.control.profile {
         Profile::Paper => {
             // The force-loop margin on the linearised contact model (Eq. 12

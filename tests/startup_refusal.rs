@@ -89,7 +89,7 @@ fn the_shipped_gains_pass_every_plant_of_the_set() {
     )
     .unwrap();
     let ctl = fdaemon::loop_controller(&params, true);
-    fdaemon::check_robustness(&cfg.config, &ctl).expect("shipped gains refused");
+    fdaemon::check_robustness(&cfg.config, &ctl, None).expect("shipped gains refused");
     let report = flexlink::stability::robust::robustness_report(&cfg.config, &ctl).unwrap();
     assert_eq!(report.plants.len(), 163);
     assert!(report.unstable().next().is_none());

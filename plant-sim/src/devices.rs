@@ -524,7 +524,10 @@ mod tests {
         m.command(9.0);
         let mut d = Drive::default();
         m.drive_into(&mut d);
-        assert_eq!((d.torque, d.torque_rate), (5.0, 2.0 * core::f64::consts::PI * 1000.0));
+        assert_eq!(
+            (d.torque, d.torque_rate),
+            (5.0, 2.0 * core::f64::consts::PI * 1000.0)
+        );
         assert!((d.torque_transient - (m.applied() - 5.0)).abs() < 1e-15);
         for _ in 0..100 {
             m.advance(1e-4);
@@ -577,7 +580,9 @@ mod tests {
         assert_eq!(ideal.measure(2.5, 0.3, 1e-4, &mut g), 2.5);
         let mut biased = ForceSensor::new(0.1, 0.3, 0.0, 0.0, 0.0);
         let n = 50_000;
-        let xs: Vec<f64> = (0..n).map(|_| biased.measure(2.0, 0.0, 1e-4, &mut g)).collect();
+        let xs: Vec<f64> = (0..n)
+            .map(|_| biased.measure(2.0, 0.0, 1e-4, &mut g))
+            .collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
         assert!((mean - 2.3).abs() < 0.005, "{mean}");
@@ -630,7 +635,10 @@ mod tests {
             }
         }
         let gain = (sum_out / sum_in).sqrt();
-        assert!((gain - core::f64::consts::FRAC_1_SQRT_2).abs() < 2e-3, "{gain}");
+        assert!(
+            (gain - core::f64::consts::FRAC_1_SQRT_2).abs() < 2e-3,
+            "{gain}"
+        );
     }
 
     #[test]

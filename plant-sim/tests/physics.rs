@@ -509,10 +509,7 @@ fn drive_transient_is_integrated_exactly() {
     let t = p.period;
     let expect = t - (1.0 - (-r * t).exp()) / r;
     let got = joint_momentum(link.as_ref(), &p.model.mass);
-    assert!(
-        (got - expect).abs() < 1e-6 * expect,
-        "{got} vs {expect}"
-    );
+    assert!((got - expect).abs() < 1e-6 * expect, "{got} vs {expect}");
 }
 
 #[test]

@@ -222,6 +222,7 @@ impl RateFeedbackDesign {
             torque_rolloff_rad_s: self.torque_rolloff.omega,
             torque_rolloff_damping: self.torque_rolloff.zeta,
             washout_rad_s: self.washout,
+            verified: None,
         }
     }
 

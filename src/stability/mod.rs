@@ -18,3 +18,4 @@ pub mod closed_loop;
 pub mod force_margin;
 pub mod robust;
 pub mod sampled;
+pub mod verified;

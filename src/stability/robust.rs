@@ -39,6 +39,10 @@ pub struct PlantVariant {
     pub tip_mass_scale: f64,
     /// Extra output delay in control periods [-].
     pub output_delay_periods: f64,
+    /// Open-loop modal damping relative to `model.modal_damping` [-].
+    pub modal_damping_scale: f64,
+    /// E_b·I_b relative to `beam.flexural_rigidity` [-].
+    pub flexural_rigidity_scale: f64,
 }
 
 impl fmt::Display for PlantVariant {
@@ -51,7 +55,14 @@ impl fmt::Display for PlantVariant {
             self.contact_stiffness_scale,
             self.tip_mass_scale,
             self.output_delay_periods
-        )
+        )?;
+        if self.modal_damping_scale != 1.0 {
+            write!(f, ", damping x{}", self.modal_damping_scale)?;
+        }
+        if self.flexural_rigidity_scale != 1.0 {
+            write!(f, ", EI x{}", self.flexural_rigidity_scale)?;
+        }
+        Ok(())
     }
 }
 
@@ -93,6 +104,8 @@ pub struct RobustPlant {
     pub case: PlantCase,
     /// k_c at the configured f_d for this variant's K_e [N/m].
     pub contact_stiffness: f64,
+    /// The damping margin its poles must keep ([`required_damping`]) [-].
+    pub min_damping: f64,
 }
 
 /// The joint-side parameters every regime needs.
@@ -156,9 +169,12 @@ pub fn configured_plant(cfg: &Config) -> Result<RobustPlant, RobustError> {
         contact_stiffness_scale: 1.0,
         tip_mass_scale: 1.0,
         output_delay_periods: cfg.plant.output_delay / period,
+        modal_damping_scale: 1.0,
+        flexural_rigidity_scale: 1.0,
     };
     Ok(RobustPlant {
         variant,
+        min_damping: required_damping(cfg, &variant),
         contact_stiffness: linearised_contact_stiffness(
             cfg.contact.stiffness,
             cfg.control.force.desired,
@@ -178,9 +194,18 @@ pub fn robustness_set(cfg: &Config) -> Result<Vec<RobustPlant>, RobustError> {
     let period = cfg.period();
     let max_modes = r.modes.iter().copied().max().unwrap_or(cfg.plant.modes);
     let mut out = Vec::new();
-    for &tip in &r.tip_mass_scale {
+    let structure = r.tip_mass_scale.iter().flat_map(|&tip| {
+        r.modal_damping_scale.iter().flat_map(move |&zs| {
+            r.flexural_rigidity_scale
+                .iter()
+                .map(move |&ei| (tip, zs, ei))
+        })
+    });
+    for (tip, zs, ei) in structure {
         let mut c = cfg.clone();
         c.tip.mass *= tip;
+        c.model.modal_damping *= zs;
+        c.beam.flexural_rigidity *= ei;
         let full = StructuralModel::build(
             &c,
             &ModelOptions {
@@ -195,14 +220,18 @@ pub fn robustness_set(cfg: &Config) -> Result<Vec<RobustPlant>, RobustError> {
             for &exact in &r.exact_sensor {
                 for &delay in &r.output_delay_periods {
                     for &ke in &r.contact_stiffness_scale {
+                        let variant = PlantVariant {
+                            modes,
+                            exact_sensor: exact,
+                            contact_stiffness_scale: ke,
+                            tip_mass_scale: tip,
+                            output_delay_periods: delay,
+                            modal_damping_scale: zs,
+                            flexural_rigidity_scale: ei,
+                        };
                         out.push(RobustPlant {
-                            variant: PlantVariant {
-                                modes,
-                                exact_sensor: exact,
-                                contact_stiffness_scale: ke,
-                                tip_mass_scale: tip,
-                                output_delay_periods: delay,
-                            },
+                            variant,
+                            min_damping: required_damping(cfg, &variant),
                             contact_stiffness: linearised_contact_stiffness(
                                 cfg.contact.stiffness * ke,
                                 cfg.control.force.desired,
@@ -220,6 +249,27 @@ pub fn robustness_set(cfg: &Config) -> Result<Vec<RobustPlant>, RobustError> {
         }
     }
     Ok(out)
+}
+
+/// The share of a plant's own structural damping that its closed-loop
+/// poles must keep at least, where that is less than
+/// `robustness.min_damping`.
+pub const STRUCTURAL_SHARE: f64 = 0.5;
+
+/// The damping margin every pole of `variant` must keep:
+/// min(`robustness.min_damping`, [`STRUCTURAL_SHARE`]·ζ_s), ζ_s its
+/// open-loop modal damping (`model.modal_damping` × its scale).
+///
+/// A mode the loop can barely reach (a high mode, far from the plates'
+/// authority) keeps about its open-loop ζ_s whatever the gains; a margin
+/// above that is infeasible, not conservative (a plant at ζ_s = 0.2 % can
+/// never give ζ ≥ 0.5 %). So the margin is capped at half the structure's
+/// own: the loop may take at most half of a mode's damping away, and never
+/// make it unstable. On the default set (ζ_s = 1 %) this is the configured
+/// 0.5 % unchanged.
+pub fn required_damping(cfg: &Config, variant: &PlantVariant) -> f64 {
+    let zs = cfg.model.modal_damping * variant.modal_damping_scale;
+    cfg.robustness.min_damping.min(STRUCTURAL_SHARE * zs)
 }
 
 /// The verdict on one plant in one regime.
@@ -242,6 +292,9 @@ pub struct RegimeVerdict {
 pub struct PlantVerdict {
     /// The plant.
     pub plant: PlantVariant,
+    /// The damping margin this plant's poles must keep
+    /// ([`required_damping`]) [-].
+    pub min_damping_required: f64,
     /// Approach, contact, flight.
     pub regimes: Vec<RegimeVerdict>,
 }
@@ -266,11 +319,15 @@ impl RobustnessReport {
 
     /// Plants (with regime) below the damping margin.
     pub fn below_margin(&self) -> impl Iterator<Item = (&PlantVariant, &RegimeVerdict)> {
-        let z = self.min_damping_required;
         self.plants
             .iter()
-            .flat_map(|p| p.regimes.iter().map(move |r| (&p.plant, r)))
-            .filter(move |(_, r)| r.radius >= 1.0 || r.min_damping < z)
+            .flat_map(|p| {
+                p.regimes
+                    .iter()
+                    .map(move |r| (&p.plant, r, p.min_damping_required))
+            })
+            .filter(|(_, r, z)| r.radius >= 1.0 || r.min_damping < *z)
+            .map(|(p, r, _)| (p, r))
     }
 
     /// The worst (largest) radius and the worst (smallest) damping.
@@ -320,13 +377,32 @@ pub fn robustness_report(
     cfg: &Config,
     ctl: &ControllerMatrices,
 ) -> Result<RobustnessReport, RobustError> {
-    let joint = JointParams::from_config(cfg);
-    let period = cfg.period();
     let mut plants = vec![configured_plant(cfg)?];
     plants.extend(robustness_set(cfg)?);
+    report_on(cfg, ctl, &plants)
+}
+
+/// Analyses `ctl` on the configured plant alone (a report whose only plant
+/// is `plants[0]` of [`robustness_report`]): the start-up check of gains
+/// whose verified ranges hold the configured plant
+/// ([`super::verified`]).
+pub fn configured_report(
+    cfg: &Config,
+    ctl: &ControllerMatrices,
+) -> Result<RobustnessReport, RobustError> {
+    report_on(cfg, ctl, &[configured_plant(cfg)?])
+}
+
+fn report_on(
+    cfg: &Config,
+    ctl: &ControllerMatrices,
+    plants: &[RobustPlant],
+) -> Result<RobustnessReport, RobustError> {
+    let joint = JointParams::from_config(cfg);
+    let period = cfg.period();
     let mut out = Vec::with_capacity(plants.len());
     let mut free_cache: Option<(PlantVariant, [RegimeVerdict; 2])> = None;
-    for p in &plants {
+    for p in plants {
         let [approach, contact, flight] = joint.regimes(p.contact_stiffness);
         let key = PlantVariant {
             contact_stiffness_scale: 1.0,
@@ -346,6 +422,7 @@ pub fn robustness_report(
         let [a, f] = free;
         out.push(PlantVerdict {
             plant: p.variant,
+            min_damping_required: required_damping(cfg, &p.variant),
             regimes: vec![a, verdict(&c, contact), f],
         });
     }

@@ -1079,7 +1079,10 @@ impl Supervisor {
                 TareStep::Collecting => {}
                 TareStep::Finished(Ok(t)) => {
                     let threshold = t.threshold(&self.params.tare);
-                    let fast = self.params.contact_threshold.max(contact::FAST_SIGMAS * t.sigma);
+                    let fast = self
+                        .params
+                        .contact_threshold
+                        .max(contact::FAST_SIGMAS * t.sigma);
                     self.detector.arm(threshold, fast);
                     events.push(Event::TareFinished { tare: t, threshold });
                     if t.cut_by_contact {

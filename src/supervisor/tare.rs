@@ -195,7 +195,8 @@ impl ForceTare {
 
     /// σ̂ so far [N] (0 below two samples).
     pub fn sigma(&self) -> f64 {
-        self.done.map_or_else(|| sigma_of(self.n, self.m2), |t| t.sigma)
+        self.done
+            .map_or_else(|| sigma_of(self.n, self.m2), |t| t.sigma)
     }
 
     /// Adds one accepted raw force sample [N]. Once finished, further
@@ -342,7 +343,10 @@ mod tests {
         };
         assert!(matches!(e, TareRefusal::Noise { .. }));
         let msg = e.to_string();
-        assert!(msg.starts_with("force sensor:") && msg.contains("contact_sigmas"), "{msg}");
+        assert!(
+            msg.starts_with("force sensor:") && msg.contains("contact_sigmas"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -356,15 +360,15 @@ mod tests {
 
     #[test]
     fn a_contact_during_the_tare_ends_it_with_the_samples_before() {
-        let p = TareParams {
-            samples: 1000,
-            ..P
-        };
+        let p = TareParams { samples: 1000, ..P };
         let mut t = ForceTare::new(p);
         // 40 samples alternating 0.09/0.11 (mean 0.1, σ ≈ 0.0101), then a
         // rise: guard = max(8·0.0101, 0.1) = 0.1 above the mean.
         for k in 0..40 {
-            assert_eq!(t.push(if k % 2 == 0 { 0.09 } else { 0.11 }), TareStep::Collecting);
+            assert_eq!(
+                t.push(if k % 2 == 0 { 0.09 } else { 0.11 }),
+                TareStep::Collecting
+            );
         }
         // One sample above, then back: noise, kept out, nothing ends.
         assert_eq!(t.push(0.25), TareStep::Collecting);
@@ -382,10 +386,7 @@ mod tests {
 
     #[test]
     fn the_guard_waits_for_enough_samples() {
-        let mut t = ForceTare::new(TareParams {
-            samples: 1000,
-            ..P
-        });
+        let mut t = ForceTare::new(TareParams { samples: 1000, ..P });
         // Fewer than GUARD_MIN_SAMPLES: a rise is just statistics.
         for _ in 0..(GUARD_MIN_SAMPLES - 1) {
             t.push(0.0);

@@ -129,6 +129,8 @@ pub struct DesignCase {
     pub piezo_scale: f64,
     /// w_c: the share of t this case must reach in the band.
     pub weight: f64,
+    /// The damping margin of this plant ([`required_damping`]) [-].
+    pub min_damping: f64,
 }
 
 /// The result of a synthesis.
@@ -149,6 +151,8 @@ pub struct RobustDesign {
     pub cases: Vec<String>,
     /// The full robustness report of the result.
     pub report: RobustnessReport,
+    /// The absolute plant ranges of that set, recorded in the gains file.
+    pub verified: flexlink::config::VerifiedRanges,
 }
 
 /// One active-set round.
@@ -577,7 +581,7 @@ impl Oracle<'_> {
             .zip(self.cases)
             .map(|(c, dc)| {
                 (dc.weight * t - c.band.value)
-                    .max(DAMPING_MARGIN * self.spec.min_damping - c.all.value)
+                    .max(DAMPING_MARGIN * dc.min_damping - c.all.value)
                     .max(c.radius.value - RADIUS_MAX)
             })
             .fold(f64::NEG_INFINITY, f64::max)
@@ -598,7 +602,7 @@ impl Oracle<'_> {
         let (value, sens, sign, t_coef) = match kind {
             0 => (w * x[ti] - c.band.value, &c.band, -1.0, w),
             1 => (
-                DAMPING_MARGIN * self.spec.min_damping - c.all.value,
+                DAMPING_MARGIN * self.cases[ci].min_damping - c.all.value,
                 &c.all,
                 -1.0,
                 0.0,
@@ -646,6 +650,16 @@ pub fn design_cases(
         r.modes.iter().copied().min().unwrap_or(cfg.plant.modes)
     };
     let has_exact = r.exact_sensor.contains(&true);
+    // The first round's cases take the least structural damping of the
+    // set (spillover is worst there) and the E_b·I_b nearest nominal; the
+    // other values join as violators of the full check.
+    let zs = min(&r.modal_damping_scale);
+    let ei = r
+        .flexural_rigidity_scale
+        .iter()
+        .copied()
+        .min_by(|a, b| (a - 1.0).abs().total_cmp(&(b - 1.0).abs()))
+        .unwrap_or(1.0);
     let find = |modes: usize, exact: bool, ke: f64, tip: f64, delay: f64| {
         set.iter().find(|p| {
             p.variant
@@ -655,6 +669,8 @@ pub fn design_cases(
                     contact_stiffness_scale: ke,
                     tip_mass_scale: tip,
                     output_delay_periods: delay,
+                    modal_damping_scale: zs,
+                    flexural_rigidity_scale: ei,
                 }
         })
     };
@@ -763,6 +779,7 @@ fn case_of(
         torque_scale: ts,
         piezo_scale: ps,
         weight,
+        min_damping: p.min_damping,
     })
 }
 
@@ -860,7 +877,8 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         let mut violators: Vec<(f64, &PlantVariant, usize)> = Vec::new();
         for pv in &rep.plants {
             for (ri, r) in pv.regimes.iter().enumerate() {
-                let v = (spec.min_damping - r.min_damping).max(RADIUS_SCALE * (r.radius - 1.0));
+                let v =
+                    (pv.min_damping_required - r.min_damping).max(RADIUS_SCALE * (r.radius - 1.0));
                 // The optimisation aims 1 % above the margin; round-off at
                 // an active constraint is not a violation.
                 let v = v - 1e-9;
@@ -871,12 +889,14 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         }
         violators.sort_by(|a, b| b.0.total_cmp(&a.0));
         let mut added = 0;
-        let mut seen: Vec<(usize, bool, u64, usize)> = Vec::new();
+        let mut seen: Vec<(usize, bool, u64, u64, u64, usize)> = Vec::new();
         for (_, pv, ri) in violators {
             let key = (
                 pv.modes,
                 pv.exact_sensor,
                 pv.output_delay_periods.to_bits(),
+                pv.modal_damping_scale.to_bits(),
+                pv.flexural_rigidity_scale.to_bits(),
                 ri,
             );
             if seen.contains(&key) || added >= MAX_ADDED {
@@ -912,6 +932,7 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         evaluations,
         cases: cases.iter().map(|c| c.label.clone()).collect(),
         report,
+        verified: flexlink::stability::verified::verified_ranges(cfg),
     })
 }
 
@@ -931,10 +952,11 @@ impl RobustDesign {
                 "INFEASIBLE"
             }
         );
-        let body =
-            toml::to_string(&self.design.to_gains(source)).map_err(|e| DesignError::Numerical {
-                what: format!("gains TOML: {e}"),
-            })?;
+        let mut gains = self.design.to_gains(source);
+        gains.verified = Some(self.verified.clone());
+        let body = toml::to_string(&gains).map_err(|e| DesignError::Numerical {
+            what: format!("gains TOML: {e}"),
+        })?;
         Ok(format!(
             "# The flexlink profile's rate-feedback law (src/law/rate_feedback.rs):\n\
              # u = -K r; rows [tau_fb N*m; v_pa,1..m V], columns [thetadot rad/s; fdot N/s; \

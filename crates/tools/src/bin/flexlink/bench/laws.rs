@@ -92,6 +92,7 @@ fn laws_config(channels: usize) -> Result<(Config, Gains, Option<FlexlinkGains>)
             torque_rolloff_rad_s: 2000.0,
             torque_rolloff_damping: 0.7,
             washout_rad_s: 2.0,
+            verified: None,
         }),
     ))
 }
