@@ -36,6 +36,10 @@ with open(sys.argv[1], "rb") as f:
             meta["log_time_5"] = message.log_time
         if t == "/measurement" and body.cycle == 7:
             meta["force_7_is_nan"] = math.isnan(body.force)
+        if t == "/measurement" and body.cycle == 250:
+            meta["watchdog_trips_250"] = body.watchdog_trips
+        if t == "/timing" and body.cycle == 3:
+            meta["busy_ns_3"] = body.busy_ns
         if t == "/mode":
             meta.setdefault("mode_names", []).append(body.name)
     for m in reader.iter_metadata():
@@ -91,6 +95,9 @@ fn python_mcap_reads_the_recording() {
         };
         r.measurement.theta = c as f64 * 0.01;
         r.measurement.force = if c == 7 { f64::NAN } else { 0.0 };
+        r.measurement.watchdog_trips = c / 100;
+        r.timing.read_ns = c;
+        r.timing.write_ns = 1;
         assert!(sink.push(&r));
     }
     rec.finish().unwrap();
@@ -124,6 +131,8 @@ fn python_mcap_reads_the_recording() {
     assert_eq!(v["meta"]["force_7_is_nan"], true);
     assert_eq!(v["meta"]["theta_5"], 0.05);
     assert_eq!(v["meta"]["log_time_5"], 1_500_000);
+    assert_eq!(v["meta"]["watchdog_trips_250"], 2);
+    assert_eq!(v["meta"]["busy_ns_3"], 4);
     assert_eq!(v["meta"]["dropped"], "0");
     let keys = &v["meta"]["flexlink"];
     assert!(

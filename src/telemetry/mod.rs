@@ -11,7 +11,7 @@
 //!
 //! | topic          | schema (`ros2msg`)          | content                              |
 //! |----------------|-----------------------------|--------------------------------------|
-//! | `/measurement` | `flexlink/msg/Measurement`  | θ, θ̇, force, v_ps, seq, stamps, flags |
+//! | `/measurement` | `flexlink/msg/Measurement`  | θ, θ̇, force, v_ps, seq, stamps, flags, watchdog trips |
 //! | `/command`     | `flexlink/msg/Command`      | τ, v_pa, enable, mode, faults, seq   |
 //! | `/truth`       | `flexlink/msg/PlantTruth`   | simulator ground truth               |
 //! | `/timing`      | `flexlink/msg/Timing`       | wake latency, read/compute/write     |
@@ -46,12 +46,14 @@
 //! for bit what was pushed, plus the metadata, and `export_csv`, a flat
 //! table — is offline work and lives in `flexlink-tools`
 //! (`flexlink_tools::telemetry`); it decodes with this module's [`schema`],
-//! so the two sides share one definition of every message.
+//! so the two sides share one definition of every message: one field table
+//! per channel, from which the encoder, the decoder, the ROS 2 message
+//! definition and the CSV columns all come (how to add a field: there).
 //!
 //! # Size and throughput
 //!
 //! A [`CycleRecord`] is 432 bytes in memory, so a ring holding one second
-//! at 10 kHz takes 4.3 MB. In the file, one cycle costs 612 bytes before
+//! at 10 kHz takes 4.3 MB. In the file, one cycle costs 620 bytes before
 //! compression (four CDR messages and their MCAP record headers; `/mode`
 //! only on change) and, measured on the default 3 s run (lockstep, 10 kHz),
 //! 192 bytes after it with structural control and 125 without
@@ -63,6 +65,7 @@
 //! channels of consecutive cycles. Encoding and compressing cost the writer
 //! thread ≈ 3 µs per cycle (release build, this 2-core VM).
 
+mod cdr;
 pub mod record;
 pub mod recorder;
 pub mod schema;
@@ -113,6 +116,16 @@ pub enum TelemetryError {
         topic: &'static str,
         /// The encoding found.
         found: String,
+    },
+    /// The recording is of another layout than the one this build reads
+    /// ([`recorder::FORMAT_VERSION`]).
+    FormatVersion {
+        /// The file.
+        path: PathBuf,
+        /// Its `format_version`, if it has one.
+        found: Option<String>,
+        /// Its `flexlink_version`, if it has one.
+        written_by: Option<String>,
     },
     /// The file has no `flexlink` metadata record.
     NotARecording {
@@ -213,8 +226,33 @@ impl core::fmt::Display for TelemetryError {
             Self::Encoding { topic, found } => write!(
                 f,
                 "{topic} channel has message encoding {found:?}: expected \"cdr\" \
-                 (a recording of format version 2)"
+                 (a recording of format version {})",
+                recorder::FORMAT_VERSION
             ),
+            Self::FormatVersion {
+                path,
+                found,
+                written_by,
+            } => {
+                match found {
+                    Some(v) => write!(f, "{}: recording format version {v}", path.display())?,
+                    None => write!(
+                        f,
+                        "{}: the \"flexlink\" metadata has no format_version",
+                        path.display()
+                    )?,
+                }
+                if let Some(w) = written_by {
+                    write!(f, " (written by flexlink {w})")?;
+                }
+                write!(
+                    f,
+                    ": expected format version {} (flexlink {} reads only its own layout; \
+                     read the file with the flexlink that wrote it)",
+                    recorder::FORMAT_VERSION,
+                    env!("CARGO_PKG_VERSION")
+                )
+            }
             Self::NotARecording { path } => write!(
                 f,
                 "{}: no \"flexlink\" metadata record: expected a flexlink recording",

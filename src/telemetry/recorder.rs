@@ -12,14 +12,18 @@ use std::time::{Duration, Instant};
 
 use super::TelemetryError;
 use super::record::CycleRecord;
-use super::schema::{self, MESSAGE_ENCODING, SCHEMA_ENCODING, TOPICS};
+use super::schema::{self, MESSAGE_ENCODING, SCHEMA_ENCODING};
 
 /// Name of the metadata record written at creation.
 pub const METADATA_NAME: &str = "flexlink";
 /// Name of the metadata record written by a clean finish.
 pub const SUMMARY_METADATA_NAME: &str = "flexlink-summary";
-/// Version of the recording layout (channels, fields, metadata keys).
-pub const FORMAT_VERSION: &str = "2";
+/// Version of the recording layout (channels, fields, metadata keys),
+/// in the `format_version` key of the `flexlink` metadata. The reader
+/// decodes this version only and refuses others by name. 3: adds
+/// `Measurement.watchdog_trips`, and `/truth` in the protocol's field
+/// order; 2: CDR; 1: JSON.
+pub const FORMAT_VERSION: &str = "3";
 
 /// What a recording says about itself, stored in its `flexlink` metadata
 /// record at creation.
@@ -200,12 +204,12 @@ fn open_segment(
         .create(BufWriter::with_capacity(1 << 16, file))
         .map_err(|e| mcap_err("write header", e))?;
     let mut channels = [0u16; 5];
-    for (i, (topic, (name, definition))) in TOPICS.iter().zip(schema::schemas()).enumerate() {
+    for (i, m) in schema::MESSAGES.iter().enumerate() {
         let schema_id = writer
-            .add_schema(name, SCHEMA_ENCODING, definition.as_bytes())
+            .add_schema(m.schema_name, SCHEMA_ENCODING, m.definition().as_bytes())
             .map_err(|e| mcap_err("add schema", e))?;
         channels[i] = writer
-            .add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new())
+            .add_channel(schema_id, m.topic, MESSAGE_ENCODING, &BTreeMap::new())
             .map_err(|e| mcap_err("add channel", e))?;
     }
     let mut meta = info.extra.clone();
@@ -396,19 +400,14 @@ impl RecordingWriter {
         }
         let t = r.time_ns;
         let result = (|| {
-            schema::encode_measurement(r, &mut self.buf);
-            self.put(0, r.cycle, t, r.measurement.stamp_ns)?;
-            schema::encode_command(r, &mut self.buf);
-            self.put(1, r.cycle, t, r.command.stamp_ns)?;
-            schema::encode_truth(r, &mut self.buf);
-            self.put(2, r.cycle, t, r.measurement.stamp_ns)?;
-            schema::encode_timing(r, &mut self.buf);
-            self.put(3, r.cycle, t, t)?;
-            if self.last_mode != Some(r.mode) {
-                schema::encode_mode(r.cycle, r.mode, &mut self.buf);
-                self.put(4, r.cycle, t, t)?;
-                self.last_mode = Some(r.mode);
+            for (i, m) in schema::MESSAGES.iter().enumerate() {
+                if i == schema::MODE && self.last_mode == Some(r.mode) {
+                    continue;
+                }
+                m.encode(r, &mut self.buf);
+                self.put(i, r.cycle, t, m.publish_time(r))?;
             }
+            self.last_mode = Some(r.mode);
             Ok(())
         })();
         if self.pending == 0 {

@@ -1,13 +1,18 @@
 //! CSV export of a recording, for spreadsheets, pandas and gnuplot.
+//!
+//! The columns come from the writer's message tables
+//! (`flexlink::telemetry::schema`): a field with a CSV column there is a
+//! column here, so a field added to a table is exported without a change
+//! in this file.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::protocol::{MAX_CHANNELS, plant_status};
+use crate::protocol::MAX_CHANNELS;
 
 use super::TelemetryError;
 use super::reader::{Recording, read_recording};
-use super::schema::mode_name;
+use super::schema::{self, Value};
 
 /// The number of piezo channels a CSV export shows: the largest `channels`
 /// of any measurement or command, at most [`MAX_CHANNELS`].
@@ -20,52 +25,30 @@ pub fn csv_channels(rec: &Recording) -> usize {
         .min(MAX_CHANNELS)
 }
 
-/// The header row for `m` channels; column names carry their SI unit.
+/// The header row for `m` channels: `cycle`, `time_ns` and `t_s`, then
+/// the CSV column of every field of the message tables that has one
+/// ([`schema::MESSAGES`], in channel and wire order), an array's column
+/// once per channel (`v_ps0_V`…). Column names carry their SI unit.
 pub fn csv_header(m: usize) -> Vec<String> {
-    let mut h: Vec<String> = [
-        "cycle",
-        "time_ns",
-        "t_s",
-        "stamp_ns",
-        "theta_rad",
-        "theta_dot_rad_s",
-        "force_N",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    h.extend((0..m).map(|i| format!("v_ps{i}_V")));
-    h.push("torque_Nm".into());
-    h.extend((0..m).map(|i| format!("v_pa{i}_V")));
-    for s in [
-        "mode",
-        "mode_name",
-        "enable",
-        "faults",
-        "status",
-        "truth_valid",
-        "tip_y_m",
-        "tip_y_dot_m_s",
-        "surface_y_m",
-        "truth_force_N",
-        "energy_J",
-        "piezo_energy_removed_J",
-        "applied_torque_Nm",
-    ] {
-        h.push(s.into());
-    }
-    h.extend((0..m).map(|i| format!("applied_v_pa{i}_V")));
-    for s in [
-        "contact_onsets",
-        "last_onset_ns",
-        "wake_latency_ns",
-        "read_ns",
-        "compute_ns",
-        "write_ns",
-    ] {
-        h.push(s.into());
+    let mut h: Vec<String> = ["cycle", "time_ns", "t_s"].map(String::from).into();
+    for f in columns() {
+        match f.csv {
+            Some(c) if c.contains("{}") => {
+                h.extend((0..m).map(|i| c.replace("{}", &i.to_string())))
+            }
+            Some(c) => h.push(c.to_string()),
+            None => {}
+        }
     }
     h
+}
+
+/// The fields with a CSV column, in column order.
+fn columns() -> impl Iterator<Item = &'static schema::Field> {
+    schema::MESSAGES
+        .iter()
+        .flat_map(|msg| msg.fields.iter())
+        .filter(|f| f.csv.is_some())
 }
 
 /// Formats a float so that it parses back to the same value: plain
@@ -198,43 +181,19 @@ fn write_rows(rec: &Recording, m: usize, t0: u64, out: &mut impl Write) -> std::
     let mut row: Vec<String> = Vec::with_capacity(64);
     for r in &rec.records {
         row.clear();
-        let ms = &r.measurement;
-        let tr = &ms.truth;
-        let c = &r.command;
         row.push(r.cycle.to_string());
         row.push(r.time_ns.to_string());
         row.push(num(r.time_ns.wrapping_sub(t0) as i64 as f64 * 1e-9));
-        row.push(ms.stamp_ns.to_string());
-        row.push(num(ms.theta));
-        row.push(num(ms.theta_dot));
-        row.push(num(ms.force));
-        row.extend(ms.v_ps[..m].iter().map(|&v| num(v)));
-        row.push(num(c.torque));
-        row.extend(c.v_pa[..m].iter().map(|&v| num(v)));
-        row.push(r.mode.to_string());
-        row.push(mode_name(r.mode).to_string());
-        row.push(c.enable.to_string());
-        row.push(c.faults.to_string());
-        row.push(ms.status.to_string());
-        row.push(u8::from(ms.status & plant_status::TRUTH_VALID != 0).to_string());
-        for v in [
-            tr.tip_y,
-            tr.tip_y_dot,
-            tr.surface_y,
-            tr.contact_force,
-            tr.energy,
-            tr.piezo_energy_removed,
-            tr.applied_torque,
-        ] {
-            row.push(num(v));
+        for f in columns() {
+            match f.value(r) {
+                Value::U64(v) => row.push(v.to_string()),
+                Value::U32(v) => row.push(v.to_string()),
+                Value::F64(v) => row.push(num(v)),
+                Value::F64s(v) => row.extend(v[..m].iter().map(|&x| num(x))),
+                Value::Bool(v) => row.push(u8::from(v).to_string()),
+                Value::Str(v) => row.push(v.to_string()),
+            }
         }
-        row.extend(tr.applied_v_pa[..m].iter().map(|&v| num(v)));
-        row.push(tr.contact_onsets.to_string());
-        row.push(tr.last_onset_ns.to_string());
-        row.push(r.timing.wake_latency_ns.to_string());
-        row.push(r.timing.read_ns.to_string());
-        row.push(r.timing.compute_ns.to_string());
-        row.push(r.timing.write_ns.to_string());
         writeln!(out, "{}", row.join(","))?;
     }
     Ok(())

@@ -5,11 +5,8 @@ use std::path::Path;
 
 use super::TelemetryError;
 use super::record::CycleRecord;
-use super::recorder::{METADATA_NAME, SUMMARY_METADATA_NAME};
-use super::schema::{
-    self, CommandMsg, DecodeError, MESSAGE_ENCODING, MeasurementMsg, ModeMsg, TOPICS, TimingMsg,
-    TruthMsg,
-};
+use super::recorder::{FORMAT_VERSION, METADATA_NAME, SUMMARY_METADATA_NAME};
+use super::schema::{self, MESSAGE_ENCODING, MESSAGES, TOPICS};
 
 /// A recording read back from an MCAP file.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -132,55 +129,26 @@ impl Recording {
     }
 }
 
-#[derive(Default)]
-struct Partial {
-    m: Option<MeasurementMsg>,
-    c: Option<CommandMsg>,
-    t: Option<TruthMsg>,
-    timing: Option<TimingMsg>,
-}
-
-fn set<T>(
-    slot: &mut Option<T>,
-    v: T,
-    cycle: u64,
-    topic: &'static str,
-) -> Result<(), TelemetryError> {
-    if slot.is_some() {
-        return Err(TelemetryError::DuplicateMessage { cycle, topic });
-    }
-    *slot = Some(v);
-    Ok(())
-}
-
-fn parse<T>(
-    data: &[u8],
-    topic: &'static str,
-    decode: fn(&[u8]) -> Result<T, DecodeError>,
-) -> Result<T, TelemetryError> {
-    decode(data).map_err(|error| TelemetryError::Decode { topic, error })
+/// One cycle being read: the record its messages fill in, and which of
+/// the per-cycle topics came (bit `i` for `TOPICS[i]`).
+struct Cycle {
+    record: CycleRecord,
+    seen: u8,
 }
 
 /// What the walk over a file's records collects.
-#[derive(Default)]
-struct Collect {
+struct Collect<'a> {
+    path: &'a Path,
     /// Channel id → index into TOPICS.
     channels: HashMap<u16, usize>,
-    cycles: BTreeMap<u64, Partial>,
+    cycles: BTreeMap<u64, Cycle>,
     modes: BTreeMap<u64, u32>,
     info: Option<BTreeMap<String, String>>,
     summary: Option<BTreeMap<String, String>>,
 }
 
-impl Collect {
+impl Collect<'_> {
     fn take(&mut self, record: mcap::records::Record<'_>) -> Result<(), TelemetryError> {
-        let Self {
-            channels,
-            cycles,
-            modes,
-            info,
-            summary,
-        } = self;
         match record {
             mcap::records::Record::Channel(ch) => {
                 if let Some(i) = TOPICS.iter().position(|t| *t == ch.topic) {
@@ -190,51 +158,56 @@ impl Collect {
                             found: ch.message_encoding,
                         });
                     }
-                    channels.insert(ch.id, i);
+                    self.channels.insert(ch.id, i);
                 }
             }
             mcap::records::Record::Message { header, data } => {
-                let Some(&i) = channels.get(&header.channel_id) else {
+                let Some(&i) = self.channels.get(&header.channel_id) else {
                     return Ok(());
                 };
-                let topic = TOPICS[i];
-                match i {
-                    0 => {
-                        let m = parse(&data, topic, MeasurementMsg::decode)?;
-                        let p = cycles.entry(m.cycle).or_default();
-                        set(&mut p.m, m, m.cycle, topic)?;
-                    }
-                    1 => {
-                        let c = parse(&data, topic, CommandMsg::decode)?;
-                        let p = cycles.entry(c.cycle).or_default();
-                        set(&mut p.c, c, c.cycle, topic)?;
-                    }
-                    2 => {
-                        let t = parse(&data, topic, TruthMsg::decode)?;
-                        let p = cycles.entry(t.cycle).or_default();
-                        set(&mut p.t, t, t.cycle, topic)?;
-                    }
-                    3 => {
-                        let t = parse(&data, topic, TimingMsg::decode)?;
-                        let p = cycles.entry(t.cycle).or_default();
-                        set(&mut p.timing, t, t.cycle, topic)?;
-                    }
-                    _ => {
-                        let m = parse(&data, topic, ModeMsg::decode)?;
-                        if modes.insert(m.cycle, m.mode).is_some() {
-                            return Err(TelemetryError::DuplicateMessage {
-                                cycle: m.cycle,
-                                topic,
-                            });
-                        }
-                    }
+                // flexlink writes its metadata before any message: the
+                // layout is known before the first one is decoded.
+                if self.info.is_none() {
+                    return Err(TelemetryError::NotARecording {
+                        path: self.path.to_path_buf(),
+                    });
                 }
+                let topic = TOPICS[i];
+                let decode_err = |error| TelemetryError::Decode { topic, error };
+                let cycle = schema::cycle_of(&data).map_err(decode_err)?;
+                if i == schema::MODE {
+                    let mut r = CycleRecord::default();
+                    MESSAGES[i].decode_into(&data, &mut r).map_err(decode_err)?;
+                    if self.modes.insert(cycle, r.mode).is_some() {
+                        return Err(TelemetryError::DuplicateMessage { cycle, topic });
+                    }
+                    return Ok(());
+                }
+                let c = self.cycles.entry(cycle).or_insert_with(|| Cycle {
+                    record: CycleRecord::default(),
+                    seen: 0,
+                });
+                if c.seen & (1 << i) != 0 {
+                    return Err(TelemetryError::DuplicateMessage { cycle, topic });
+                }
+                MESSAGES[i]
+                    .decode_into(&data, &mut c.record)
+                    .map_err(decode_err)?;
+                c.seen |= 1 << i;
             }
             mcap::records::Record::Metadata(m) if m.name == METADATA_NAME => {
-                *info = Some(m.metadata.clone());
+                let version = m.metadata.get("format_version");
+                if version.map(String::as_str) != Some(FORMAT_VERSION) {
+                    return Err(TelemetryError::FormatVersion {
+                        path: self.path.to_path_buf(),
+                        found: version.cloned(),
+                        written_by: m.metadata.get("flexlink_version").cloned(),
+                    });
+                }
+                self.info = Some(m.metadata.clone());
             }
             mcap::records::Record::Metadata(m) if m.name == SUMMARY_METADATA_NAME => {
-                *summary = Some(m.metadata.clone());
+                self.summary = Some(m.metadata.clone());
             }
             _ => {}
         }
@@ -252,11 +225,19 @@ const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 /// Its records are walked one by one, so that a file cut by a full disk or
 /// a kill reads up to its last complete record (chunk): the cut is
 /// reported in [`Recording::truncation`], not as an error. Messages are
+/// decoded with the writer's message tables ([`schema::MESSAGES`]) and
 /// matched by their `cycle` field; every cycle must have exactly one
 /// message on each of `/measurement`, `/command`, `/truth` and `/timing`,
 /// and the mode is carried forward from the last `/mode` message at or
-/// before it. Unknown topics are ignored (later format versions may add
-/// some).
+/// before it. Topics of other tools are ignored.
+///
+/// Only recordings of this build's
+/// [`FORMAT_VERSION`](super::recorder::FORMAT_VERSION) are read; another
+/// version is refused by name ([`TelemetryError::FormatVersion`]) rather
+/// than decoded with a layout it was not written with. Why not decode the
+/// older versions too: that would keep every earlier layout as a second
+/// table beside the one the writer uses — the duplication that the tables
+/// are there to remove — for recordings of a 0.1 that nobody keeps.
 pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryError> {
     let path = path.as_ref();
     let buf = std::fs::read(path).map_err(|e| TelemetryError::io(path, "read", &e))?;
@@ -271,7 +252,14 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryErro
     let mut at = MAGIC.len();
     let mut chunks = 0u64;
     let mut truncation = None;
-    let mut c = Collect::default();
+    let mut c = Collect {
+        path,
+        channels: HashMap::new(),
+        cycles: BTreeMap::new(),
+        modes: BTreeMap::new(),
+        info: None,
+        summary: None,
+    };
     let mut finished = false;
     while at < buf.len() && !finished {
         let rest = &buf[at..];
@@ -318,21 +306,25 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording, TelemetryErro
     let mut records = Vec::with_capacity(cycles.len());
     let mut mode_iter = modes.into_iter().peekable();
     let mut mode: Option<u32> = None;
-    for (cycle, p) in cycles {
-        while let Some(&(c, m)) = mode_iter.peek() {
-            if c > cycle {
+    for (cycle, c) in cycles {
+        while let Some(&(at, m)) = mode_iter.peek() {
+            if at > cycle {
                 break;
             }
             mode = Some(m);
             mode_iter.next();
         }
-        let missing = |topic| TelemetryError::MissingMessage { cycle, topic };
-        let m = p.m.ok_or_else(|| missing(schema::TOPIC_MEASUREMENT))?;
-        let c = p.c.ok_or_else(|| missing(schema::TOPIC_COMMAND))?;
-        let t = p.t.ok_or_else(|| missing(schema::TOPIC_TRUTH))?;
-        let timing = p.timing.ok_or_else(|| missing(schema::TOPIC_TIMING))?;
-        let mode = mode.ok_or_else(|| missing(schema::TOPIC_MODE))?;
-        records.push(schema::assemble(&m, &c, &t, &timing, mode));
+        if let Some(i) = (0..TOPICS.len()).find(|&i| i != schema::MODE && c.seen & (1 << i) == 0) {
+            return Err(TelemetryError::MissingMessage {
+                cycle,
+                topic: TOPICS[i],
+            });
+        }
+        let mode = mode.ok_or(TelemetryError::MissingMessage {
+            cycle,
+            topic: schema::TOPIC_MODE,
+        })?;
+        records.push(CycleRecord { mode, ..c.record });
     }
 
     let number =

@@ -55,6 +55,7 @@ pub(crate) fn records(n: u64) -> Vec<CycleRecord> {
             m.v_ps = b.f64s();
             m.channels = 4;
             m.status = plant_status::SIMULATED | plant_status::TRUTH_VALID;
+            m.watchdog_trips = u64::MAX / 3 + i / 100;
             let t = &mut m.truth;
             t.tip_y = b.any_f64();
             t.tip_y_dot = b.any_f64();
@@ -65,6 +66,7 @@ pub(crate) fn records(n: u64) -> Vec<CycleRecord> {
             t.applied_torque = b.any_f64();
             t.applied_v_pa = b.f64s();
             t.contact_onsets = (i / 3) as u32;
+            t.reserved = (i % 5) as u32;
             t.last_onset_ns = u64::MAX - i;
             let c = &mut r.command;
             c.seq = i + 1;
@@ -215,6 +217,45 @@ fn csv_has_header_and_one_row_per_cycle() {
     assert_eq!(col("torque_Nm"), "NaN");
     assert_eq!(col("mode_name"), "IDLE");
     assert_eq!(col("truth_valid"), "1");
+    assert_eq!(
+        col("watchdog_trips"),
+        back.records[0].measurement.watchdog_trips.to_string()
+    );
+    // The columns of the old export are all still there.
+    for name in [
+        "cycle",
+        "time_ns",
+        "t_s",
+        "stamp_ns",
+        "theta_rad",
+        "theta_dot_rad_s",
+        "force_N",
+        "v_ps0_V",
+        "torque_Nm",
+        "v_pa3_V",
+        "mode",
+        "mode_name",
+        "enable",
+        "faults",
+        "status",
+        "truth_valid",
+        "tip_y_m",
+        "tip_y_dot_m_s",
+        "surface_y_m",
+        "truth_force_N",
+        "energy_J",
+        "piezo_energy_removed_J",
+        "applied_torque_Nm",
+        "applied_v_pa0_V",
+        "contact_onsets",
+        "last_onset_ns",
+        "wake_latency_ns",
+        "read_ns",
+        "compute_ns",
+        "write_ns",
+    ] {
+        assert!(header.contains(&name), "no column {name}");
+    }
     // Every float column parses back to the recorded value.
     for (r, l) in back.records.iter().zip(&lines[1..]) {
         let cells: Vec<&str> = l.split(',').collect();
@@ -292,6 +333,85 @@ fn reading_errors_are_typed() {
         Recorder::start("/nonexistent-dir/x.mcap", &info(), 4),
         Err(TelemetryError::Io { op: "create", .. })
     ));
+}
+
+/// A file like a recording of format `version` (a finished MCAP with the
+/// `flexlink` metadata and one channel, holding a message of this build's
+/// layout).
+fn write_with_version(path: &std::path::Path, version: Option<&str>) {
+    let f = std::fs::File::create(path).unwrap();
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(f)).unwrap();
+    let mut meta = std::collections::BTreeMap::new();
+    if let Some(v) = version {
+        meta.insert("format_version".to_string(), v.to_string());
+    }
+    meta.insert("flexlink_version".to_string(), "0.0.9".to_string());
+    w.write_metadata(&mcap::records::Metadata {
+        name: recorder::METADATA_NAME.into(),
+        metadata: meta,
+    })
+    .unwrap();
+    let m = schema::MESSAGES[0];
+    let s = w
+        .add_schema(m.schema_name, "ros2msg", m.definition().as_bytes())
+        .unwrap();
+    let ch = w
+        .add_channel(s, m.topic, "cdr", &std::collections::BTreeMap::new())
+        .unwrap();
+    let mut data = vec![0, 1, 0, 0];
+    data.extend_from_slice(&[0; 8]);
+    w.write_to_known_channel(
+        &mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 0,
+            log_time: 0,
+            publish_time: 0,
+        },
+        &data,
+    )
+    .unwrap();
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_recording_of_another_format_version_is_refused_by_name() {
+    let path = temp_path("old-format");
+    write_with_version(&path, Some("2"));
+    let e = read_recording(&path).unwrap_err();
+    assert_eq!(
+        e,
+        TelemetryError::FormatVersion {
+            path: path.clone(),
+            found: Some("2".into()),
+            written_by: Some("0.0.9".into()),
+        }
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("recording format version 2 (written by flexlink 0.0.9)"),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!(
+            "expected format version {}",
+            recorder::FORMAT_VERSION
+        )),
+        "{text}"
+    );
+    write_with_version(&path, None);
+    let text = read_recording(&path).unwrap_err().to_string();
+    assert!(text.contains("has no format_version"), "{text}");
+    // This build's own version gets past the check, to the message (which
+    // is a bare cycle number, too short for /measurement).
+    write_with_version(&path, Some(recorder::FORMAT_VERSION));
+    match read_recording(&path).unwrap_err() {
+        TelemetryError::Decode { topic, error } => {
+            assert_eq!(topic, "/measurement");
+            assert!(error.expected.starts_with("seq"), "{error}");
+        }
+        e => panic!("expected a decode error, got {e}"),
+    }
+    std::fs::remove_file(&path).unwrap();
 }
 
 #[test]
