@@ -59,6 +59,10 @@ fn default_demo_compares_three_cases_and_is_deterministic() {
             a[run].get("settle_s").is_some(),
             "settle_s must be present (null if never)"
         );
+        // An ideal sensor: the plant's count is shown, and the measured
+        // force counts the same.
+        assert_eq!(a[run]["impacts_counted_by"], "plant", "{run}: {a}");
+        assert_eq!(a[run]["impacts"], a[run]["measured_impacts"], "{run}: {a}");
         let first = get(&a, &[run, "first_contact_s"]);
         assert!(
             (0.5..0.7).contains(&first),
@@ -188,4 +192,169 @@ fn paper_design_on_its_own_four_mode_assumption_helps() {
         with >= 1.0 && 3.0 * with <= without,
         "impacts without {without}, paper {with}: {v}"
     );
+}
+
+/// `flexlink demo`'s exit code when a case was refused (the others ran).
+const EXIT_REFUSED: i32 = 4;
+
+#[test]
+fn a_refused_case_is_shown_with_its_reason_and_the_others_run() {
+    // On 12 plant modes flexlinkd refuses the paper's gains at start-up
+    // (unstable on the configured plant); the demo runs the other cases.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &[("plant.modes", "12")]);
+    let (v, stderr, code) = demo_json_exit(&dir.path().join("a"), Some(&cfg), &["--no-report"]);
+    assert_eq!(code, Some(EXIT_REFUSED), "{stderr}");
+    let why = v["paper"]["refused"]
+        .as_str()
+        .unwrap_or_else(|| panic!("paper not refused: {v}"));
+    assert!(
+        why.contains("unstable on the configured plant") && why.contains("12 modes"),
+        "{why}"
+    );
+    assert_eq!(v["paper"].as_object().unwrap().len(), 1, "{v}");
+    for case in ["without", "flexlink"] {
+        assert!(v[case].get("refused").is_none(), "{case}: {v}");
+        assert!(get(&v, &[case, "impacts"]) >= 1.0, "{case}: {v}");
+    }
+    assert_transition(&v["flexlink"], 10.0, 2.0, "flexlink on 12 modes");
+    assert!(stderr.contains("1 of 3 cases refused"), "{stderr}");
+    // The ensemble summary and the table do the same.
+    let out = std::process::Command::new(cli())
+        .args(["demo", "--no-build", "--ensemble", "2", "--config"])
+        .arg(&cfg)
+        .args(["--case", "paper", "--case", "flexlink", "--out"])
+        .arg(dir.path().join("b"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(EXIT_REFUSED),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let members = stdout
+        .lines()
+        .find(|l| l.starts_with("| members"))
+        .unwrap_or_else(|| panic!("no ensemble table: {stdout}"));
+    assert!(
+        members.contains("refused") && members.contains(" 2 |"),
+        "{members}"
+    );
+    assert!(
+        stdout.contains("refused: paper (Eq. 9 + Eq. 10): control.profile = \"paper\""),
+        "{stdout}"
+    );
+    // The report of the cases that ran says which were refused.
+    let report = std::fs::read_to_string(dir.path().join("b/report.md")).unwrap();
+    assert!(report.contains("## Refused cases"), "{report}");
+}
+
+#[test]
+fn the_plant_config_runs_the_simulator_on_another_plant() {
+    // The controller on the default config; the plant's surface 2 mm
+    // further away (the controller does not know the surface): every
+    // member of every case touches later, and nothing else is told.
+    let dir = tempfile::tempdir().unwrap();
+    let c = dir.path().join("c");
+    let p = dir.path().join("p");
+    std::fs::create_dir_all(&c).unwrap();
+    std::fs::create_dir_all(&p).unwrap();
+    let cfg = config_with(&c, &[]);
+    let plant = config_with(&p, &[("scenario.surface_y", "0.052")]);
+    let args = [
+        "--no-report",
+        "--ensemble",
+        "3",
+        "--case",
+        "without",
+        "--case",
+        "flexlink",
+    ];
+    let (nominal, _) = demo_json(&dir.path().join("n"), Some(&cfg), &args);
+    let plant_arg = plant.to_str().unwrap();
+    let (moved, _) = demo_json(
+        &dir.path().join("m"),
+        Some(&cfg),
+        &[&args[..], &["--plant-config", plant_arg]].concat(),
+    );
+    assert_eq!(moved["plant_config"], plant_arg);
+    assert!((get(&moved, &["ensemble", "surface_y_m"]) - 0.052).abs() < 1e-12);
+    for case in ["without", "flexlink"] {
+        let (n, m) = (&nominal[case]["runs"], &moved[case]["runs"]);
+        for i in 0..3 {
+            let (tn, tm) = (
+                get(&n[i], &["first_contact_s"]),
+                get(&m[i], &["first_contact_s"]),
+            );
+            // 2 mm at the approach's 0.1 m/s is 20 ms.
+            assert!(
+                tm - tn > 0.01,
+                "{case} member {i}: first contact {tm} s on the moved plant, {tn} s nominal"
+            );
+        }
+    }
+    assert_transition(
+        &moved["flexlink"]["worst"],
+        10.0,
+        2.0,
+        "flexlink, moved surface",
+    );
+    // A plant wired differently is refused up front, naming the key.
+    let bad = config_with(&p, &[("control.rate_hz", "5000.0")]);
+    let out = std::process::Command::new(cli())
+        .args(["demo", "--no-build", "--no-report", "--plant-config"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(dir.path().join("x"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("control.rate_hz = 5000"), "{stderr}");
+}
+
+#[test]
+fn impacts_are_the_plant_s_count_and_the_measured_count_is_beside_it() {
+    // With the force sensor's noise (σ = 0.02 N, a load cell's), the
+    // measured force crosses the 0.05 N threshold hundreds of times; the
+    // demo shows the plant's own count and says so, and its count of the
+    // measured force uses a threshold tied to the noise it measured.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config_with(dir.path(), &[("plant.sensors.force_noise", "0.02")]);
+    let (v, _) = demo_json(
+        &dir.path().join("out"),
+        Some(&cfg),
+        &["--no-report", "--case", "flexlink"],
+    );
+    let m = &v["flexlink"];
+    assert_eq!(m["impacts_counted_by"], "plant", "{m}");
+    assert_eq!(m["impacts"], m["truth_impacts"], "{m}");
+    let sigma = get(m, &["force_noise_n"]);
+    assert!((sigma - 0.02).abs() < 0.002, "σ̂ {sigma}: {m}");
+    let measured = get(m, &["measured_impacts"]);
+    assert!(
+        measured <= get(m, &["impacts"]) + 2.0,
+        "the measured force's count is not fooled by the noise: {m}"
+    );
+    // The recording exports as CSV without naming the format.
+    let csv = dir.path().join("out.csv");
+    let out = std::process::Command::new(cli())
+        .arg("export")
+        .arg(dir.path().join("out/flexlink.mcap"))
+        .arg("-o")
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.contains("contact_onsets"), "{header}");
+    assert!(lines.count() > 1000, "the rows of a 3 s run");
 }

@@ -268,6 +268,8 @@ fn type_names_are_documented() {
     // measurement, and the user header.
     let example = format!(
         "`\"{}\"`, {}, {}",
+        // SAFETY: type_name only reads the name the derive stored; it is
+        // unsafe because implementing it wrongly breaks iceoryx2's checks.
         unsafe { <Measurement as ZeroCopySend>::type_name() },
         size_of::<Measurement>(),
         align_of::<Measurement>()

@@ -15,13 +15,16 @@ fn report_matches_the_kernel_state() {
     std::thread::Builder::new()
         .stack_size(4 << 20)
         .spawn(|| {
-            // SAFETY: plain queries on zeroed plain-data structs.
+            // SAFETY: cpu_set_t is plain data, for which all zeroes is valid.
             let mut allowed: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+            // SAFETY: the size passed is that of `allowed`, which outlives
+            // the call.
             let rc = unsafe {
                 libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut allowed)
             };
             assert_eq!(rc, 0);
             let cpu = (0..1024)
+                // SAFETY: reads a bit of an initialised set; c < CPU_SETSIZE.
                 .find(|&c| unsafe { libc::CPU_ISSET(c, &allowed) })
                 .unwrap();
             let setup = RtSetup {
@@ -68,11 +71,15 @@ fn report_matches_the_kernel_state() {
                 StepOutcome::Skipped => panic!("priority was requested"),
             }
 
+            // SAFETY: cpu_set_t is plain data, for which all zeroes is valid.
             let mut now: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+            // SAFETY: the size passed is that of `now`, which outlives the
+            // call.
             unsafe {
                 libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut now)
             };
             assert_eq!(report.outcome(RtStep::Affinity), StepOutcome::Applied);
+            // SAFETY: counts the bits of an initialised set.
             assert_eq!(unsafe { libc::CPU_COUNT(&now) }, 1);
 
             // With require = true a refused step is an error naming it; if

@@ -9,8 +9,9 @@
 //! STALE fault in a real run (the plant, stalled with the controller, sends
 //! nothing for that long), so a machine that shows one such stall in the
 //! first second will show more in an hour. p50, p99 and p99.9 are reported
-//! beside it. On a shared VM at 10 kHz (stale window 300 µs) the max is
-//! milliseconds: `rt.preflight = "refuse"` then stops the daemon with exit
+//! beside it. On a shared VM without an RT kernel the max exceeds the
+//! 10 kHz stale window (README.md, *Performance*, has one machine's
+//! figures): `rt.preflight = "refuse"` then stops the daemon with exit
 //! code 2 (a configuration or environment refusal, which the unit's
 //! `RestartPreventExitStatus=2` does not restart), `"warn"` logs the
 //! figures and starts anyway, `"off"` skips the check. Lockstep runs skip

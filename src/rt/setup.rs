@@ -463,13 +463,15 @@ mod tests {
     #[test]
     fn affinity_to_an_allowed_cpu_applies_on_this_thread_only() {
         std::thread::spawn(|| {
-            // SAFETY: plain queries into a zeroed cpu_set_t.
+            // SAFETY: cpu_set_t is plain data, for which all zeroes is valid.
             let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+            // SAFETY: the size passed is that of `set`, which outlives the call.
             let rc = unsafe {
                 libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set)
             };
             assert_eq!(rc, 0);
             let cpu = (0..1024)
+                // SAFETY: reads a bit of an initialised set; c < CPU_SETSIZE.
                 .find(|&c| unsafe { libc::CPU_ISSET(c, &set) })
                 .unwrap();
             let r = RtSetup {
@@ -480,7 +482,10 @@ mod tests {
             .apply()
             .unwrap();
             assert_eq!(r.outcome(RtStep::Affinity), StepOutcome::Applied);
+            // SAFETY: cpu_set_t is plain data, for which all zeroes is valid.
             let mut now: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+            // SAFETY: the size passed is that of `now`, which outlives the
+            // calls; the macros read bits of that initialised set.
             unsafe {
                 libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut now);
                 assert_eq!(libc::CPU_COUNT(&now), 1);

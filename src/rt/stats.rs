@@ -9,10 +9,10 @@
 //! clamped to 1 s, which still counts as a miss). The test binary
 //! `tests/counting_alloc.rs` checks that recording never allocates.
 //!
-//! Recording is cheap (≈ 10 ns: an index computation and an add), but an
-//! hdrhistogram percentile query scans the counts array: ≈ 25 µs in a
-//! release build and ≈ 200 µs in a debug build for latencies up to 60 µs,
-//! more than a 10 kHz cycle's slack. So the status percentiles come from a
+//! Recording is cheap (an index computation and an add), but an
+//! hdrhistogram percentile query scans the whole counts array, which on a
+//! 10 kHz cycle's budget is more than its slack (the figures of one machine
+//! are in README.md, *Performance*). So the status percentiles come from a
 //! [`QuantileTracker`] instead: a fixed log-linear histogram (64 buckets per
 //! octave, ≤ 1.6 % bucket width) with one cursor per tracked quantile that
 //! moves with the distribution, so [`RtStats::fill_status`] costs a few

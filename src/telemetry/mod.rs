@@ -60,8 +60,9 @@
 //! 1.2 kB per cycle uncompressed, and still ≈ 265 bytes with zstd: full
 //! 17-digit floats are close to incompressible as text, while the fixed
 //! binary layout lets zstd match the repeated high bytes and the zero
-//! channels of consecutive cycles. Encoding and compressing cost the writer
-//! thread ≈ 3 µs per cycle (release build, this 2-core VM).
+//! channels of consecutive cycles. Encoding and compressing run on the
+//! writer thread, never on the RT thread (their cost on one machine is in
+//! README.md, *Performance*).
 
 pub mod record;
 pub mod recorder;

@@ -14,68 +14,257 @@ use std::time::{Duration, Instant};
 
 /// `flexlinkd` (package `flexlink`).
 pub fn daemon() -> PathBuf {
-    static BUILD: Once = Once::new();
-    binary("flexlinkd", option_env!("CARGO_BIN_EXE_flexlinkd"), &BUILD)
+    binary("flexlinkd", option_env!("CARGO_BIN_EXE_flexlinkd"))
 }
 
 /// The `flexlink` CLI (package `flexlink-tools`).
 pub fn cli() -> PathBuf {
-    static BUILD: Once = Once::new();
-    binary("flexlink", option_env!("CARGO_BIN_EXE_flexlink"), &BUILD)
+    binary("flexlink", option_env!("CARGO_BIN_EXE_flexlink"))
 }
 
 /// `flexlink-plant` (package `plant-sim`).
 pub fn plant() -> PathBuf {
-    static BUILD: Once = Once::new();
     binary(
         "flexlink-plant",
         option_env!("CARGO_BIN_EXE_flexlink-plant"),
-        &BUILD,
     )
 }
 
-/// One of the workspace's binaries. Cargo builds the binaries of the
-/// package under test for it (`from_cargo`); one of another package of the
-/// workspace is built on demand, once per test binary, into the same target
-/// directory and profile (this file serves the root's tests and
-/// flexlink-tools' tests alike, and neither package may depend on the
-/// other's binaries).
+/// `<target>/<profile>`, where cargo puts the binaries of this test's
+/// profile (this test runs as `<target>/<profile>/deps/<test>`).
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .expect("bin dir")
+        .to_path_buf()
+}
+
+/// One of the workspace's binaries, as cargo built it for this test run;
+/// no test builds anything (a build inside `cargo test` compiles with other
+/// features and rebuilds half the workspace, twice per CI run).
 ///
-/// The build selects all three binary packages, as the demo's own build of
-/// its siblings does: cargo unifies dependency features over the selected
-/// packages, so the same selection reuses the same compiled dependencies
-/// instead of rebuilding them for each package's feature set.
-fn binary(bin: &str, from_cargo: Option<&str>, once: &Once) -> PathBuf {
+/// Cargo passes the binaries of the package under test (`from_cargo`,
+/// `CARGO_BIN_EXE_*`). One of another package of the workspace (this file
+/// serves the root's tests and flexlink-tools' tests alike, and neither
+/// package may depend on the other's binaries) is the one in this test's
+/// target directory and profile: `cargo test --workspace` builds every
+/// package's binaries before it runs any test. When only one package is
+/// tested, the other package's binary must have been built already, and no
+/// older than its sources ([`prebuilt`]); the panic says how to build it.
+fn binary(bin: &str, from_cargo: Option<&str>) -> PathBuf {
     if let Some(p) = from_cargo {
         return PathBuf::from(p);
     }
-    // This test runs as <target>/<profile>/deps/<test>.
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .expect("bin dir")
-        .to_path_buf();
-    let p = dir.join(bin);
-    once.call_once(|| {
-        let release = dir.ends_with("release");
-        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-        let mut c = Command::new(cargo);
-        c.args(["build", "--quiet", "--bin", bin]);
-        c.args(["-p", "flexlink", "-p", "flexlink-tools", "-p", "plant-sim"]);
-        c.arg("--manifest-path")
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
-        if release {
-            c.arg("--release");
-        }
-        if let Some(target) = dir.parent() {
-            c.arg("--target-dir").arg(target);
-        }
-        let ok = c.status().map(|s| s.success()).unwrap_or(false);
-        assert!(ok, "building {bin} failed");
-    });
-    assert!(p.exists(), "{} missing", p.display());
+    let p = bin_dir().join(bin);
+    if let Err(why) = prebuilt(&p, "bin", bin) {
+        panic!("{why}");
+    }
     p
+}
+
+/// The workspace's packages as `cargo metadata --no-deps` gives them (no
+/// build, no network), once per test binary; `None` if cargo cannot say.
+fn metadata() -> Option<&'static serde_json::Value> {
+    static META: std::sync::OnceLock<Option<serde_json::Value>> = std::sync::OnceLock::new();
+    META.get_or_init(|| {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let out = Command::new(cargo)
+            .args([
+                "metadata",
+                "--offline",
+                "--no-deps",
+                "--format-version",
+                "1",
+            ])
+            .arg("--manifest-path")
+            .arg(workspace_manifest())
+            .output()
+            .ok()?;
+        if !out.status.success() {
+            return None;
+        }
+        serde_json::from_slice(&out.stdout).ok()
+    })
+    .as_ref()
+}
+
+/// The workspace's Cargo.toml (this file is included from the root's and
+/// from flexlink-tools' tests).
+fn workspace_manifest() -> PathBuf {
+    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let root = here.join("../../Cargo.toml");
+    if here.join("tests/common/mod.rs").exists() || !root.exists() {
+        here.join("Cargo.toml")
+    } else {
+        root
+    }
+}
+
+/// Checks that `path`, the `kind` ("bin" or "example") target `name` of a
+/// workspace package, exists and is no older than any source it is built
+/// from: the source directories of its package's library and of every
+/// workspace package it depends on (other binaries' files left out), its
+/// own file(s), the files they `include_str!`, the manifests and
+/// Cargo.lock. Err says what is missing or newer, and how to build it.
+fn prebuilt(path: &std::path::Path, kind: &str, name: &str) -> Result<(), String> {
+    let profile = bin_dir();
+    let release = profile.ends_with("release");
+    let build = |pkg: &str| {
+        format!(
+            "build it first: `cargo build{} -p {pkg} --{kind} {name}` (`cargo test --workspace{}` \
+             builds every binary before it runs a test; no test builds one)",
+            if release { " --release" } else { "" },
+            if release { " --release" } else { "" }
+        )
+    };
+    let Some(meta) = metadata() else {
+        eprintln!("warning: `cargo metadata` failed; not checking that {name} is up to date");
+        return if path.exists() {
+            Ok(())
+        } else {
+            Err(format!("{} missing", path.display()))
+        };
+    };
+    let packages = meta["packages"].as_array().cloned().unwrap_or_default();
+    let has_target = |p: &serde_json::Value| {
+        p["targets"].as_array().is_some_and(|ts| {
+            ts.iter().any(|t| {
+                t["name"] == name
+                    && t["kind"]
+                        .as_array()
+                        .is_some_and(|k| k.iter().any(|k| k == kind))
+            })
+        })
+    };
+    let Some(own) = packages.iter().find(|p| has_target(p)) else {
+        return Err(format!("no workspace package has the {kind} target {name}"));
+    };
+    let pkg = own["name"].as_str().unwrap_or("?").to_string();
+    let built = match std::fs::metadata(path).and_then(|m| m.modified()) {
+        Ok(t) => t,
+        Err(_) => return Err(format!("{} missing: {}", path.display(), build(&pkg))),
+    };
+    // The package and its workspace dependencies (normal and build).
+    let manifest_dir = |p: &serde_json::Value| {
+        PathBuf::from(p["manifest_path"].as_str().unwrap_or_default())
+            .parent()
+            .map(std::path::Path::to_path_buf)
+            .unwrap_or_default()
+    };
+    let mut closure = vec![own];
+    let mut i = 0;
+    while i < closure.len() {
+        let deps = closure[i]["dependencies"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        for d in deps {
+            if d["kind"] == "dev" {
+                continue;
+            }
+            let Some(dir) = d["path"].as_str() else {
+                continue;
+            };
+            if let Some(p) = packages
+                .iter()
+                .find(|p| manifest_dir(p) == std::path::Path::new(dir))
+                && !closure.iter().any(|c| c["id"] == p["id"])
+            {
+                closure.push(p);
+            }
+        }
+        i += 1;
+    }
+    let mut files: Vec<PathBuf> = vec![workspace_manifest().with_file_name("Cargo.lock")];
+    for p in &closure {
+        files.push(PathBuf::from(
+            p["manifest_path"].as_str().unwrap_or_default(),
+        ));
+        let targets = p["targets"].as_array().cloned().unwrap_or_default();
+        let src = |t: &serde_json::Value| PathBuf::from(t["src_path"].as_str().unwrap_or_default());
+        let is = |t: &serde_json::Value, k: &str| {
+            t["kind"].as_array().is_some_and(|ks| {
+                ks.iter().any(|x| {
+                    x == k || (k == "lib" && x.as_str().is_some_and(|x| x.ends_with("lib")))
+                })
+            })
+        };
+        let lib_dir = targets
+            .iter()
+            .find(|t| is(t, "lib"))
+            .and_then(|t| src(t).parent().map(std::path::Path::to_path_buf));
+        // A target's own files: its directory if it is a `main.rs` of its
+        // own (src/bin/flexlink/main.rs), else its one file.
+        let own_files = |t: &serde_json::Value| {
+            let f = src(t);
+            match f.parent() {
+                Some(d) if f.ends_with("main.rs") && Some(d) != lib_dir.as_deref() => {
+                    d.to_path_buf()
+                }
+                _ => f,
+            }
+        };
+        let others: Vec<PathBuf> = targets
+            .iter()
+            .filter(|t| !is(t, "lib"))
+            .map(own_files)
+            .collect();
+        if let Some(dir) = &lib_dir {
+            walk(dir, &others, &mut files);
+        }
+        if std::ptr::eq(*p, own) {
+            let me = targets.iter().find(|t| t["name"] == name && is(t, kind));
+            if let Some(t) = me {
+                walk(&own_files(t), &[], &mut files);
+            }
+        }
+    }
+    // Files the sources embed.
+    let mut embedded = Vec::new();
+    for f in files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "rs"))
+    {
+        let text = std::fs::read_to_string(f).unwrap_or_default();
+        for mark in ["include_str!(\"", "include_bytes!(\""] {
+            for part in text.split(mark).skip(1) {
+                if let (Some(rel), Some(dir)) = (part.split('"').next(), f.parent()) {
+                    embedded.push(dir.join(rel));
+                }
+            }
+        }
+    }
+    files.extend(embedded);
+    let newer = files.iter().find(|f| {
+        std::fs::metadata(f)
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t > built)
+    });
+    match newer {
+        Some(f) => Err(format!(
+            "{} is older than {}: the test would run a stale binary; {}",
+            path.display(),
+            f.display(),
+            build(&pkg)
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Every file under `path` (or `path` itself), except under `skip`.
+fn walk(path: &std::path::Path, skip: &[PathBuf], out: &mut Vec<PathBuf>) {
+    if skip.iter().any(|s| path.starts_with(s)) {
+        return;
+    }
+    match std::fs::read_dir(path) {
+        Ok(entries) => {
+            for e in entries.flatten() {
+                walk(&e.path(), skip, out);
+            }
+        }
+        Err(_) => out.push(path.to_path_buf()),
+    }
 }
 
 /// A service prefix no other test (or test run) uses.
@@ -177,12 +366,24 @@ pub fn config_with(dir: &std::path::Path, edits: &[(&str, &str)]) -> PathBuf {
     p
 }
 
-/// Runs `flexlink demo --json` and returns the parsed JSON and stderr.
+/// Runs `flexlink demo --json` and returns the parsed JSON and stderr; the
+/// demo must exit 0 (every case ran).
 pub fn demo_json(
     out: &std::path::Path,
     config: Option<&std::path::Path>,
     extra: &[&str],
 ) -> (serde_json::Value, String) {
+    let (v, stderr, code) = demo_json_exit(out, config, extra);
+    assert_eq!(code, Some(0), "demo failed: {stderr}");
+    (v, stderr)
+}
+
+/// [`demo_json`] with the demo's exit code instead of asserting it.
+pub fn demo_json_exit(
+    out: &std::path::Path,
+    config: Option<&std::path::Path>,
+    extra: &[&str],
+) -> (serde_json::Value, String, Option<i32>) {
     let mut cmd = Command::new(cli());
     cmd.arg("demo")
         .arg("--json")
@@ -193,17 +394,19 @@ pub fn demo_json(
         cmd.arg("--config").arg(c);
     }
     cmd.args(extra);
+    // The demo spawns the binaries next to the CLI (`--no-build`): the
+    // same ones these check.
     plant();
+    daemon();
     let o = Kid::spawn(
         cmd.stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped()),
     )
     .wait_output(Duration::from_secs(900));
     let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(o.status.success(), "demo failed: {stderr}");
     let v: serde_json::Value =
         serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("demo JSON: {e}: {stderr}"));
-    (v, stderr)
+    (v, stderr, o.status.code())
 }
 
 /// Real-time runs on a loaded 2-core CI machine (debug builds): a slow
@@ -239,16 +442,18 @@ pub fn realtime_plant(cfg: &std::path::Path, p: &str) -> Kid {
     )
 }
 
-/// An example of the driver kit (package `flexlink-driver`), built on
-/// demand into the same target directory and profile as this test.
+/// An example of the driver kit (package `flexlink-driver`): the one
+/// `cargo test --workspace` built (it builds every package's examples), if
+/// it is no older than its sources; else built here, once per test binary,
+/// into the same target directory and profile. An example is the one thing
+/// a test builds: it is outside the packages under test.
 pub fn driver_example(name: &str) -> PathBuf {
     static BUILD: Once = Once::new();
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .expect("bin dir")
-        .to_path_buf();
+    let dir = bin_dir();
+    let p = dir.join("examples").join(name);
+    if prebuilt(&p, "example", name).is_ok() {
+        return p;
+    }
     BUILD.call_once(|| {
         let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
         let mut c = Command::new(cargo);
@@ -264,7 +469,6 @@ pub fn driver_example(name: &str) -> PathBuf {
         let ok = c.status().map(|s| s.success()).unwrap_or(false);
         assert!(ok, "building the flexlink-driver examples failed");
     });
-    let p = dir.join("examples").join(name);
     assert!(p.exists(), "{} missing", p.display());
     p
 }

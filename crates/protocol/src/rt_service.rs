@@ -215,10 +215,20 @@ impl<T: Abandonable> Abandonable for Recycled<T> {
         // The same contract as iceoryx2's `SingleThreaded`: the last handle
         // abandons the value (and its block leaks with it); any other
         // handle just lets go of its count.
+        // SAFETY: the caller guarantees (trait contract) that `this` points
+        // to a valid, constructed, not yet dropped handle, and that nothing
+        // else uses it during this call or after it.
         let this = unsafe { this.as_mut() };
         if this.block().count.get() == 1 {
+            // SAFETY: this is the last handle, so nobody else can reach the
+            // value: it is valid, constructed and not dropped (it only drops
+            // with the last handle), and it is never used again because the
+            // caller forgets this handle and the block leaks with it.
             unsafe { T::abandon_in_place(NonNull::from_mut(&mut (*this.block.as_ptr()).value)) };
         } else {
+            // SAFETY: `this` is a valid handle that the caller will not use
+            // (nor drop) again; dropping it in place only decrements the
+            // shared count, which other handles still hold above zero.
             unsafe { core::ptr::drop_in_place(this) };
         }
     }

@@ -82,9 +82,11 @@ pub fn run_from_recording(
     let mut force = Vec::with_capacity(rec.records.len());
     let mut v_pa: Vec<Vec<f64>> = vec![Vec::with_capacity(rec.records.len()); m];
     let mut energy = Vec::with_capacity(rec.records.len());
+    let mut contact_force = Vec::with_capacity(rec.records.len());
     let mut latency_ns = Vec::with_capacity(rec.records.len());
     let mut truth = true;
-    let mut onsets = 0;
+    // The plant's onset count at the first and the last sample used.
+    let mut onsets: Option<(u32, u32)> = None;
     let mut t0: Option<u64> = None;
     let mut last_seq = 0;
     for r in &rec.records {
@@ -104,7 +106,9 @@ pub fn run_from_recording(
         truth &= meas.status & plant_status::TRUTH_VALID != 0;
         tip_y.push(meas.truth.tip_y);
         energy.push(meas.truth.piezo_energy_removed);
-        onsets = meas.truth.contact_onsets;
+        contact_force.push(meas.truth.contact_force);
+        let now = meas.truth.contact_onsets;
+        onsets = Some(onsets.map_or((now, now), |(first, _)| (first, now)));
         for (ch, col) in v_pa.iter_mut().enumerate() {
             col.push(r.command.v_pa[ch]);
         }
@@ -119,10 +123,12 @@ pub fn run_from_recording(
     let metrics = {
         let mut trace = RunTrace::new(&t, &force, &v_pa).map_err(AnalysisError::Metrics)?;
         if truth {
+            let (first, last) = onsets.unwrap_or_default();
             trace = trace
                 .with_piezo_energy(&energy)
                 .map_err(AnalysisError::Metrics)?
-                .with_truth_onsets(onsets);
+                .with_truth_onsets(last.saturating_sub(first), &contact_force)
+                .map_err(AnalysisError::Metrics)?;
         }
         impact_metrics(&trace, &params)
     };

@@ -12,22 +12,40 @@
 //! All times are in the trace's own time base [s] (the first sample need not
 //! be at 0); forces are the *measured* contact force [N], + in compression.
 //!
-//! * **Contact** is detected with a Schmitt trigger (hysteresis), not a
-//!   single threshold: contact *begins* at the first sample with
-//!   f > `contact_on` and *ends* at the first later sample with
-//!   f ≤ `contact_off` (by default `contact_off = contact_on / 2`). A single
-//!   threshold counts every noise excursion across it as a new impact; with
-//!   the hysteresis, a false impact needs the noise to span the whole gap
-//!   `contact_on − contact_off` within a dwell near the threshold. Choose
-//!   `contact_on` at least ~10× the force-noise standard deviation. Between
-//!   real bounces a Hertz contact force is exactly zero, so real contact
-//!   losses always cross `contact_off`.
-//! * **impacts**: the number of contact onsets. A trace that *starts* in
-//!   contact (f > `contact_on` at the first sample) counts that as an onset
-//!   at the first sample's time.
-//! * **contact_losses**: the number of contact ends. A trace that ends in
-//!   contact does not count a loss at its end, so
-//!   `impacts − contact_losses` is 1 when it ends in contact, else 0.
+//! * **Contact in the measured force** is detected with a Schmitt trigger
+//!   (hysteresis), not a single threshold: contact *begins* at the first
+//!   sample with f > `on` and *ends* at the first later sample with
+//!   f ≤ `off`. A single threshold counts every noise excursion across it
+//!   as a new impact; with the hysteresis, a false impact needs the noise
+//!   to span the whole gap `on − off` within a dwell near the threshold.
+//!   The thresholds are tied to the noise the trace itself shows:
+//!   `on = max(contact_on, 8·σ̂)` and `off = max(contact_off, 4·σ̂)`
+//!   (by default `contact_off = contact_on / 2`), where σ̂ is
+//!   **force_noise_n**, the force noise estimated from the sample-to-sample
+//!   differences ([`force_noise`]: their first-quartile absolute deviation,
+//!   scaled for Gaussian noise, which the samples of real impacts and
+//!   bounces do not move as long as they are under three quarters of the
+//!   trace). The configured
+//!   threshold is what the controller uses; with a noisy sensor it is a
+//!   few σ, where white noise alone crosses it hundreds of times in a run
+//!   (a load cell of σ = 0.02 N against the default 0.05 N). At 8σ̂ a false
+//!   onset is improbable even for noise low-passed below the sampling rate,
+//!   whose differences under-estimate σ by up to a third. An ideal sensor
+//!   has σ̂ ≈ 0 and the configured thresholds. Between real bounces a Hertz
+//!   contact force is exactly zero, so real contact losses always cross
+//!   `off`.
+//! * **impacts**: the number of contact onsets, as **impacts_counted_by**
+//!   says: `"plant"` when the trace carries the plant's own count of
+//!   located onsets (a simulator's ground truth, [`RunTrace::with_truth_onsets`]),
+//!   else `"measured_force"`, the Schmitt trigger above. A trace that
+//!   *starts* in contact counts that as an onset at the first sample's
+//!   time (by the plant: its exact contact force is > 0 there).
+//! * **contact_losses**: the number of contact ends, from the same count as
+//!   `impacts`. A trace that ends in contact does not count a loss at its
+//!   end, so `impacts − contact_losses` is 1 when it ends in contact, else 0.
+//! * **measured_impacts**: the onsets in the measured force (the Schmitt
+//!   trigger), always; beside a plant count it shows what a sensor of this
+//!   noise would report.
 //! * **peak_force_n**: the largest measured force sample.
 //! * **first_impact_peak_n**: the largest force sample of the first contact
 //!   (from its onset to its end, or to the end of the trace); `None`
@@ -51,8 +69,11 @@
 //!   so a recording that starts mid-run counts only its own window);
 //!   `None` without that ground-truth column.
 //! * **truth_impacts**: the plant's own count of located contact onsets, if
-//!   given; serialised only when present, so that without ground truth the
-//!   JSON holds exactly the ten keys above.
+//!   given (then equal to `impacts`); serialised only when present, so that
+//!   without ground truth the JSON holds exactly the thirteen keys above.
+//!
+//! The peak forces of the first and the later impacts, and the first
+//! contact time, split the measured force at the Schmitt trigger's onsets.
 
 use std::fmt;
 
@@ -63,6 +84,68 @@ use crate::protocol::MAX_CHANNELS;
 
 /// Relative tolerance below the voltage limit that still counts as saturated.
 pub const SATURATION_TOLERANCE: f64 = 1e-9;
+
+/// The contact threshold is at least this many σ̂ of the measured force
+/// noise (module docs).
+pub const ONSET_NOISE_SIGMAS: f64 = 8.0;
+
+/// The release threshold is at least this many σ̂ (module docs).
+pub const RELEASE_NOISE_SIGMAS: f64 = 4.0;
+
+/// The first quartile of |Z| for a standard normal Z: Φ⁻¹(0.625).
+const NORMAL_ABS_Q25: f64 = 0.318_639_363_964_375;
+
+/// The force noise σ̂ of a measured force trace [N], from the
+/// sample-to-sample differences d (white noise of σ gives differences of
+/// √2·σ): the first quartile of |d − median(d)|, divided by
+/// [`NORMAL_ABS_Q25`]·√2. A quartile rather than the median, so that the
+/// large differences of real impacts and bounces do not move it unless
+/// they are three quarters of the trace (a short trace of spikes); the
+/// price is a little more scatter than the median's. 0 for fewer than 3
+/// samples.
+pub fn force_noise(force: &[f64]) -> f64 {
+    if force.len() < 3 {
+        return 0.0;
+    }
+    let mut d: Vec<f64> = force.windows(2).map(|w| w[1] - w[0]).collect();
+    let med = quantile(&mut d, 0.5);
+    for x in &mut d {
+        *x = (*x - med).abs();
+    }
+    quantile(&mut d, 0.25) / (NORMAL_ABS_Q25 * std::f64::consts::SQRT_2)
+}
+
+/// The `q` quantile of `v` (the element at rank ⌊q·len⌋, reordered in
+/// place); `v` is non-empty.
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    let k = ((v.len() as f64 * q) as usize).min(v.len() - 1);
+    let (_, m, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    *m
+}
+
+/// Who counted the impacts of [`ImpactMetrics`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ImpactCount {
+    /// The plant's own count of located contact onsets (ground truth).
+    Plant,
+    /// The Schmitt trigger on the measured force (module docs).
+    #[default]
+    MeasuredForce,
+    /// An ensemble whose members were counted differently.
+    Mixed,
+}
+
+impl ImpactCount {
+    /// How a table names it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Plant => "counted by the plant",
+            Self::MeasuredForce => "in the measured force",
+            Self::Mixed => "counted by the plant or in the measured force",
+        }
+    }
+}
 
 /// Why a trace or a parameter set was refused.
 #[derive(Debug, Clone, PartialEq)]
@@ -165,7 +248,7 @@ pub struct RunTrace<'a> {
     force: &'a [f64],
     v_pa: &'a [Vec<f64>],
     piezo_energy: Option<&'a [f64]>,
-    truth_onsets: Option<u32>,
+    truth_onsets: Option<(u32, &'a [f64])>,
 }
 
 /// Checks that `col` has `n` samples, all finite; `name` names it in errors.
@@ -236,11 +319,23 @@ impl<'a> RunTrace<'a> {
         Ok(self)
     }
 
-    /// Adds the plant's count of located contact onsets over the run
-    /// (`PlantTruth::contact_onsets` at the end minus at the start).
-    pub fn with_truth_onsets(mut self, onsets: u32) -> Self {
-        self.truth_onsets = Some(onsets);
-        self
+    /// Adds the plant's count of located contact onsets over the trace
+    /// (`PlantTruth::contact_onsets` at the last sample minus at the first)
+    /// and its exact contact force, one per sample
+    /// (`PlantTruth::contact_force` [N], > 0 exactly in contact): the
+    /// impacts are then the plant's count (module docs).
+    pub fn with_truth_onsets(
+        mut self,
+        onsets: u32,
+        contact_force_n: &'a [f64],
+    ) -> Result<Self, MetricsError> {
+        check_column(
+            || "truth_contact_force".into(),
+            contact_force_n,
+            self.t.len(),
+        )?;
+        self.truth_onsets = Some((onsets, contact_force_n));
+        Ok(self)
     }
 
     /// Number of samples (≥ 1).
@@ -386,16 +481,34 @@ impl MetricParams {
     pub fn voltage_limit(&self) -> f64 {
         self.voltage_limit
     }
+
+    /// The Schmitt trigger's (onset, release) thresholds on a measured
+    /// force of noise σ̂ = `noise_n` [N] (module docs).
+    pub fn thresholds_for_noise(&self, noise_n: f64) -> (f64, f64) {
+        (
+            self.contact_on.max(ONSET_NOISE_SIGMAS * noise_n),
+            self.contact_off.max(RELEASE_NOISE_SIGMAS * noise_n),
+        )
+    }
 }
 
 /// The DESIGN.md §3 metrics of one run; see the module docs for the exact
 /// definitions. Serialises with the JSON keys named by the fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImpactMetrics {
-    /// Number of contact onsets [-].
+    /// Number of contact onsets [-], counted as `impacts_counted_by` says.
     pub impacts: u32,
-    /// Number of contact losses [-].
+    /// Who counted `impacts` and `contact_losses`.
+    #[serde(default)]
+    pub impacts_counted_by: ImpactCount,
+    /// Number of contact losses [-], from the same count.
     pub contact_losses: u32,
+    /// Contact onsets in the measured force (the Schmitt trigger) [-].
+    #[serde(default)]
+    pub measured_impacts: u32,
+    /// The measured force's noise σ̂ that sets the trigger's thresholds [N].
+    #[serde(default)]
+    pub force_noise_n: f64,
     /// Largest measured contact force [N].
     pub peak_force_n: f64,
     /// Largest force of the first contact [N]; `None` without contact.
@@ -440,7 +553,10 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
     let f = run.force;
     let n = t.len();
 
-    // Contact onsets and losses: Schmitt trigger (module docs).
+    // Contact onsets and losses: Schmitt trigger with thresholds tied to
+    // the measured noise (module docs).
+    let noise = force_noise(f);
+    let (contact_on, contact_off) = p.thresholds_for_noise(noise);
     let mut in_contact = false;
     let mut impacts = 0u32;
     let mut losses = 0u32;
@@ -448,17 +564,17 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
     let mut first_peak: Option<f64> = None;
     let mut later_peak: Option<f64> = None;
     for i in 0..n {
-        if !in_contact && f[i] > p.contact_on {
+        if !in_contact && f[i] > contact_on {
             in_contact = true;
             impacts += 1;
             if first_contact.is_none() {
                 first_contact = Some(if i == 0 {
                     t[0]
                 } else {
-                    crossing(t[i - 1], f[i - 1], t[i], f[i], p.contact_on)
+                    crossing(t[i - 1], f[i - 1], t[i], f[i], contact_on)
                 });
             }
-        } else if in_contact && f[i] <= p.contact_off {
+        } else if in_contact && f[i] <= contact_off {
             in_contact = false;
             losses += 1;
         }
@@ -504,9 +620,25 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
 
     let piezo_energy = run.piezo_energy.map(|e| e[n - 1] - e[0]);
 
+    // The plant's count, when the trace carries it: its onsets over the
+    // trace, plus one if the trace starts in contact; a loss for every
+    // onset but one that is still in contact at the end.
+    let (shown, shown_losses, counted_by) = match run.truth_onsets {
+        Some((onsets, cf)) => {
+            let starts = u32::from(cf[0] > 0.0);
+            let ends = u32::from(cf[n - 1] > 0.0);
+            let onsets = onsets.saturating_add(starts);
+            (onsets, onsets.saturating_sub(ends), ImpactCount::Plant)
+        }
+        None => (impacts, losses, ImpactCount::MeasuredForce),
+    };
+
     ImpactMetrics {
-        impacts,
-        contact_losses: losses,
+        impacts: shown,
+        impacts_counted_by: counted_by,
+        contact_losses: shown_losses,
+        measured_impacts: impacts,
+        force_noise_n: noise,
         peak_force_n: peak_force,
         first_impact_peak_n: first_peak,
         later_impact_peak_n: later_peak,
@@ -515,7 +647,9 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
         peak_voltage_v: peak_voltage,
         saturated_s: saturated,
         piezo_energy_j: piezo_energy,
-        truth_impacts: run.truth_onsets,
+        truth_impacts: run
+            .truth_onsets
+            .map(|(onsets, cf)| onsets + u32::from(cf[0] > 0.0)),
     }
 }
 
@@ -524,11 +658,13 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
 ///
 /// The impact count of a single run is chaotic in the scenario's details
 /// (surfaces 0.2 mm apart can give twice the impacts), so designs are
-/// judged on ensembles. "Worst" is, per metric: the most impacts, contact
-/// losses, the highest peak forces, the latest first contact and settle
-/// (`None` if any member never settles), the highest voltage, the longest
-/// saturation, the least energy removed, and the largest ratio of a later
-/// impact's peak to the first impact's peak.
+/// judged on ensembles. "Worst" is, per metric: the most impacts (and
+/// measured impacts), contact losses, the highest peak forces, the latest
+/// first contact and settle (`None` if any member never settles), the
+/// highest voltage, the longest saturation, the least energy removed, the
+/// largest force noise, and the largest ratio of a later impact's peak to
+/// the first impact's peak; its `impacts_counted_by` is the members' if
+/// they agree, else [`ImpactCount::Mixed`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnsembleMetrics {
     /// Number of members.
@@ -583,9 +719,20 @@ impl EnsembleMetrics {
             .iter()
             .filter_map(|m| Some(m.later_impact_peak_n? / m.first_impact_peak_n?))
             .reduce(f64::max);
+        let counted_by = if runs
+            .iter()
+            .all(|m| m.impacts_counted_by == runs[0].impacts_counted_by)
+        {
+            runs[0].impacts_counted_by
+        } else {
+            ImpactCount::Mixed
+        };
         let worst = ImpactMetrics {
             impacts: runs.iter().map(|m| m.impacts).max().unwrap_or(0),
+            impacts_counted_by: counted_by,
             contact_losses: runs.iter().map(|m| m.contact_losses).max().unwrap_or(0),
+            measured_impacts: runs.iter().map(|m| m.measured_impacts).max().unwrap_or(0),
+            force_noise_n: runs.iter().map(|m| m.force_noise_n).fold(0.0, f64::max),
             peak_force_n: runs
                 .iter()
                 .map(|m| m.peak_force_n)
@@ -870,11 +1017,119 @@ mod tests {
         let run = RunTrace::new(&t, &f, &[])
             .unwrap()
             .with_piezo_energy(&e)
-            .unwrap()
-            .with_truth_onsets(3);
+            .unwrap();
         let m = impact_metrics(&run, &params());
         assert!((m.piezo_energy_j.unwrap() - 0.01).abs() < 1e-12);
-        assert_eq!(m.truth_impacts, Some(3));
+    }
+
+    /// White Gaussian noise of σ [N] from a fixed seed (Box–Muller).
+    fn noise(n: usize, sigma: f64, seed: u64) -> Vec<f64> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+                sigma * (-2.0 * u.ln()).sqrt() * (2.0 * PI * v).cos()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn force_noise_estimates_sigma_and_ignores_impacts() {
+        let t = time(3.0);
+        let e = noise(t.len(), 0.02, 7);
+        let sigma = force_noise(&e);
+        assert!((sigma - 0.02).abs() < 0.001, "σ̂ {sigma}");
+        // The bounces and the settling of a real run barely move it.
+        let f: Vec<f64> = bouncing_force(&t, &three_bounces(), 0.8, 0.1)
+            .iter()
+            .zip(&e)
+            .map(|(a, b)| a + b)
+            .collect();
+        let sigma = force_noise(&f);
+        assert!((sigma - 0.02).abs() < 0.0015, "σ̂ {sigma}");
+        // An ideal sensor: no noise, the configured thresholds.
+        let ideal = bouncing_force(&t, &three_bounces(), 0.8, 0.1);
+        assert!(force_noise(&ideal) < 1e-4, "{}", force_noise(&ideal));
+        assert_eq!(params().thresholds_for_noise(0.0), (0.05, 0.025));
+        assert_eq!(force_noise(&[1.0, 2.0]), 0.0);
+    }
+
+    #[test]
+    fn noise_does_not_count_as_impacts_in_the_measured_force() {
+        // σ = 0.02 N on the default 0.05 N threshold (the load cell of
+        // issue 15): the configured threshold alone counts every noise
+        // excursion; the noise-tied one counts the four real contacts.
+        let t = time(3.0);
+        let e = noise(t.len(), 0.02, 11);
+        let naive = |f: &[f64]| {
+            let mut on = false;
+            let mut k = 0;
+            for &x in f {
+                if !on && x > 0.05 {
+                    on = true;
+                    k += 1;
+                } else if on && x <= 0.025 {
+                    on = false;
+                }
+            }
+            k
+        };
+        assert!(naive(&e) > 100, "{} naive onsets", naive(&e));
+        let m = impact_metrics(&RunTrace::new(&t, &e, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses), (0, 0));
+        assert_eq!(m.impacts_counted_by, ImpactCount::MeasuredForce);
+        assert!((m.force_noise_n - 0.02).abs() < 0.001);
+        let f: Vec<f64> = bouncing_force(&t, &three_bounces(), 0.8, 0.1)
+            .iter()
+            .zip(&e)
+            .map(|(a, b)| a + b)
+            .collect();
+        let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        assert_eq!((m.impacts, m.contact_losses, m.measured_impacts), (4, 3, 4));
+    }
+
+    #[test]
+    fn the_plant_s_count_is_shown_when_the_trace_carries_it() {
+        let t = time(1.0);
+        let n = t.len();
+        // The measured force chatters (a biased, noisy sensor); the plant
+        // located two onsets over the trace and ends in contact.
+        let f: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 0.3 } else { 0.0 }).collect();
+        let mut cf = vec![0.0; n];
+        cf[200..300].fill(1.0);
+        cf[600..].fill(2.0);
+        let run = RunTrace::new(&t, &f, &[])
+            .unwrap()
+            .with_truth_onsets(2, &cf)
+            .unwrap();
+        let m = impact_metrics(&run, &params());
+        assert_eq!(m.impacts_counted_by, ImpactCount::Plant);
+        assert_eq!((m.impacts, m.contact_losses), (2, 1));
+        assert_eq!(m.truth_impacts, Some(2));
+        assert_ne!(m.measured_impacts, m.impacts);
+        // A trace that starts in contact counts that onset, as the
+        // measured count does.
+        let mut cf0 = cf.clone();
+        cf0[0..10].fill(0.5);
+        let run = RunTrace::new(&t, &f, &[])
+            .unwrap()
+            .with_truth_onsets(2, &cf0)
+            .unwrap();
+        let m = impact_metrics(&run, &params());
+        assert_eq!((m.impacts, m.contact_losses), (3, 2));
+        // The column is checked.
+        let e = RunTrace::new(&t, &f, &[])
+            .unwrap()
+            .with_truth_onsets(1, &cf[..3])
+            .unwrap_err();
+        assert!(e.to_string().contains("truth_contact_force"), "{e}");
+        // An ensemble of members counted differently says so.
+        let measured = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &params());
+        let e = EnsembleMetrics::of(&[m.clone(), measured], 1.0).unwrap();
+        assert_eq!(e.worst.impacts_counted_by, ImpactCount::Mixed);
+        let e = EnsembleMetrics::of(&[m.clone(), m], 1.0).unwrap();
+        assert_eq!(e.worst.impacts_counted_by, ImpactCount::Plant);
     }
 
     #[test]
@@ -891,8 +1146,11 @@ mod tests {
                 "contact_losses",
                 "first_contact_s",
                 "first_impact_peak_n",
+                "force_noise_n",
                 "impacts",
+                "impacts_counted_by",
                 "later_impact_peak_n",
+                "measured_impacts",
                 "peak_force_n",
                 "peak_voltage_v",
                 "piezo_energy_j",
@@ -900,6 +1158,7 @@ mod tests {
                 "settle_s"
             ]
         );
+        assert_eq!(v["impacts_counted_by"], "measured_force");
         assert!(v["first_contact_s"].is_null());
         assert!(v["settle_s"].is_null());
         assert!(v["piezo_energy_j"].is_null());
@@ -979,10 +1238,13 @@ mod tests {
             let m = impact_metrics(&RunTrace::new(&t, &f, &[]).unwrap(), &p);
             let d = m.impacts - m.contact_losses;
             prop_assert!(d <= 1);
+            prop_assert_eq!(m.force_noise_n, force_noise(&f));
             // Replay the trigger's final state independently.
+            let (on, off) = p.thresholds_for_noise(m.force_noise_n);
+            prop_assert!(off < on && on >= p.contact_on());
             let mut state = false;
             for &x in &f {
-                if x > p.contact_on() { state = true } else if x <= p.contact_off() { state = false }
+                if x > on { state = true } else if x <= off { state = false }
             }
             prop_assert_eq!(d == 1, state);
             prop_assert_eq!(m.first_contact_s.is_some(), m.impacts > 0);

@@ -4,9 +4,17 @@
 //! against deliberately broken drivers (the kit's `faulty_driver` fixture,
 //! and flexlink-plant with the wrong options).
 //!
-//! Real-time runs are at 1 kHz with a 9 ms watchdog: a shared 2-core CI
-//! machine stalls processes for milliseconds. The assertions are about
-//! verdicts; the timeouts below are watchdogs against hangs.
+//! The logic is judged in lockstep, where nothing depends on the machine.
+//! Real-time runs are at 1 kHz with a 9 ms watchdog, and a shared 2-core
+//! CI machine stalls processes for milliseconds: a loaded machine makes
+//! flexlink-plant catch up late periods (its stamps show them), which the
+//! checker rightly fails as `period.mean` for a user. So a real-time run
+//! must pass every clause that is not about timing, and a failed timing
+//! clause is accepted only when the stalls the run measured explain it
+//! ([`judge_realtime`]: the driver's own stamps, the checker's own
+//! polls); an unexplained one is repeated, as tests/e2e_realtime.rs does,
+//! and three in a row fail. The checker's rules stay as users get them.
+//! The timeouts below are watchdogs against hangs.
 
 #[path = "../../../tests/common/mod.rs"]
 mod common;
@@ -65,6 +73,105 @@ fn check(prefix: &str, extra: &[&str]) -> Verdicts {
     }
 }
 
+/// How a real-time run's timing failures stand (module docs).
+enum Judged {
+    /// Every timing clause that failed is explained by a measured stall;
+    /// the failed ids, and why.
+    Explained(Vec<(String, String)>),
+    /// A timing clause failed with no measured stall to explain it.
+    Unexplained(String),
+}
+
+/// Judges a real-time run: every clause but the timing ones must pass
+/// (panics otherwise), and each failed timing clause must be explained by
+/// the stalls the run measured (`timing` in the JSON):
+/// - `period.mean`: the driver's stamps show late periods, and its median
+///   period (where the machine did not stall it) is within the rule's 2 %;
+/// - `period.jitter`: the driver's stamps show it was late in at least 1 %
+///   of its periods (the median deviation of the arrivals cannot exceed
+///   half a period otherwise);
+/// - `watchdog.trip`: the trip's median lateness beyond the bound is no
+///   longer than the longest stall measured (a stamp step of the driver,
+///   or a gap between the checker's own polls).
+fn judge_realtime(v: &Verdicts, what: &str) -> Judged {
+    let logic: Vec<&String> = v
+        .failed
+        .iter()
+        .filter(|id| !TIMING.contains(&id.as_str()))
+        .collect();
+    assert!(logic.is_empty(), "{what}: failed {logic:?}: {:#}", v.json);
+    let t = &v.json["timing"];
+    let num = |k: &str| {
+        t[k].as_u64()
+            .unwrap_or_else(|| panic!("{what}: timing.{k} missing: {:#}", v.json))
+    };
+    let mut explained = Vec::new();
+    for id in &v.failed {
+        let period = num("period_ns") as f64;
+        let why = match id.as_str() {
+            "period.mean" => {
+                let (late, median) = (num("late_periods"), num("median_step_ns") as f64);
+                (late > 0 && (median - period).abs() <= 0.02 * period).then(|| {
+                    format!(
+                        "{late} late periods in the driver's stamps; median period {:.3} ms",
+                        median * 1e-6
+                    )
+                })
+            }
+            "period.jitter" => {
+                let (late, steps) = (num("late_periods"), num("steps"));
+                (late * 100 >= steps).then(|| format!("late in {late} of {steps} periods"))
+            }
+            "watchdog.trip" => {
+                let excess = num("trip_median_ns").saturating_sub(num("trip_limit_ns"));
+                let stall = num("longest_gap_ns").max(num("checker_longest_stall_ns"));
+                (excess <= stall).then(|| {
+                    format!(
+                        "{:.2} ms late, stalls up to {:.2} ms",
+                        excess as f64 * 1e-6,
+                        stall as f64 * 1e-6
+                    )
+                })
+            }
+            other => unreachable!("{other} is not a timing clause"),
+        };
+        match why {
+            Some(w) => explained.push((id.clone(), w)),
+            None => {
+                return Judged::Unexplained(format!(
+                    "{what}: {id} failed and no measured stall explains it: {:#}",
+                    v.json
+                ));
+            }
+        }
+    }
+    Judged::Explained(explained)
+}
+
+/// Runs `check` (a real-time check) until it passes or its timing failures
+/// are explained by measured stalls, at most three times; returns the
+/// verdicts and the clauses whose failure was explained.
+fn realtime_passes(what: &str, check: impl Fn() -> Verdicts) -> (Verdicts, BTreeSet<String>) {
+    let mut unexplained = Vec::new();
+    for attempt in 0..3 {
+        let v = check();
+        match judge_realtime(&v, what) {
+            Judged::Explained(e) => {
+                for (id, why) in &e {
+                    eprintln!("{what}, attempt {attempt}: {id} failed on a machine stall: {why}");
+                }
+                assert_eq!(v.code, if e.is_empty() { 0 } else { 1 }, "{:#}", v.json);
+                return (v, e.into_iter().map(|(id, _)| id).collect());
+            }
+            Judged::Unexplained(why) => {
+                eprintln!("attempt {attempt}: {why}");
+                unexplained.push(why);
+            }
+        }
+    }
+    panic!("three real-time runs in a row failed on timing: {unexplained:#?}");
+}
+
 fn assert_passes(v: &Verdicts, what: &str) {
     assert_eq!(
         (v.code, &v.failed),
@@ -102,6 +209,8 @@ fn lockstep_plant(cfg: &Path, p: &str, extra: &[&str]) -> Kid {
     plant
 }
 
+/// A real-time check at 1 kHz with the CI watchdog; the trial count
+/// follows.
 const RT: [&str; 8] = [
     "--realtime",
     "--rate",
@@ -141,6 +250,7 @@ fn passes_against_flexlink_plant_in_lockstep_and_real_time() {
         ],
     );
     assert_passes(&v, "flexlink-plant, lockstep");
+    assert!(v.json["timing"].is_null(), "timing figures in lockstep");
     for id in [
         "type.measurement",
         "qos.measurement",
@@ -155,16 +265,93 @@ fn passes_against_flexlink_plant_in_lockstep_and_real_time() {
     let p = prefix("chk-plant-rt");
     let _plant = realtime_plant(&cfg, &p);
     wait_for_driver(&p, Duration::from_secs(60));
-    let v = check(&p, &[&RT[..], &["3", "--voltage", "1"]].concat());
-    assert_passes(&v, "flexlink-plant, real time");
+    let (v, explained) = realtime_passes("flexlink-plant, real time", || {
+        check(&p, &[&RT[..], &["3", "--voltage", "1"]].concat())
+    });
+    let t = &v.json["timing"];
+    assert_eq!(t["period_ns"], 1_000_000, "{t}");
+    assert!(t["steps"].as_u64().unwrap() > 100, "{t}");
     for id in [
         "watchdog.trip",
         "watchdog.count",
         "watchdog.recovery",
         "period.mean",
     ] {
-        assert!(v.passed.contains(id), "{id} not checked: {:#}", v.json);
+        assert!(
+            v.passed.contains(id) || explained.contains(id),
+            "{id} not checked: {:#}",
+            v.json
+        );
     }
+}
+
+/// Verdicts as the checker's JSON gives them, with `failed` failing and
+/// these timing figures.
+fn verdicts(failed: &[&str], timing: serde_json::Value) -> Verdicts {
+    Verdicts {
+        code: i32::from(!failed.is_empty()),
+        failed: failed.iter().map(|s| s.to_string()).collect(),
+        passed: BTreeSet::new(),
+        json: serde_json::json!({ "timing": timing }),
+    }
+}
+
+#[test]
+fn a_timing_failure_counts_as_the_machine_s_only_when_a_measured_stall_explains_it() {
+    let timing = |late: u64, median: u64, trip: u64, stall: u64| {
+        serde_json::json!({
+            "period_ns": 1_000_000u64, "steps": 2_479u64, "late_periods": late,
+            "longest_gap_ns": stall, "median_step_ns": median,
+            "checker_longest_stall_ns": 0u64, "trip_median_ns": trip,
+            "trip_limit_ns": 12_000_000u64,
+        })
+    };
+    let explained =
+        |v: &Verdicts| matches!(judge_realtime(v, "t"), Judged::Explained(e) if !e.is_empty());
+    // The failure: 1.05 ms per sample by the stamps, because the
+    // plant caught up 124 late periods; on time, its period is 1 ms.
+    let stalled = verdicts(&["period.mean"], timing(124, 1_000_000, 0, 30_000_000));
+    assert!(explained(&stalled));
+    // A driver that keeps 1.05 ms every period is not the machine's fault.
+    let slow = verdicts(&["period.mean"], timing(0, 1_050_000, 0, 1_050_000));
+    assert!(matches!(judge_realtime(&slow, "t"), Judged::Unexplained(_)));
+    let slow_and_stalled = verdicts(&["period.mean"], timing(124, 1_050_000, 0, 30_000_000));
+    assert!(matches!(
+        judge_realtime(&slow_and_stalled, "t"),
+        Judged::Unexplained(_)
+    ));
+    // A late trip: explained by a stall at least as long as the lateness.
+    let late_trip = verdicts(
+        &["watchdog.trip"],
+        timing(3, 1_000_000, 20_000_000, 9_000_000),
+    );
+    assert!(explained(&late_trip));
+    let late_trip = verdicts(
+        &["watchdog.trip"],
+        timing(3, 1_000_000, 20_000_000, 2_000_000),
+    );
+    assert!(matches!(
+        judge_realtime(&late_trip, "t"),
+        Judged::Unexplained(_)
+    ));
+    // Jitter: only a driver stalled in at least 1 % of its periods.
+    let jitter = verdicts(&["period.jitter"], timing(30, 1_000_000, 0, 5_000_000));
+    assert!(explained(&jitter));
+    let jitter = verdicts(&["period.jitter"], timing(2, 1_000_000, 0, 5_000_000));
+    assert!(matches!(
+        judge_realtime(&jitter, "t"),
+        Judged::Unexplained(_)
+    ));
+}
+
+#[test]
+#[should_panic(expected = "failed [\"seq.increment\"]")]
+fn a_logic_failure_in_real_time_is_never_the_machine_s() {
+    let v = verdicts(
+        &["seq.increment", "period.mean"],
+        serde_json::json!({ "late_periods": 100u64 }),
+    );
+    let _ = judge_realtime(&v, "t");
 }
 
 #[test]
@@ -220,8 +407,16 @@ fn passes_against_the_python_driver() {
     let p = prefix("chk-py-rt");
     let _driver = python(&p, "--realtime");
     wait_for_driver(&p, Duration::from_secs(60));
-    let v = check(&p, &[&RT[..], &["3"]].concat());
-    assert_passes(&v, "Python driver, real time");
+    let (v, explained) = realtime_passes("Python driver, real time", || {
+        check(&p, &[&RT[..], &["3"]].concat())
+    });
+    for id in ["watchdog.trip", "watchdog.count", "period.mean"] {
+        assert!(
+            v.passed.contains(id) || explained.contains(id),
+            "{id} not checked: {:#}",
+            v.json
+        );
+    }
 }
 
 /// Runs `faulty_driver --fault <fault>` and the checker; the clauses in

@@ -4,13 +4,13 @@
 //!
 //! This is the optimiser's inner loop (one call per function value, 2·dim(p)
 //! per finite-difference gradient), so it reuses its buffers and uses the
-//! fastest kernels measured at this size (2N = 8): nalgebra's real Schur
-//! form for the eigenvalues of Â (≈ 5 µs, against ≈ 20 µs for faer's full
+//! fastest kernels measured at this size (2N = 8; the figures of one
+//! machine are in README.md, *Performance*): nalgebra's real Schur form for
+//! the eigenvalues of Â (about a quarter of the time of faer's full
 //! eigen-decomposition with vectors), each eigenvector as the null vector
 //! of the N×N quadratic pencil λ²·I + λ·M⁻¹B̂ + M⁻¹K̂ (Gaussian elimination
 //! with complete pivoting; exact for the state matrix of Eq. 19, whose
-//! eigenvectors are [x; λx]), and nalgebra's SVD (≈ 3 µs); one
-//! evaluation takes ≈ 10 µs.
+//! eigenvectors are [x; λx]), and nalgebra's SVD.
 //!
 //! **κ.** Φ holds the eigenvectors of Â (Eq. 19), each scaled to unit
 //! 2-norm; κ = σ_max(Φ)/σ_min(Φ). A conjugate pair of columns [v, v̄] is

@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 use super::scale::percentile;
 use super::time_plots::format_percent;
 use super::{DesignSummary, FigureFiles, ReportRun};
-use crate::metrics::{EnsembleMetrics, ImpactMetrics, MetricParams};
+use crate::metrics::{EnsembleMetrics, ImpactCount, ImpactMetrics, MetricParams};
 
 const NONE: &str = "—";
 
@@ -70,26 +70,95 @@ fn opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
     v.map_or_else(|| NONE.to_string(), f)
 }
 
+/// One column of the demo's tables: a case that ran, or a case whose
+/// controller was refused at start-up, with the reason.
+#[derive(Debug, Clone, Copy)]
+pub enum Column<'a, M> {
+    /// The case ran; its metrics.
+    Ran(&'a M),
+    /// The case was refused; why (flexlinkd's message).
+    Refused(&'a str),
+}
+
+/// What a refused case shows in every cell of its column.
+const REFUSED: &str = "refused";
+
+/// The label of the impacts row: which count the cells show (the plant's
+/// own or the measured force's, [`ImpactCount`]), or, if the columns were
+/// counted differently, a generic label and the count in each cell.
+fn impacts_label(sources: &[ImpactCount]) -> (String, bool) {
+    match sources.first() {
+        Some(&first) if sources.iter().all(|&s| s == first) && first != ImpactCount::Mixed => (
+            format!("impacts (contact onsets, {})", first.describe()),
+            false,
+        ),
+        _ => ("impacts (contact onsets)".to_string(), true),
+    }
+}
+
+/// The cell of a column: `f` of a case that ran, "refused" otherwise.
+fn cell<M>(c: &Column<'_, M>, f: &dyn Fn(&M) -> String) -> String {
+    match c {
+        Column::Ran(m) => f(m),
+        Column::Refused(_) => REFUSED.to_string(),
+    }
+}
+
+/// The lines under a table that say why each refused case was refused.
+fn refusal_lines<M>(cases: &[(&str, Column<'_, M>)]) -> String {
+    let mut out = String::new();
+    for (label, c) in cases {
+        if let Column::Refused(why) = c {
+            let _ = writeln!(out, "\nrefused: {label}: {why}");
+        }
+    }
+    out
+}
+
 /// The metrics of one or more runs as a Markdown table, one column per run,
 /// followed by a line explaining "—". The demo prints exactly this string
 /// and `report.md` contains it verbatim.
 ///
 /// Formats: forces [N] to 3 decimals, times [s] to 4 decimals (0.1 ms,
 /// one period at 10 kHz), voltages [V] to 1 decimal, energy [J] with 4
-/// significant digits.
+/// significant digits. The impacts row says whose count it shows (the
+/// plant's or the measured force's); beside a plant count, a second row
+/// shows the measured force's.
 pub fn format_metrics_table(runs: &[(&str, &ImpactMetrics)]) -> String {
+    let cases: Vec<(&str, Column<'_, ImpactMetrics>)> =
+        runs.iter().map(|(l, m)| (*l, Column::Ran(*m))).collect();
+    format_case_table(&cases)
+}
+
+/// [`format_metrics_table`] with refused cases: each shows "refused" in
+/// its column, and a line under the table gives the reason.
+pub fn format_case_table(cases: &[(&str, Column<'_, ImpactMetrics>)]) -> String {
     let mut header = vec!["metric".to_string()];
-    header.extend(runs.iter().map(|(l, _)| l.to_string()));
+    header.extend(cases.iter().map(|(l, _)| l.to_string()));
     let row = |name: &str, f: &dyn Fn(&ImpactMetrics) -> String| {
         let mut r = vec![name.to_string()];
-        r.extend(runs.iter().map(|(_, m)| f(m)));
+        r.extend(cases.iter().map(|(_, c)| cell(c, f)));
         r
     };
-    let mut rows = vec![row("impacts (contact onsets)", &|m| m.impacts.to_string())];
-    if runs.iter().any(|(_, m)| m.truth_impacts.is_some()) {
-        rows.push(row("impacts, plant ground truth", &|m| {
-            m.truth_impacts
-                .map_or_else(|| NONE.into(), |n| n.to_string())
+    let ran: Vec<&ImpactMetrics> = cases
+        .iter()
+        .filter_map(|(_, c)| match c {
+            Column::Ran(m) => Some(*m),
+            Column::Refused(_) => None,
+        })
+        .collect();
+    let sources: Vec<ImpactCount> = ran.iter().map(|m| m.impacts_counted_by).collect();
+    let (label, per_cell) = impacts_label(&sources);
+    let mut rows = vec![row(&label, &|m| {
+        if per_cell {
+            format!("{} ({})", m.impacts, m.impacts_counted_by.describe())
+        } else {
+            m.impacts.to_string()
+        }
+    })];
+    if sources.contains(&ImpactCount::Plant) {
+        rows.push(row("impacts in the measured force", &|m| {
+            m.measured_impacts.to_string()
         }));
     }
     rows.extend([
@@ -124,6 +193,7 @@ pub fn format_metrics_table(runs: &[(&str, &ImpactMetrics)]) -> String {
         out += "\n— : no contact (first contact, first impact), no second impact (later \
                 impacts), not in the band at the end (settle), no ground truth recorded (energy).\n";
     }
+    out += &refusal_lines(cases);
     out
 }
 
@@ -132,22 +202,49 @@ pub fn format_metrics_table(runs: &[(&str, &ImpactMetrics)]) -> String {
 /// The demo prints exactly this string with `--ensemble` and `report.md`
 /// contains it verbatim.
 pub fn format_ensemble_table(cases: &[(&str, &EnsembleMetrics)]) -> String {
+    let cols: Vec<(&str, Column<'_, EnsembleMetrics>)> =
+        cases.iter().map(|(l, e)| (*l, Column::Ran(*e))).collect();
+    format_ensemble_case_table(&cols)
+}
+
+/// [`format_ensemble_table`] with refused cases, as [`format_case_table`].
+pub fn format_ensemble_case_table(cases: &[(&str, Column<'_, EnsembleMetrics>)]) -> String {
     let mut header = vec!["metric (mean / worst)".to_string()];
     header.extend(cases.iter().map(|(l, _)| l.to_string()));
     let row = |name: &str, f: &dyn Fn(&EnsembleMetrics) -> String| {
         let mut r = vec![name.to_string()];
-        r.extend(cases.iter().map(|(_, e)| f(e)));
+        r.extend(cases.iter().map(|(_, c)| cell(c, f)));
         r
     };
+    let sources: Vec<ImpactCount> = cases
+        .iter()
+        .filter_map(|(_, c)| match c {
+            Column::Ran(e) => Some(e.worst.impacts_counted_by),
+            Column::Refused(_) => None,
+        })
+        .collect();
+    let (label, per_cell) = impacts_label(&sources);
     let mw = |mean: String, worst: String| format!("{mean} / {worst}");
-    let rows = vec![
+    let mut rows = vec![
         row("members", &|e| e.members.to_string()),
-        row("impacts (contact onsets)", &|e| {
-            mw(
+        row(&label, &|e| {
+            let v = mw(
                 format!("{:.1}", e.mean.impacts),
                 e.worst.impacts.to_string(),
-            )
+            );
+            if per_cell {
+                format!("{v} ({})", e.worst.impacts_counted_by.describe())
+            } else {
+                v
+            }
         }),
+    ];
+    if sources.contains(&ImpactCount::Plant) {
+        rows.push(row("impacts in the measured force, worst", &|e| {
+            e.worst.measured_impacts.to_string()
+        }));
+    }
+    rows.extend([
         row("contact losses", &|e| {
             mw(
                 format!("{:.1}", e.mean.contact_losses),
@@ -190,12 +287,13 @@ pub fn format_ensemble_table(cases: &[(&str, &EnsembleMetrics)]) -> String {
         row("time in saturation, worst [% of run]", &|e| {
             format!("{:.1}", 100.0 * e.worst_saturated_fraction + 0.0)
         }),
-    ];
+    ]);
     let mut out = table(&header, &rows);
     if rows.iter().flatten().any(|c| c.contains(NONE)) {
         out += "\n— : a member never settles (settle), no member has a second impact \
                 (later / first), no contact (first contact).\n";
     }
+    out += &refusal_lines(cases);
     out
 }
 
@@ -329,8 +427,11 @@ pub(crate) fn report_markdown(i: &Inputs<'_>) -> String {
     let _ = writeln!(s, "Runs: {}.\n", labels.join(", "));
     let _ = writeln!(
         s,
-        "Metric parameters: f_d = {} N, settle band ±{} of f_d, contact when f > {} N \
-         and released when f ≤ {} N (hysteresis), amplifier limit ±{} V.\n",
+        "Metric parameters: f_d = {} N, settle band ±{} of f_d, contact in the measured \
+         force when f > {} N and released when f ≤ {} N (hysteresis; raised to 8σ̂ and 4σ̂ \
+         of the measured force noise σ̂ where that is larger: `force_noise_n` in \
+         metrics.json), amplifier limit ±{} V. Impacts are the plant's own count of \
+         contact onsets when the recording carries it (`impacts_counted_by`).\n",
         p.f_desired(),
         format_percent(p.settle_band()),
         p.contact_on(),
@@ -414,6 +515,9 @@ mod tests {
             saturated_s: 0.0123,
             piezo_energy_j: Some(0.001234567),
             truth_impacts: None,
+            impacts_counted_by: ImpactCount::MeasuredForce,
+            measured_impacts: 3,
+            force_noise_n: 0.0,
         }
     }
 
@@ -438,13 +542,56 @@ mod tests {
         assert!(t.contains("— : no contact"));
         assert_eq!(t.lines().filter(|l| l.starts_with('|')).count(), 12);
         assert!(t.contains("—"));
-        assert!(!t.contains("ground truth |"), "no truth row without truth");
+        assert!(
+            t.contains("impacts (contact onsets, in the measured force)"),
+            "{t}"
+        );
+        assert!(
+            !t.contains("impacts in the measured force"),
+            "no second impacts row without a plant count"
+        );
         let c = ImpactMetrics {
             truth_impacts: Some(3),
+            impacts_counted_by: ImpactCount::Plant,
+            measured_impacts: 190,
             ..m()
         };
         let t = format_metrics_table(&[("a", &c)]);
-        assert!(t.contains("impacts, plant ground truth"));
+        assert!(
+            t.contains("impacts (contact onsets, counted by the plant)"),
+            "{t}"
+        );
+        assert!(t.contains("impacts in the measured force"), "{t}");
+        assert!(t.contains(" 190 |"), "{t}");
+        // Columns counted differently say so in each cell.
+        let t = format_metrics_table(&[("a", &c), ("b", &a)]);
+        assert!(t.contains("3 (counted by the plant)"), "{t}");
+        assert!(t.contains("3 (in the measured force)"), "{t}");
+    }
+
+    #[test]
+    fn a_refused_case_shows_in_its_column_with_the_reason() {
+        let a = m();
+        let t = format_case_table(&[
+            ("paper", Column::Refused("the gains are unstable")),
+            ("flexlink", Column::Ran(&a)),
+        ]);
+        let lines: Vec<&str> = t.lines().filter(|l| l.starts_with('|')).collect();
+        assert_eq!(lines.len(), 12, "{t}");
+        assert!(
+            lines[2..].iter().all(|l| l.contains("refused")),
+            "every row of the refused column: {t}"
+        );
+        assert!(t.contains(" 31.416 |"), "{t}");
+        assert!(
+            t.contains("\nrefused: paper: the gains are unstable\n"),
+            "{t}"
+        );
+        // The impacts row names the count of the cases that ran.
+        assert!(
+            t.contains("impacts (contact onsets, in the measured force)"),
+            "{t}"
+        );
     }
 
     #[test]

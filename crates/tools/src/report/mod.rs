@@ -45,7 +45,8 @@ use crate::metrics::{ImpactMetrics, MetricParams, MetricsError, RunTrace};
 
 pub use joint_damping_plot::write_joint_damping;
 pub use markdown::{
-    format_design_table, format_ensemble_table, format_latency_table, format_metrics_table,
+    Column, format_case_table, format_design_table, format_ensemble_case_table,
+    format_ensemble_table, format_latency_table, format_metrics_table,
 };
 
 /// Pixel size of every figure except `piezo_voltage` with more than four

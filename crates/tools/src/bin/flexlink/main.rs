@@ -5,7 +5,9 @@
 //! failure (including an operator request that expired unapplied: nothing
 //! changed), 2 bad input (config, arguments, a refused request: nothing
 //! changed), 3 the outcome of an operator request is unknown (check with
-//! `flexlink get`).
+//! `flexlink get`), 4 `flexlink demo` ran, but at least one of its cases
+//! was refused at start-up (its table or JSON says which, and why), 130
+//! interrupted (Ctrl-C).
 
 mod analyze;
 mod bench;
@@ -66,7 +68,8 @@ enum Command {
 
 /// A CLI failure with its exit code.
 pub struct Failure {
-    /// 2 for bad input, 3 for an unknown outcome, 1 otherwise.
+    /// 2 for bad input, 3 for an unknown outcome, 4 for a demo with a
+    /// refused case, 130 for an interruption, 1 otherwise.
     pub code: u8,
     /// What went wrong (names the key or argument).
     pub message: String,

@@ -313,7 +313,8 @@ pub fn get(target: &Target) -> Result<(), Failure> {
 pub struct ExportArgs {
     /// The MCAP recording.
     file: PathBuf,
-    /// Write CSV (the only format so far).
+    /// Write CSV: the default and, so far, the only format (the flag is
+    /// accepted for scripts that pass it).
     #[arg(long)]
     csv: bool,
     /// Output file (default: stdout).
@@ -359,9 +360,8 @@ fn export_run(a: &ExportArgs, out: impl std::io::Write) -> Result<(), Failure> {
 }
 
 pub fn export(a: &ExportArgs) -> Result<(), Failure> {
-    if !a.csv {
-        return Err(Failure::input("choose a format: --csv"));
-    }
+    // CSV is the only format: `--csv` changes nothing.
+    let _ = a.csv;
     if a.all_segments {
         return match &a.out {
             Some(p) => {

@@ -124,34 +124,19 @@ impl Guarded {
         }
     }
 
-    /// Waits for exit, polling `stop` and giving up after `timeout`.
-    pub fn wait(&mut self, stop: &AtomicBool, timeout: Duration) -> Result<ExitStatus, Failure> {
-        let start = Instant::now();
-        loop {
-            let Some(child) = self.child.as_mut() else {
-                return Err(Failure::runtime(format!("{} already reaped", self.name)));
-            };
-            if let Some(status) = child
-                .try_wait()
-                .map_err(|e| Failure::runtime(format!("{}: {e}", self.name)))?
-            {
-                self.child = None;
-                return Ok(status);
-            }
-            if stop.load(Ordering::Relaxed) {
-                return Err(Failure {
-                    code: 130,
-                    message: "interrupted".into(),
-                });
-            }
-            if start.elapsed() > timeout {
-                return Err(Failure::runtime(format!(
-                    "{} did not finish within {timeout:?}",
-                    self.name
-                )));
-            }
-            std::thread::sleep(Duration::from_millis(5));
+    /// The child's exit status if it has exited (it is reaped then, and
+    /// later calls return an error), `None` while it runs.
+    pub fn poll(&mut self) -> Result<Option<ExitStatus>, Failure> {
+        let Some(child) = self.child.as_mut() else {
+            return Err(Failure::runtime(format!("{} already reaped", self.name)));
+        };
+        let status = child
+            .try_wait()
+            .map_err(|e| Failure::runtime(format!("{}: {e}", self.name)))?;
+        if status.is_some() {
+            self.child = None;
         }
+        Ok(status)
     }
 
     /// SIGTERM, a grace period, then SIGKILL; reaps the child.

@@ -23,7 +23,12 @@
 //!    start.
 //!
 //! It prints a PASS/FAIL table (`--json` for scripts) and exits 0 only if
-//! no clause fails (1 otherwise, 2 on bad arguments).
+//! no clause fails (1 otherwise, 2 on bad arguments). In real time it also
+//! reports what it measured of the machine ([`rules::TimingFigures`]: the
+//! periods the driver's own stamps show it caught up late, its median
+//! period, the checker's own longest stall), which never changes a
+//! verdict but tells a machine that stalled the driver apart from a driver
+//! that keeps the wrong period.
 //!
 //! Safety on real hardware: the checker commands zero torque and zero
 //! voltage unless `--torque`/`--voltage` say otherwise. With a simulator,
@@ -38,7 +43,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use flexlink::io::ipc::IpcOptions;
-use flexlink::protocol::MAX_CHANNELS;
+use flexlink::protocol::{MAX_CHANNELS, MAX_WATCHDOG_TIMEOUT_NS};
 use serde::Serialize;
 
 use crate::Failure;
@@ -65,8 +70,10 @@ pub struct CheckArgs {
     /// The controller's piezo channel count; the driver must publish it.
     #[arg(long, default_value_t = 4)]
     channels: u32,
-    /// The watchdog timeout the driver must keep [s] (< 0.01).
-    #[arg(long, default_value_t = 0.01)]
+    /// The watchdog timeout the driver must keep [s]: > 0 and < 0.01 (the
+    /// protocol's bound). The default, just under the bound, holds any
+    /// conforming driver; pass the driver's own timeout to hold it to that.
+    #[arg(long, default_value_t = DEFAULT_WATCHDOG_TIMEOUT)]
     watchdog_timeout: f64,
     /// The torque every command requests [N·m] (keep 0 on real hardware).
     #[arg(long, default_value_t = 0.0)]
@@ -114,10 +121,16 @@ pub struct Clause {
     pub expected: String,
 }
 
-/// The clauses, in order.
+/// `--watchdog-timeout`'s default [s]: below the protocol's bound
+/// ([`MAX_WATCHDOG_TIMEOUT_NS`], which a driver's timeout must be under).
+pub const DEFAULT_WATCHDOG_TIMEOUT: f64 = 0.009;
+
+/// The clauses, in order, and what a real-time session measured of the
+/// machine.
 #[derive(Debug, Default)]
 pub struct Report {
     clauses: Vec<Clause>,
+    timing: Option<rules::TimingFigures>,
 }
 
 impl Report {
@@ -208,9 +221,11 @@ fn expectations(a: &CheckArgs) -> Result<Expect, Failure> {
             a.channels
         )));
     }
-    if !(a.watchdog_timeout > 0.0 && a.watchdog_timeout <= 0.01) {
+    let bound = MAX_WATCHDOG_TIMEOUT_NS as f64 * 1e-9;
+    if !(a.watchdog_timeout > 0.0 && a.watchdog_timeout < bound) {
         return Err(Failure::input(format!(
-            "--watchdog-timeout {}: expected more than 0 and at most 0.01 s (the protocol's bound)",
+            "--watchdog-timeout {}: expected more than 0 and less than {bound} s (the protocol's \
+             bound, docs/protocol.md §6)",
             a.watchdog_timeout
         )));
     }
@@ -289,6 +304,7 @@ fn print(report: &Report, a: &CheckArgs, e: &Expect, domain: &str) {
                     "skip": report.count(Verdict::Skip),
                 },
                 "clauses": report.clauses,
+                "timing": report.timing,
             })
         );
         return;
@@ -309,10 +325,62 @@ fn print(report: &Report, a: &CheckArgs, e: &Expect, domain: &str) {
             c.section, c.id, c.measured, c.expected
         );
     }
+    if let Some(t) = &report.timing {
+        let ms = |ns: u64| ns as f64 * 1e-6;
+        println!(
+            "timing (not a verdict): the driver's stamps show {} late periods in {} steps \
+             (longest step {:.2} ms, median {:.3} ms); the checker itself stalled up to {:.2} ms",
+            t.late_periods,
+            t.steps,
+            ms(t.longest_gap_ns),
+            ms(t.median_step_ns),
+            ms(t.checker_longest_stall_ns)
+        );
+    }
     println!(
         "{} passed, {} failed, {} skipped",
         report.count(Verdict::Pass),
         report.count(Verdict::Fail),
         report.count(Verdict::Skip)
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{CommandFactory, Parser};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: CheckArgs,
+    }
+
+    fn parse(extra: &[&str]) -> CheckArgs {
+        let argv = [&["check-driver", "--prefix", "p"][..], extra].concat();
+        Cli::try_parse_from(argv)
+            .map_err(|e| e.to_string())
+            .unwrap()
+            .args
+    }
+
+    #[test]
+    fn the_default_watchdog_timeout_keeps_the_checker_s_own_rule() {
+        let e = expectations(&parse(&[])).ok().unwrap();
+        assert_eq!(e.watchdog_ns, 9_000_000);
+        assert!(e.watchdog_ns < MAX_WATCHDOG_TIMEOUT_NS);
+        // The bound itself is outside the rule, as in the protocol
+        // (a timeout below 10 ms) and plant.watchdog_timeout.
+        let at = expectations(&parse(&["--watchdog-timeout", "0.01"]))
+            .err()
+            .unwrap();
+        assert_eq!(at.code, 2);
+        assert!(at.message.contains("less than 0.01 s"), "{}", at.message);
+        assert!(expectations(&parse(&["--watchdog-timeout", "0"])).is_err());
+        assert!(expectations(&parse(&["--watchdog-timeout", "0.0099"])).is_ok());
+        // The help says the rule and the default it shows keeps it.
+        let help = Cli::command().render_long_help().to_string();
+        assert!(help.contains("< 0.01"), "{help}");
+        assert!(help.contains("[default: 0.009]"), "{help}");
+    }
 }

@@ -2,9 +2,38 @@
 //! lockstep answers and real-time watchdog trials of [`super::session`].
 
 use flexlink::protocol::{MAX_CHANNELS, PlantTruth, plant_status};
+use serde::Serialize;
 
 use super::session::Samples;
 use super::{Expect, Report};
+
+/// What a real-time session measured of the machine it ran on, beside the
+/// verdicts (which it never changes): the stalls the driver's own stamps
+/// show, and the checker's own. On a shared or loaded machine a
+/// timing clause can fail because the machine stalled the driver; these
+/// figures tell that apart from a driver that keeps the wrong period.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct TimingFigures {
+    /// The control period the driver must keep [ns].
+    pub period_ns: u64,
+    /// Consecutive samples (seq +1) the figures below are over.
+    pub steps: u64,
+    /// Periods the driver's stamps show it caught up late: over each step,
+    /// the whole periods beyond one (a late wake-up publishes one sample
+    /// for every period that has passed, docs/protocol.md §4).
+    pub late_periods: u64,
+    /// The longest stamp step [ns].
+    pub longest_gap_ns: u64,
+    /// The median stamp step [ns]: the driver's period where the machine
+    /// did not stall it.
+    pub median_step_ns: u64,
+    /// The checker's own longest stall between two polls [ns].
+    pub checker_longest_stall_ns: u64,
+    /// The watchdog trials' median time to the trip [ns] (0 without one).
+    pub trip_median_ns: u64,
+    /// The bound `watchdog.trip` holds that median to [ns].
+    pub trip_limit_ns: u64,
+}
 
 /// Samples after the first safe one during which the ground truth may
 /// still show the last torque (a driver's own output latency).
@@ -357,6 +386,18 @@ fn lockstep_rules(report: &mut Report, s: &Samples, e: &Expect) {
 fn realtime_rules(report: &mut Report, s: &Samples, e: &Expect) {
     let t = e.period_ns;
     let all = &s.all;
+    // The stamp steps over consecutive samples, for the timing figures.
+    let mut stamp_steps: Vec<u64> = all
+        .windows(2)
+        .filter(|w| w[1].m.seq == w[0].m.seq + 1)
+        .map(|w| w[1].m.stamp_ns.saturating_sub(w[0].m.stamp_ns))
+        .collect();
+    let late_periods = stamp_steps
+        .iter()
+        .map(|&d| ((d as f64 / t as f64).round() as u64).saturating_sub(1))
+        .sum();
+    let longest_gap_ns = stamp_steps.iter().copied().max().unwrap_or(0);
+    stamp_steps.sort_unstable();
     // Period: over the driver's own stamps, and at the checker.
     let (a, b) = (all[0], all[all.len() - 1]);
     // Samples published in between: by seq, unless seq itself is broken.
@@ -425,6 +466,16 @@ fn realtime_rules(report: &mut Report, s: &Samples, e: &Expect) {
     let tripped = lat.len();
     let n = s.trials.len();
     let median = percentile(&lat, 0.5);
+    report.timing = Some(TimingFigures {
+        period_ns: t,
+        steps: stamp_steps.len() as u64,
+        late_periods,
+        longest_gap_ns,
+        median_step_ns: percentile(&stamp_steps, 0.5),
+        checker_longest_stall_ns: s.checker_longest_stall_ns,
+        trip_median_ns: median,
+        trip_limit_ns: limit,
+    });
     report.check(
         "watchdog.trip",
         "§6",

@@ -81,6 +81,11 @@ pub struct Samples {
     pub lockstep: Option<Lockstep>,
     /// Watchdog trials (real time only).
     pub trials: Vec<Trial>,
+    /// The longest the checker itself went between two polls for a sample
+    /// [ns]: how long this process was stalled (descheduled, or the machine
+    /// paused), measured on its own clock. Not a verdict: it says how far
+    /// the machine, rather than the driver, can explain a timing clause.
+    pub checker_longest_stall_ns: u64,
 }
 
 impl Samples {
@@ -96,6 +101,8 @@ struct Controller {
     ports: ControllerPorts,
     next_seq: u64,
     expect: Expect,
+    /// See [`Samples::checker_longest_stall_ns`].
+    longest_stall_ns: u64,
 }
 
 impl Controller {
@@ -128,13 +135,18 @@ impl Controller {
         let _ = self.ports.send_command(&cmd);
     }
 
-    /// Polls for the next sample until `deadline`.
+    /// Polls for the next sample until `deadline`, and notes the longest
+    /// gap between two of its own polls.
     fn wait(&mut self, deadline: Instant) -> Option<Sample> {
         let mut spins = 0u32;
+        let mut last_poll = now_ns();
         loop {
             if let Ok(Some(m)) = self.ports.read_measurement() {
                 return Some(Sample { m, at_ns: now_ns() });
             }
+            let now = now_ns();
+            self.longest_stall_ns = self.longest_stall_ns.max(now.saturating_sub(last_poll));
+            last_poll = now;
             if Instant::now() >= deadline {
                 return None;
             }
@@ -175,6 +187,7 @@ pub fn run(report: &mut Report, opts: &IpcOptions, expect: &Expect) -> Option<Sa
         ports,
         next_seq: 1,
         expect: expect.clone(),
+        longest_stall_ns: 0,
     };
     let mut s = Samples::default();
     if expect.lockstep {
@@ -188,6 +201,7 @@ pub fn run(report: &mut Report, opts: &IpcOptions, expect: &Expect) -> Option<Sa
     if expect.lockstep {
         let _ = c.wait(Instant::now() + Duration::from_millis(200));
     }
+    s.checker_longest_stall_ns = c.longest_stall_ns;
     Some(s)
 }
 
