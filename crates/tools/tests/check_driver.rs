@@ -420,8 +420,9 @@ fn passes_against_the_python_driver() {
 }
 
 /// Runs `faulty_driver --fault <fault>` and the checker; the clauses in
-/// `expected` must fail, and nothing else but timing clauses may.
-fn broken(fault: &str, lockstep: bool, expected: &[&str]) {
+/// `expected` must fail, and nothing else but timing clauses and those in
+/// `may` (a consequence of the fault that depends on a race) may.
+fn broken(fault: &str, lockstep: bool, expected: &[&str], may: &[&str]) {
     let p = prefix(&format!("chk-{fault}"));
     let pacing = if lockstep { "--lockstep" } else { "--realtime" };
     let _driver = Kid::spawn(
@@ -436,10 +437,10 @@ fn broken(fault: &str, lockstep: bool, expected: &[&str]) {
         check(&p, &[&RT[..], &["3"]].concat())
     };
     assert_eq!(v.code, 1, "{fault}: exit code: {:#}", v.json);
-    assert_failures(fault, &v, expected);
+    assert_failures(fault, &v, expected, may);
 }
 
-fn assert_failures(what: &str, v: &Verdicts, expected: &[&str]) {
+fn assert_failures(what: &str, v: &Verdicts, expected: &[&str], may: &[&str]) {
     for id in expected {
         assert!(
             v.failed.contains(*id),
@@ -450,7 +451,10 @@ fn assert_failures(what: &str, v: &Verdicts, expected: &[&str]) {
     let stray: Vec<_> = v
         .failed
         .iter()
-        .filter(|id| !expected.contains(&id.as_str()) && !TIMING.contains(&id.as_str()))
+        .filter(|id| {
+            let id = id.as_str();
+            !expected.contains(&id) && !TIMING.contains(&id) && !may.contains(&id)
+        })
         .collect();
     assert!(
         stray.is_empty(),
@@ -462,11 +466,13 @@ fn assert_failures(what: &str, v: &Verdicts, expected: &[&str]) {
 #[test]
 fn fails_on_the_right_clauses_against_broken_drivers() {
     let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    broken("watchdog-50ms", false, &["watchdog.trip"]);
-    broken("repeat-seq", false, &["seq.increment"]);
-    broken("no-trip-count", false, &["watchdog.count"]);
-    broken("ignore-enable", true, &["enable.zero_is_safe"]);
-    broken("extra-bit", true, &["status.defined"]);
+    broken("watchdog-50ms", false, &["watchdog.trip"], &[]);
+    broken("repeat-seq", false, &["seq.increment"], &[]);
+    broken("no-trip-count", false, &["watchdog.count"], &[]);
+    broken("ignore-enable", true, &["enable.zero_is_safe"], &[]);
+    broken("extra-bit", true, &["status.defined"], &[]);
+    // A free-running driver may or may not have published before the
+    // checker attached: lockstep.first fails only in the second case.
     broken(
         "free-run",
         true,
@@ -476,8 +482,14 @@ fn fails_on_the_right_clauses_against_broken_drivers() {
             "lockstep.stamp",
             "seq.increment",
         ],
+        &["lockstep.first"],
     );
-    broken("wrong-type", true, &["type.measurement", "service.command"]);
+    broken(
+        "wrong-type",
+        true,
+        &["type.measurement", "service.command"],
+        &[],
+    );
 }
 
 #[test]
@@ -489,7 +501,7 @@ fn fails_on_channels_pacing_and_domain_mismatches() {
     let p = prefix("chk-channels");
     let _plant = lockstep_plant(&cfg, &p, &["--channels", "3"]);
     let v = check(&p, &["--lockstep", "--rate", "1000", "--channels", "4"]);
-    assert_failures("--channels 3", &v, &["channels"]);
+    assert_failures("--channels 3", &v, &["channels"], &[]);
     drop(_plant);
     // A lockstep plant, checked as a real-time one: the pacing flags differ
     // (and a lockstep plant never trips its watchdog).
@@ -521,7 +533,7 @@ fn fails_on_channels_pacing_and_domain_mismatches() {
     );
     std::thread::sleep(Duration::from_secs(2));
     let v = check(&p, &["--lockstep", "--rate", "1000"]);
-    assert_failures("another domain", &v, &["service.measurement"]);
+    assert_failures("another domain", &v, &["service.measurement"], &[]);
     let measured = v.json["clauses"][0]["measured"].as_str().unwrap();
     assert!(measured.contains("same iceoryx2 config"), "{measured}");
     // With the same config, it is found.
