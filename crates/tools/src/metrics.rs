@@ -46,7 +46,12 @@
 //! * **measured_impacts**: the onsets in the measured force (the Schmitt
 //!   trigger), always; beside a plant count it shows what a sensor of this
 //!   noise would report.
-//! * **peak_force_n**: the largest measured force sample.
+//! * **Which force.** With the plant's ground truth (`"plant"` above) every
+//!   force metric below (peaks, settling) is of the plant's exact contact
+//!   force; a cell's offset or noise is the sensor's error, not the
+//!   contact's force (a +0.1 N offset would otherwise never "settle" in a
+//!   ±0.1 N band). Without it they are of the measured force.
+//! * **peak_force_n**: the largest force sample.
 //! * **first_impact_peak_n**: the largest force sample of the first contact
 //!   (from its onset to its end, or to the end of the trace); `None`
 //!   without contact.
@@ -552,57 +557,42 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
     let t = run.t;
     let f = run.force;
     let n = t.len();
+    // The force metrics (peaks, settling) are of the plant's true contact
+    // force when the trace carries it: a biased or noisy cell would report
+    // its own error as force (a +0.1 N offset never "settles" in a ±0.1 N
+    // band). Onsets by the measured force still come from `f` below.
+    let ff = run.truth_onsets.map_or(f, |(_, cf)| cf);
 
     // Contact onsets and losses: Schmitt trigger with thresholds tied to
-    // the measured noise (module docs).
+    // the measured noise (module docs); with the plant's ground truth the
+    // onsets, first contact and peaks are of its exact force (> 0 is
+    // contact: a Hertz force is exactly zero out of contact).
     let noise = force_noise(f);
     let (contact_on, contact_off) = p.thresholds_for_noise(noise);
-    let mut in_contact = false;
-    let mut impacts = 0u32;
-    let mut losses = 0u32;
-    let mut first_contact = None;
-    let mut first_peak: Option<f64> = None;
-    let mut later_peak: Option<f64> = None;
-    for i in 0..n {
-        if !in_contact && f[i] > contact_on {
-            in_contact = true;
-            impacts += 1;
-            if first_contact.is_none() {
-                first_contact = Some(if i == 0 {
-                    t[0]
-                } else {
-                    crossing(t[i - 1], f[i - 1], t[i], f[i], contact_on)
-                });
-            }
-        } else if in_contact && f[i] <= contact_off {
-            in_contact = false;
-            losses += 1;
-        }
-        if in_contact {
-            let slot = if impacts == 1 {
-                &mut first_peak
-            } else {
-                &mut later_peak
-            };
-            *slot = Some(slot.map_or(f[i], |x: f64| x.max(f[i])));
-        }
-    }
+    let measured = schmitt(t, f, contact_on, contact_off);
+    let events = match run.truth_onsets {
+        Some((_, cf)) => schmitt(t, cf, 0.0, 0.0),
+        None => measured,
+    };
+    let (impacts, losses) = (measured.impacts, measured.losses);
+    let (first_contact, first_peak, later_peak) =
+        (events.first_contact, events.first_peak, events.later_peak);
 
-    let peak_force = f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let peak_force = ff.iter().copied().fold(f64::NEG_INFINITY, f64::max);
 
     // Settling: the last sample outside the band decides.
     let half_width = p.settle_band * p.f_desired;
     let outside = |x: f64| (x - p.f_desired).abs() > half_width;
-    let settle = match (0..n).rev().find(|&i| outside(f[i])) {
+    let settle = match (0..n).rev().find(|&i| outside(ff[i])) {
         None => Some(t[0]),
         Some(k) if k + 1 == n => None,
         Some(k) => {
-            let edge = if f[k] > p.f_desired {
+            let edge = if ff[k] > p.f_desired {
                 p.f_desired + half_width
             } else {
                 p.f_desired - half_width
             };
-            Some(crossing(t[k], f[k], t[k + 1], f[k + 1], edge))
+            Some(crossing(t[k], ff[k], t[k + 1], ff[k + 1], edge))
         }
     };
 
@@ -651,6 +641,55 @@ pub fn impact_metrics(run: &RunTrace<'_>, p: &MetricParams) -> ImpactMetrics {
             .truth_onsets
             .map(|(onsets, cf)| onsets + u32::from(cf[0] > 0.0)),
     }
+}
+
+/// What a Schmitt trigger sees in one force trace.
+#[derive(Debug, Clone, Copy)]
+struct Contacts {
+    impacts: u32,
+    losses: u32,
+    first_contact: Option<f64>,
+    first_peak: Option<f64>,
+    later_peak: Option<f64>,
+}
+
+/// Onsets above `on`, ends at or below `off` (`off` ≤ `on`) of `f` [N] over
+/// `t` [s], with the first onset's interpolated time and the peaks of the
+/// first and of any later contact.
+fn schmitt(t: &[f64], f: &[f64], on: f64, off: f64) -> Contacts {
+    let mut c = Contacts {
+        impacts: 0,
+        losses: 0,
+        first_contact: None,
+        first_peak: None,
+        later_peak: None,
+    };
+    let mut in_contact = false;
+    for i in 0..f.len() {
+        if !in_contact && f[i] > on {
+            in_contact = true;
+            c.impacts += 1;
+            if c.first_contact.is_none() {
+                c.first_contact = Some(if i == 0 {
+                    t[0]
+                } else {
+                    crossing(t[i - 1], f[i - 1], t[i], f[i], on)
+                });
+            }
+        } else if in_contact && f[i] <= off {
+            in_contact = false;
+            c.losses += 1;
+        }
+        if in_contact {
+            let slot = if c.impacts == 1 {
+                &mut c.first_peak
+            } else {
+                &mut c.later_peak
+            };
+            *slot = Some(slot.map_or(f[i], |x: f64| x.max(f[i])));
+        }
+    }
+    c
 }
 
 /// The mean and the worst of every metric over an ensemble of runs of one
