@@ -598,11 +598,19 @@ pub fn run<P: PlantIo>(
                 measurement: last,
                 command: cmd,
                 mode: cmd.mode,
-                timing: CycleTiming {
-                    wake_latency_ns: tick.as_ref().map_or(0, |t: &Tick| t.latency_ns),
-                    read_ns: phases.read_ns,
-                    compute_ns: phases.compute_ns,
-                    write_ns: phases.write_ns,
+                timing: {
+                    let sup = ctrl.supervisor();
+                    let (tare_offset_n, tare_sigma_n, tare_state) = sup.tare();
+                    CycleTiming {
+                        wake_latency_ns: tick.as_ref().map_or(0, |t: &Tick| t.latency_ns),
+                        read_ns: phases.read_ns,
+                        compute_ns: phases.compute_ns,
+                        write_ns: phases.write_ns,
+                        tare_offset_n,
+                        tare_sigma_n,
+                        tare_state,
+                        health: sup.health().0.map_or(0, |s| s.code()),
+                    }
                 },
             });
         }

@@ -65,6 +65,7 @@
 //!                 read_ns: phases.read_ns,
 //!                 compute_ns: phases.compute_ns,
 //!                 write_ns: phases.write_ns,
+//!                 ..CycleTiming::default()
 //!             },
 //!             ..CycleRecord::default()
 //!         });

@@ -20,10 +20,11 @@ pub const METADATA_NAME: &str = "flexlink";
 pub const SUMMARY_METADATA_NAME: &str = "flexlink-summary";
 /// Version of the recording layout (channels, fields, metadata keys),
 /// in the `format_version` key of the `flexlink` metadata. The reader
-/// decodes this version only and refuses others by name. 3: adds
+/// decodes this version only and refuses others by name. 4: the force
+/// tare and the health state on `/timing`; 3: adds
 /// `Measurement.watchdog_trips`, and `/truth` in the protocol's field
 /// order; 2: CDR; 1: JSON.
-pub const FORMAT_VERSION: &str = "3";
+pub const FORMAT_VERSION: &str = "4";
 
 /// What a recording says about itself, stored in its `flexlink` metadata
 /// record at creation.

@@ -487,6 +487,10 @@ message! {
         read_ns: u64, "read_ns", "read phase: receive the measurement [ns]";
         compute_ns: u64, "compute_ns", "compute phase: supervisor and laws [ns]";
         write_ns: u64, "write_ns", "write phase: send the command [ns]";
+        tare_offset_n: f64, "tare_offset_N", "force tare offset subtracted from the force [N] (running mean while the tare runs)";
+        tare_sigma_n: f64, "tare_sigma_N", "force noise sigma measured by the tare [N]";
+        tare_state: u32, "tare_state", "0 no tare yet, 1 running, 2 final";
+        health: u32, "health", "health monitor's last window: 0 healthy, 1 saturation, 2 force band, 3 piezo RMS";
     }
     derived {
         busy_ns: u64 = |r| {
@@ -607,6 +611,10 @@ mod tests {
                 read_ns: 32,
                 compute_ns: 33,
                 write_ns: 34,
+                tare_offset_n: f(35),
+                tare_sigma_n: f(36),
+                tare_state: 2,
+                health: 3,
             },
         }
     }
@@ -828,9 +836,10 @@ mod tests {
     fn the_format_version_names_the_layout() {
         let (layout, h) = layout_fingerprint();
         // Version 3 added Measurement.watchdog_trips and put PlantTruth's
-        // fields in the protocol's order.
+        // fields in the protocol's order; version 4 the force tare and the
+        // health monitor's state on /timing.
         assert!(
-            (FORMAT_VERSION, h) == ("3", 0xa319_ae52_9135_f3ec),
+            (FORMAT_VERSION, h) == ("4", 0xe8fd_4ea4_4d7c_586c),
             "the recording layout changed (fingerprint {h:#018x}, format version \
              {FORMAT_VERSION}):\n{layout}\nbump recorder::FORMAT_VERSION and put the new \
              version and fingerprint here"

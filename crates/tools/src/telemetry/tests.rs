@@ -83,6 +83,10 @@ pub(crate) fn records(n: u64) -> Vec<CycleRecord> {
                 read_ns: b.next() >> 44,
                 compute_ns: b.next() >> 44,
                 write_ns: b.next() >> 44,
+                tare_offset_n: b.any_f64(),
+                tare_sigma_n: b.any_f64(),
+                tare_state: (i % 3) as u32,
+                health: (i % 4) as u32,
             };
             r
         })
