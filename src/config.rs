@@ -396,6 +396,9 @@ pub struct HealthConfig {
     pub window: f64,
     /// Unhealthy windows in a row that raise an alarm [-].
     pub windows: u32,
+    /// Saturated windows in a row that raise an alarm [-].
+    #[serde(default = "default_saturation_windows")]
+    pub saturation_windows: u32,
     /// Largest healthy share of cycles with a clamped output [-].
     pub saturation_share: f64,
     /// Largest healthy share of Regulate samples outside the settle band [-].
@@ -404,11 +407,16 @@ pub struct HealthConfig {
     pub voltage_rms: f64,
 }
 
+fn default_saturation_windows() -> u32 {
+    5
+}
+
 impl Default for HealthConfig {
     fn default() -> Self {
         Self {
             window: 0.1,
             windows: 2,
+            saturation_windows: default_saturation_windows(),
             saturation_share: 0.5,
             band_share: 0.5,
             voltage_rms: 50.0,
@@ -459,6 +467,20 @@ pub struct RobustDesignConfig {
     pub washout_rad_s: f64,
     /// SLSQP objective evaluations per active-set round [-].
     pub max_evaluations: usize,
+    /// The largest RMS joint torque the configured sensor noise may make
+    /// through the loop (`stability::noise`), approach and contact [N·m].
+    #[serde(default = "default_noise_torque")]
+    pub max_noise_torque_rms: f64,
+    /// The largest RMS plate voltage it may make, worst plate [V].
+    #[serde(default = "default_noise_voltage")]
+    pub max_noise_voltage_rms: f64,
+}
+
+fn default_noise_torque() -> f64 {
+    1.0
+}
+fn default_noise_voltage() -> f64 {
+    25.0
 }
 
 impl Default for RobustDesignConfig {
@@ -469,6 +491,8 @@ impl Default for RobustDesignConfig {
             gain_reduction: 0.3,
             washout_rad_s: 2.0,
             max_evaluations: 400,
+            max_noise_torque_rms: default_noise_torque(),
+            max_noise_voltage_rms: default_noise_voltage(),
         }
     }
 }
@@ -1269,6 +1293,13 @@ impl Config {
                 "must be in 1..=1000",
             );
         }
+        if !(1..=1000).contains(&hc.saturation_windows) {
+            v.fail(
+                "supervisor.health.saturation_windows",
+                hc.saturation_windows,
+                "must be in 1..=1000",
+            );
+        }
         v.range(
             "supervisor.health.saturation_share",
             hc.saturation_share,
@@ -1425,6 +1456,14 @@ impl Config {
         }
         v.range("design.robust.gain_reduction", rd.gain_reduction, 0.01, 1.0);
         v.positive("design.robust.washout_rad_s", rd.washout_rad_s);
+        v.positive(
+            "design.robust.max_noise_torque_rms",
+            rd.max_noise_torque_rms,
+        );
+        v.positive(
+            "design.robust.max_noise_voltage_rms",
+            rd.max_noise_voltage_rms,
+        );
         if rd.max_evaluations == 0 || rd.max_evaluations > 100_000 {
             v.fail(
                 "design.robust.max_evaluations",

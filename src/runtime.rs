@@ -317,7 +317,7 @@ impl core::fmt::Display for LoopEvent {
                     };
                     write!(
                         f,
-                        ") over supervisor.health.windows windows in a row: {what} (t = {time_s:.4} s)"
+                        ") for supervisor.health.windows (saturation: saturation_windows) windows in a row: {what} (t = {time_s:.4} s)"
                     )
                 }
             },

@@ -94,8 +94,13 @@ fn daemon_runs_in_process_against_a_lockstep_plant_and_serves_the_operator() {
         record: Some(rec.clone()),
         ..Default::default()
     };
-    let loaded = daemon::load_config(&opts).expect("default config");
+    let mut loaded = daemon::load_config(&opts).expect("default config");
     assert_eq!(loaded.config.ipc.prefix, p, "--prefix applied");
+    // The stand-in plant never moves: a jammed joint, against which the
+    // approach PD saturates the drive for good, and the health monitor
+    // rightly stops the run (sustained saturation). This test is about the
+    // operator's path, so that judgement is off here.
+    loaded.config.supervisor.health.saturation_share = 1.0;
 
     let shared = Arc::new(LoopShared::default());
     let plant_stop = Arc::new(AtomicBool::new(false));

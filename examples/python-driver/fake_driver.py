@@ -60,7 +60,7 @@ class PlantTruth(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "flexlink/plant-truth/v2"
+        return "flexlink/plant-truth/v3"
 
 
 class Measurement(ctypes.Structure):
@@ -82,7 +82,7 @@ class Measurement(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "flexlink/measurement/v2"
+        return "flexlink/measurement/v3"
 
 
 class Command(ctypes.Structure):
@@ -102,7 +102,7 @@ class Command(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "flexlink/command/v2"
+        return "flexlink/command/v3"
 
 
 # iceoryx2 matches type name, size and alignment: a drift here is a protocol bug.

@@ -374,6 +374,22 @@ fn joint(regime: Regime, ny: usize) -> (DMatrix<f64>, bool) {
     }
 }
 
+/// The command's dependence on the controller state and on the measured
+/// outputs in `regime`: u = E·C_k·x_k + K_y·y with K_y = E·D_k + G (E
+/// drops the law's torque row in the approach, G is the joint law),
+/// returned as (E·C_k, K_y).
+pub fn joint_feedback(regime: Regime, ctl: &ControllerMatrices) -> (DMatrix<f64>, DMatrix<f64>) {
+    let ny = ctl.d.ncols();
+    let (g, torque_from_law) = joint(regime, ny);
+    let mut e_dk = ctl.d.clone();
+    let mut e_ck = ctl.c.clone();
+    if !torque_from_law {
+        e_dk.row_mut(0).fill(0.0);
+        e_ck.row_mut(0).fill(0.0);
+    }
+    (e_ck, e_dk + g)
+}
+
 /// The one-period transition matrix of the closed loop, state
 /// [plant; controller; previous command (if delayed)].
 ///

@@ -16,6 +16,7 @@
 
 pub mod closed_loop;
 pub mod force_margin;
+pub mod noise;
 pub mod robust;
 pub mod sampled;
 pub mod verified;

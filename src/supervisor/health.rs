@@ -8,12 +8,14 @@
 //! stays Regulate, and the arm buzzes at 161 V. The monitor judges the loop
 //! over windows of `supervisor.health.window` seconds and raises an
 //! [`Alarm`] when one of these holds for `supervisor.health.windows`
-//! windows in a row:
+//! windows in a row (`saturation_windows` for saturation):
 //!
 //! - [`Symptom::Saturation`] (any active mode): more than
-//!   `saturation_share` of the window's cycles had an output clamped. A
-//!   design expects short saturation around an impact (37 ms in the
-//!   default run), not most of every window;
+//!   `saturation_share` of the window's cycles had an output clamped, for
+//!   `saturation_windows` (5: 0.5 s) windows in a row. A design expects
+//!   saturation around an impact (37 ms in the default run; 0.2 s of
+//!   clipped plates for the paper's gains on a 4-mode plant, which then
+//!   settle), not for half a second on end;
 //! - [`Symptom::ForceBand`] (Regulate): more than `band_share` of the
 //!   window's accepted samples had |f − f_d| > `settle_band`·f_d, the band
 //!   the controller declared settled in;
@@ -84,6 +86,8 @@ pub struct HealthParams {
     pub window_cycles: u32,
     /// Unhealthy windows in a row that raise an alarm, ≥ 1.
     pub windows: u32,
+    /// Saturated windows in a row that raise an alarm, ≥ 1.
+    pub saturation_windows: u32,
     /// Largest healthy share of saturated cycles [-].
     pub saturation_share: f64,
     /// Largest healthy share of out-of-band samples in Regulate [-].
@@ -103,6 +107,7 @@ pub struct HealthMonitor {
     out_of_band: u32,
     v_sq: f64,
     bad_windows: u32,
+    saturated_windows: u32,
     last: Option<Symptom>,
 }
 
@@ -118,6 +123,7 @@ impl HealthMonitor {
             out_of_band: 0,
             v_sq: 0.0,
             bad_windows: 0,
+            saturated_windows: 0,
             last: None,
         }
     }
@@ -136,9 +142,9 @@ impl HealthMonitor {
         self.last
     }
 
-    /// Unhealthy windows in a row so far.
+    /// Unhealthy windows in a row so far (saturated ones counted apart).
     pub fn bad_windows(&self) -> u32 {
-        self.bad_windows
+        self.bad_windows.max(self.saturated_windows)
     }
 
     /// Its parameters.
@@ -172,15 +178,22 @@ impl HealthMonitor {
             return None;
         }
         let symptom = self.judge();
-        let (bad, last) = (self.bad_windows, symptom);
+        let saturated = matches!(symptom, Some(Symptom::Saturation(_)));
+        let other = symptom.is_some() && !saturated;
+        let (bad, sat) = (self.bad_windows, self.saturated_windows);
         *self = Self {
-            bad_windows: if symptom.is_some() { bad + 1 } else { 0 },
-            last,
+            bad_windows: if other { bad + 1 } else { 0 },
+            saturated_windows: if saturated { sat + 1 } else { 0 },
+            last: symptom,
             ..Self::new(self.params)
         };
+        let p = self.params;
+        let due = (other && self.bad_windows >= p.windows.max(1))
+            || (saturated && self.saturated_windows >= p.saturation_windows.max(1));
         match symptom {
-            Some(s) if self.bad_windows >= self.params.windows.max(1) => {
+            Some(s) if due => {
                 self.bad_windows = 0;
+                self.saturated_windows = 0;
                 Some(Alarm { symptom: s })
             }
             _ => None,
@@ -219,6 +232,7 @@ mod tests {
     const P: HealthParams = HealthParams {
         window_cycles: 10,
         windows: 2,
+        saturation_windows: 3,
         saturation_share: 0.5,
         band_share: 0.5,
         voltage_rms: 50.0,
@@ -255,15 +269,19 @@ mod tests {
     }
 
     #[test]
-    fn two_saturated_windows_in_a_row_alarm_once() {
+    fn three_saturated_windows_in_a_row_alarm_once() {
         let mut h = HealthMonitor::new(P);
-        assert_eq!(window(&mut h, false, |k| k < 6, |_| false, 0.0), None);
+        for _ in 0..2 {
+            assert_eq!(window(&mut h, false, |k| k < 6, |_| false, 0.0), None);
+        }
         assert_eq!(h.symptom(), Some(Symptom::Saturation(0.6)));
-        assert_eq!(h.bad_windows(), 1);
+        assert_eq!(h.bad_windows(), 2);
         let a = window(&mut h, false, |k| k < 6, |_| false, 0.0).unwrap();
         assert_eq!(a.symptom, Symptom::Saturation(0.6));
-        // The run starts again: the next alarm needs two more windows.
-        assert_eq!(window(&mut h, false, |_| true, |_| false, 0.0), None);
+        // The run starts again: the next alarm needs three more windows.
+        for _ in 0..2 {
+            assert_eq!(window(&mut h, false, |_| true, |_| false, 0.0), None);
+        }
         assert!(window(&mut h, false, |_| true, |_| false, 0.0).is_some());
     }
 
@@ -271,7 +289,9 @@ mod tests {
     fn a_good_window_breaks_the_run() {
         let mut h = HealthMonitor::new(P);
         window(&mut h, false, |_| true, |_| false, 0.0);
+        window(&mut h, false, |_| true, |_| false, 0.0);
         assert_eq!(window(&mut h, false, |_| false, |_| false, 0.0), None);
+        assert_eq!(window(&mut h, false, |_| true, |_| false, 0.0), None);
         assert_eq!(window(&mut h, false, |_| true, |_| false, 0.0), None);
     }
 

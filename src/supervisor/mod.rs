@@ -534,6 +534,7 @@ impl SupervisorParams {
             health: HealthParams {
                 window_cycles: cycles(s.health.window),
                 windows: s.health.windows,
+                saturation_windows: s.health.saturation_windows,
                 saturation_share: s.health.saturation_share,
                 band_share: s.health.band_share,
                 voltage_rms: s.health.voltage_rms,

@@ -66,7 +66,12 @@ pub const MAX_CHANNELS: usize = 8;
 ///   a deadline, an outcome), and [`Measurement::watchdog_trips`], a
 ///   cumulative watchdog trip count that a controller cannot miss (a trip
 ///   flag on one sample can be lost in a sequence gap).
-pub const PROTOCOL_VERSION: u32 = 2;
+/// - v3: [`ControllerStatus`] carries the force tare (offset, σ̂, contact
+///   threshold, state) and the health monitor (last window, alarms,
+///   degraded), and two fault bits ([`fault::FORCE_SENSOR`],
+///   [`fault::LIMIT_CYCLE`]); the measurement and the command keep their
+///   v2 layout, but every name moves with the version.
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The longest plant watchdog timeout the protocol allows [ns], exclusive:
 /// a driver zeroes its outputs *before* 10 ms without a new command.
@@ -277,7 +282,7 @@ pub mod mode {
 /// that recordings and metrics see what no sensor sees. A hardware driver
 /// leaves it zeroed and clears [`plant_status::TRUTH_VALID`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/plant-truth/v2")]
+#[type_name("flexlink/plant-truth/v3")]
 #[repr(C)]
 pub struct PlantTruth {
     /// Tip displacement y = (r_h+L)·θ + ψ(L)ᵀ·q_b [m], + towards the surface.
@@ -307,7 +312,7 @@ pub struct PlantTruth {
 
 /// One sample of the plant, published once per control period.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/measurement/v2")]
+#[type_name("flexlink/measurement/v3")]
 #[repr(C)]
 pub struct Measurement {
     /// Starts at 1 and increments by exactly 1 per published sample.
@@ -341,7 +346,7 @@ pub struct Measurement {
 
 /// The actuator command, published once per control period.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/command/v2")]
+#[type_name("flexlink/command/v3")]
 #[repr(C)]
 pub struct Command {
     /// Starts at 1 and increments by exactly 1 per published command.
@@ -485,7 +490,7 @@ pub const MAX_SET_PARAMS: usize = 3;
 
 /// One parameter of a `SET`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/param-value/v2")]
+#[type_name("flexlink/param-value/v3")]
 #[repr(C)]
 pub struct ParamValue {
     /// A [`param`] value.
@@ -510,7 +515,7 @@ pub const DEFAULT_REQUEST_WINDOW_NS: u64 = 500_000_000;
 /// reach in time is never applied later, and the answer says so
 /// ([`outcome::EXPIRED`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/control-request/v2")]
+#[type_name("flexlink/control-request/v3")]
 #[repr(C)]
 pub struct ControlRequest {
     /// A [`request_kind`] value.
@@ -579,7 +584,7 @@ pub const MESSAGE_LEN: usize = 160;
 
 /// The controller's answer to a [`ControlRequest`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("flexlink/control-response/v2")]
+#[type_name("flexlink/control-response/v3")]
 #[repr(C)]
 pub struct ControlResponse {
     /// An [`outcome`] value: refused, applied, expired or unknown.

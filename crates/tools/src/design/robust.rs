@@ -153,6 +153,57 @@ pub struct RobustDesign {
     pub report: RobustnessReport,
     /// The absolute plant ranges of that set, recorded in the gains file.
     pub verified: flexlink::config::VerifiedRanges,
+    /// The RMS commands the configured sensor noise makes on the configured
+    /// plant, per regime (approach, contact).
+    pub noise: NoiseReport,
+}
+
+/// The noise analysis of a design (`flexlink::stability::noise`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct NoiseReport {
+    /// σ per sensor channel: θ [rad], θ̇ [rad/s], f [N], v_ps [V].
+    pub sensor_sigma: [f64; 4],
+    /// Approach and contact.
+    pub regimes: Vec<(String, flexlink::stability::noise::NoiseRms)>,
+    /// `design.robust.max_noise_torque_rms` [N·m].
+    pub max_torque_rms: f64,
+    /// `design.robust.max_noise_voltage_rms` [V].
+    pub max_voltage_rms: f64,
+}
+
+impl NoiseReport {
+    /// True if every regime is within both bounds.
+    pub fn within_bounds(&self) -> bool {
+        self.regimes
+            .iter()
+            .all(|(_, r)| r.torque_nm <= self.max_torque_rms && r.voltage_v <= self.max_voltage_rms)
+    }
+}
+
+/// The noise analysis of `ctl` on the configured plant of `cfg`.
+pub fn noise_report(cfg: &Config, ctl: &ControllerMatrices) -> Result<NoiseReport, DesignError> {
+    use flexlink::stability::noise::{SensorNoise, output_rms};
+    let noise = SensorNoise::from_config(cfg);
+    let plant = flexlink::stability::robust::configured_plant(cfg)
+        .map_err(|e| DesignError::Sampled(e.to_string()))?;
+    let joint = JointParams::from_config(cfg);
+    let [approach, contact, _] = joint.regimes(plant.contact_stiffness);
+    let mut regimes = Vec::new();
+    for reg in [approach, contact] {
+        let sampled = plant
+            .case
+            .sample(reg, cfg.period())
+            .map_err(|e| DesignError::Sampled(e.to_string()))?;
+        let r =
+            output_rms(&sampled, ctl, &noise).map_err(|e| DesignError::Sampled(e.to_string()))?;
+        regimes.push((reg.name().to_string(), r));
+    }
+    Ok(NoiseReport {
+        sensor_sigma: [noise.theta, noise.theta_dot, noise.force, noise.vps],
+        regimes,
+        max_torque_rms: cfg.design.robust.max_noise_torque_rms,
+        max_voltage_rms: cfg.design.robust.max_noise_voltage_rms,
+    })
 }
 
 /// One active-set round.
@@ -924,6 +975,11 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         }
     }
     let report = report.ok_or_else(|| DesignError::Sampled("no round ran".into()))?;
+    let ctl = matrices(&layout, &x, period).map_err(DesignError::Sampled)?;
+    let noise = noise_report(cfg, &ctl)?;
+    // Gains whose noise response exceeds the bounds are not usable on the
+    // configured sensors, however well damped.
+    let feasible = feasible && noise.within_bounds();
     Ok(RobustDesign {
         design: layout.design(&x),
         reached: x[layout.t_index()],
@@ -933,6 +989,7 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         cases: cases.iter().map(|c| c.label.clone()).collect(),
         report,
         verified: flexlink::stability::verified::verified_ranges(cfg),
+        noise,
     })
 }
 
@@ -979,6 +1036,14 @@ impl RobustDesign {
             "rounds": self.rounds,
             "design_cases": self.cases,
             "gains": self.design.to_gains(String::new()),
+            "noise_rms": {
+                "sensor_sigma": {"theta_rad": self.noise.sensor_sigma[0], "theta_dot_rad_s": self.noise.sensor_sigma[1],
+                                 "force_n": self.noise.sensor_sigma[2], "v_ps_v": self.noise.sensor_sigma[3]},
+                "regimes": self.noise.regimes.iter().map(|(k, r)| serde_json::json!({"regime": k, "torque_nm": r.torque_nm, "voltage_v": r.voltage_v})).collect::<Vec<_>>(),
+                "max_torque_nm": self.noise.max_torque_rms,
+                "max_voltage_v": self.noise.max_voltage_rms,
+                "within_bounds": self.noise.within_bounds(),
+            },
             "robustness": {
                 "min_damping_required": self.report.min_damping_required,
                 "worst_radius": wr,
@@ -1013,6 +1078,18 @@ impl RobustDesign {
             self.report.plants.len(),
             self.report.min_damping_required
         );
+        for (k, r) in &self.noise.regimes {
+            let _ = writeln!(
+                out,
+                "sensor noise (σ_f {:.4} N, σ_v {:.4} V, σ_θ {:.2e} rad) in {k}: {r} (bounds {} N·m, {} V)",
+                self.noise.sensor_sigma[2],
+                self.noise.sensor_sigma[3],
+                self.noise.sensor_sigma[0],
+                self.noise.max_torque_rms,
+                self.noise.max_voltage_rms
+            );
+        }
+        let _ = writeln!(out);
         let _ = writeln!(
             out,
             "| plant | approach ρ | ζ_min | contact ρ | ζ_min | flight ρ | ζ_min |"
