@@ -33,7 +33,21 @@
 //!   a huge count;
 //! - `contact.stiffness` is at most [`MAX_CONTACT_STIFFNESS`]
 //!   (10¹² N/m^1.5, stiffer than diamond on diamond at a 1 m radius);
-//! - `rt.cpu` is below [`MAX_CPUS`] (the size of a `cpu_set_t`).
+//! - `rt.cpu` is below [`MAX_CPUS`] (the size of a `cpu_set_t`);
+//! - every force, torque and voltage key has a physical range
+//!   ([`MIN_FORCE`]…[`MAX_FORCE`], the force sensor's range of 10 kN, which
+//!   holds `supervisor.force_limit` and with it `control.force.desired`;
+//!   [`MAX_TORQUE`], [`MAX_VOLTAGE`]), and so has every key that reaches a
+//!   matrix function at start-up: the link, hub, tip, plates and material,
+//!   the contact stiffness (≥ [`MIN_CONTACT_STIFFNESS`]), the amplifier
+//!   bandwidth, the joint gains, K_pf (≤ [`MAX_KPF`]), the robustness
+//!   factors and every gain entry ([`MAX_GAIN_ENTRY`]). `control.force.desired
+//!   = 1e100` (with `supervisor.force_limit = 1e301`) made a linearised
+//!   contact of 10³⁷ N/m whose matrix exponential panicked inside nalgebra;
+//!   the ranges are wide (a 1 cm to 10 m link, a µN to 10 kN force) but
+//!   finite, and `stability::closed_loop::expm` refuses, with an error, what
+//!   slips through a combination of them (`tests/config_fuzz.rs` sweeps
+//!   every numeric key at 0, −0, 10⁻³⁰⁰, 10³⁰⁰ and "NaN").
 //!
 //! Values in messages are printed compactly ([`Compact`]: `1e308`, not 309
 //! digits), so that a reason still fits the 160-byte operator reply.
@@ -1307,6 +1321,7 @@ impl Config {
             v.fail("ipc.prefix", &self.ipc.prefix, e.to_string());
         }
         validate_rt_threads(&self.rt, &mut v);
+        validate_physical_ranges(self, &mut v);
         v.finish()
     }
 
@@ -1350,6 +1365,465 @@ fn validate_rt_threads(rt: &RtConfig, v: &mut Validator) {
         );
     }
 }
+
+/// The physical range of every force, torque and voltage key, and of every
+/// key that reaches a matrix function (the FE eigen-solve, the matrix
+/// exponential of the sampled loop, the closed-loop eigenvalues) — see
+/// "Bounds that protect the processes" in the module docs. A key that an
+/// earlier rule already refused is not reported twice.
+fn validate_physical_ranges(cfg: &Config, v: &mut Validator) {
+    const N: &str = "N";
+    const NM: &str = "N·m";
+    const V: &str = "V";
+    let sensor = "within the force sensor's range";
+    let f = &cfg.control.force;
+    v.bounded(
+        "control.force.desired",
+        f.desired,
+        MIN_FORCE,
+        MAX_FORCE,
+        N,
+        "at most supervisor.force_limit, within the force sensor's range",
+    );
+    v.bounded(
+        "control.force.contact_threshold",
+        f.contact_threshold,
+        MIN_FORCE,
+        MAX_FORCE,
+        N,
+        sensor,
+    );
+    v.bounded(
+        "control.force.kpf",
+        f.kpf,
+        0.0,
+        MAX_KPF,
+        "",
+        "the largest K_pf the start-up margin search tries",
+    );
+    let su = &cfg.supervisor;
+    v.bounded(
+        "supervisor.force_limit",
+        su.force_limit,
+        MIN_FORCE,
+        MAX_FORCE,
+        N,
+        "the force sensor's range",
+    );
+    v.bounded(
+        "supervisor.torque_fault",
+        su.torque_fault,
+        MIN_TORQUE,
+        MAX_TORQUE,
+        NM,
+        "a torque request no lab joint motor exceeds",
+    );
+    v.bounded(
+        "supervisor.voltage_fault",
+        su.voltage_fault,
+        MIN_VOLTAGE,
+        MAX_VOLTAGE_REQUEST,
+        V,
+        "a request threshold before saturation, not a voltage any amplifier makes",
+    );
+    v.bounded(
+        "supervisor.vps_range",
+        su.vps_range,
+        MIN_VOLTAGE,
+        MAX_VOLTAGE,
+        V,
+        "a piezo voltage",
+    );
+    v.bounded(
+        "supervisor.theta_range",
+        su.theta_range,
+        0.0,
+        MAX_ANGLE,
+        "rad",
+        "a joint angle",
+    );
+    v.bounded(
+        "supervisor.theta_dot_range",
+        su.theta_dot_range,
+        0.0,
+        MAX_ANGULAR_RATE,
+        "rad/s",
+        "a joint rate",
+    );
+    let l = &cfg.control.limits;
+    v.bounded(
+        "control.limits.torque",
+        l.torque,
+        MIN_TORQUE,
+        MAX_TORQUE,
+        NM,
+        "a lab joint motor",
+    );
+    v.bounded(
+        "control.limits.voltage",
+        l.voltage,
+        MIN_VOLTAGE,
+        MAX_VOLTAGE,
+        V,
+        "a piezo amplifier's range",
+    );
+    let a = &cfg.control.approach;
+    v.bounded(
+        "control.approach.kp",
+        a.kp,
+        0.0,
+        MAX_JOINT_GAIN,
+        "N·m/rad",
+        "a joint PD gain",
+    );
+    v.bounded(
+        "control.approach.kd",
+        a.kd,
+        0.0,
+        MAX_JOINT_GAIN,
+        "N·m·s/rad",
+        "a joint PD gain",
+    );
+    let pl = &cfg.plant;
+    v.bounded(
+        "plant.torque_limit",
+        pl.torque_limit,
+        MIN_TORQUE,
+        MAX_TORQUE,
+        NM,
+        "a lab joint motor",
+    );
+    v.bounded(
+        "plant.amplifier_limit",
+        pl.amplifier_limit,
+        MIN_VOLTAGE,
+        MAX_VOLTAGE,
+        V,
+        "a piezo amplifier's range",
+    );
+    v.bounded(
+        "plant.amplifier_bandwidth_hz",
+        pl.amplifier_bandwidth_hz,
+        1.0,
+        MAX_AMPLIFIER_BANDWIDTH_HZ,
+        "Hz",
+        "a piezo amplifier",
+    );
+    let n = &pl.sensors;
+    v.bounded(
+        "plant.sensors.force_noise",
+        n.force_noise,
+        0.0,
+        MAX_FORCE,
+        N,
+        sensor,
+    );
+    v.bounded(
+        "plant.sensors.force_bias",
+        n.force_bias,
+        -MAX_FORCE,
+        MAX_FORCE,
+        N,
+        sensor,
+    );
+    v.bounded(
+        "plant.sensors.vps_noise",
+        n.vps_noise,
+        0.0,
+        MAX_VOLTAGE,
+        V,
+        "a piezo voltage",
+    );
+    // 0 is an exact encoder; a resolution below 10⁻¹² rad/count (far finer
+    // than any encoder) overflows θ/resolution to infinity in the plant.
+    if n.encoder_resolution != 0.0 {
+        v.bounded(
+            "plant.sensors.encoder_resolution",
+            n.encoder_resolution,
+            MIN_ENCODER_RESOLUTION,
+            1.0,
+            "rad/count",
+            "0, or an encoder's resolution",
+        );
+    }
+    let b = &cfg.beam;
+    v.bounded(
+        "beam.length",
+        b.length,
+        MIN_BEAM_LENGTH,
+        MAX_BEAM_LENGTH,
+        "m",
+        "a lab link",
+    );
+    v.bounded(
+        "beam.thickness",
+        b.thickness,
+        MIN_DIMENSION,
+        1.0,
+        "m",
+        "a lab link",
+    );
+    v.bounded("beam.width", b.width, MIN_DIMENSION, 1.0, "m", "a lab link");
+    v.bounded(
+        "beam.flexural_rigidity",
+        b.flexural_rigidity,
+        1e-6,
+        1e9,
+        "N·m²",
+        "from a 10 µm polymer strip to a 30 cm steel box section",
+    );
+    v.bounded(
+        "beam.mass_per_length",
+        b.mass_per_length,
+        1e-4,
+        1e4,
+        "kg/m",
+        "a lab link",
+    );
+    let h = &cfg.hub;
+    v.bounded(
+        "hub.inertia",
+        h.inertia,
+        1e-6,
+        MAX_INERTIA,
+        "kg·m²",
+        "a lab joint",
+    );
+    v.bounded(
+        "hub.damping",
+        h.damping,
+        0.0,
+        1e4,
+        "N·m·s/rad",
+        "a lab joint",
+    );
+    v.bounded(
+        "hub.radius",
+        h.radius,
+        0.0,
+        MAX_BEAM_LENGTH,
+        "m",
+        "a lab joint",
+    );
+    v.bounded(
+        "tip.mass",
+        cfg.tip.mass,
+        0.0,
+        MAX_TIP_MASS,
+        "kg",
+        "a lab payload",
+    );
+    v.bounded(
+        "tip.inertia",
+        cfg.tip.inertia,
+        0.0,
+        MAX_INERTIA,
+        "kg·m²",
+        "a lab payload",
+    );
+    v.bounded(
+        "contact.stiffness",
+        cfg.contact.stiffness,
+        MIN_CONTACT_STIFFNESS,
+        MAX_CONTACT_STIFFNESS,
+        "N/m^1.5",
+        "softer than foam to stiffer than diamond",
+    );
+    let pm = &cfg.piezo.material;
+    v.bounded(
+        "piezo.material.s11_e",
+        pm.s11_e,
+        1e-13,
+        1e-8,
+        "m²/N",
+        "a Young's modulus from 100 MPa to 10 TPa",
+    );
+    v.bounded(
+        "piezo.material.density",
+        pm.density,
+        10.0,
+        1e5,
+        "kg/m³",
+        "a solid",
+    );
+    if !v.0.iter().any(|e| e.key() == "piezo.material.d31")
+        && !(pm.d31.abs() >= 1e-15 && pm.d31.abs() <= 1e-8)
+    {
+        v.fail(
+            "piezo.material.d31",
+            pm.d31,
+            "|d31| must be in [1e-15, 1e-8] m/V (any piezo material, PVDF to PMN-PT)",
+        );
+    }
+    v.bounded(
+        "piezo.material.eps33_rel",
+        pm.eps33_rel,
+        1.0,
+        1e5,
+        "",
+        "a relative permittivity",
+    );
+    for (name, g) in [
+        ("actuator", &cfg.piezo.actuator),
+        ("sensor", &cfg.piezo.sensor),
+    ] {
+        for (what, x) in [
+            ("width", g.width),
+            ("length", g.length),
+            ("thickness", g.thickness),
+        ] {
+            v.bounded(
+                &format!("piezo.{name}.{what}"),
+                x,
+                MIN_DIMENSION,
+                1.0,
+                "m",
+                "a plate",
+            );
+        }
+    }
+    let sc = &cfg.scenario;
+    v.bounded(
+        "scenario.duration",
+        sc.duration,
+        0.0,
+        MAX_DURATION,
+        "s",
+        "a run",
+    );
+    v.bounded(
+        "scenario.surface_y",
+        sc.surface_y,
+        0.0,
+        MAX_BEAM_LENGTH,
+        "m",
+        "a tip displacement",
+    );
+    v.bounded(
+        "scenario.tip_speed",
+        sc.tip_speed,
+        0.0,
+        MAX_TIP_SPEED,
+        "m/s",
+        "a lab arm's tip",
+    );
+    v.bounded(
+        "scenario.ramp_time_constant",
+        sc.ramp_time_constant,
+        0.0,
+        MAX_DURATION,
+        "s",
+        "a run",
+    );
+    let r = &cfg.robustness;
+    for (key, list) in [
+        (
+            "robustness.contact_stiffness_scale",
+            &r.contact_stiffness_scale,
+        ),
+        ("robustness.tip_mass_scale", &r.tip_mass_scale),
+    ] {
+        if let Some(&x) = list.iter().find(|x| !(**x >= MIN_ROBUST_SCALE)) {
+            v.bounded(key, x, MIN_ROBUST_SCALE, 10.0, "", "each factor of the set");
+        }
+    }
+    let d = &cfg.design;
+    if d.starts > MAX_DESIGN_STARTS {
+        v.fail(
+            "design.starts",
+            d.starts,
+            format!("must be in 1..={MAX_DESIGN_STARTS} (each start is a full SQP run)"),
+        );
+    }
+    v.bounded(
+        "design.vibration_amplitude",
+        d.vibration_amplitude,
+        0.0,
+        MAX_BEAM_LENGTH,
+        "m",
+        "a tip amplitude",
+    );
+    let rd = &d.robust;
+    v.bounded(
+        "design.robust.washout_rad_s",
+        rd.washout_rad_s,
+        1e-3,
+        1e4,
+        "rad/s",
+        "a washout below the band",
+    );
+    if rd.band[1] > MAX_BAND_RAD_S {
+        v.fail(
+            "design.robust.band",
+            rd.band,
+            format!("high must be <= {} rad/s", Compact(MAX_BAND_RAD_S)),
+        );
+    }
+}
+
+/// The smallest force accepted for a force key [N] (1 µN, below any force
+/// sensor's resolution for a lab arm).
+pub const MIN_FORCE: f64 = 1e-6;
+/// The force sensor's range [N]: `supervisor.force_limit`, and with it
+/// `control.force.desired`, `control.force.contact_threshold` and the
+/// sensor's noise and bias, are at most 10 kN (a tonne on the tip, the top
+/// of the load cells and F/T sensors a lab arm carries). The K_pf limit
+/// table is computed up to `supervisor.force_limit`, so this also bounds
+/// the stiffest linearised contact the matrix exponential sees.
+pub const MAX_FORCE: f64 = 1e4;
+/// The smallest torque accepted for a torque key [N·m].
+pub const MIN_TORQUE: f64 = 1e-6;
+/// The largest torque accepted for a torque key [N·m]: 10 kN·m, above any
+/// lab joint motor (direct drives reach a few kN·m).
+pub const MAX_TORQUE: f64 = 1e4;
+/// The smallest voltage accepted for a voltage key [V].
+pub const MIN_VOLTAGE: f64 = 1e-6;
+/// The largest piezo voltage accepted [V]: 10 kV, above any piezo amplifier
+/// (PZT depolarises at 1 to 2 kV per mm of plate).
+pub const MAX_VOLTAGE: f64 = 1e4;
+/// The largest `supervisor.voltage_fault` [V]: a request threshold before
+/// saturation, not a voltage that exists (the default 10⁵ V only catches a
+/// diverging law).
+pub const MAX_VOLTAGE_REQUEST: f64 = 1e6;
+/// The largest `control.force.kpf` [-]: the start-up margin search looks
+/// for the K_pf limit up to this (`stability::robust::KPF_SEARCH_MAX`), so
+/// a larger K_pf can never pass it.
+pub const MAX_KPF: f64 = crate::stability::robust::KPF_SEARCH_MAX;
+/// The largest joint PD gain, `control.approach.kp` [N·m/rad] and `kd`
+/// [N·m·s/rad].
+pub const MAX_JOINT_GAIN: f64 = 1e6;
+/// The widest amplifier bandwidth accepted [Hz] (10 MHz).
+pub const MAX_AMPLIFIER_BANDWIDTH_HZ: f64 = 1e7;
+/// The shortest link accepted [m].
+pub const MIN_BEAM_LENGTH: f64 = 0.01;
+/// The thinnest beam or plate dimension accepted [m] (10 µm).
+pub const MIN_DIMENSION: f64 = 1e-5;
+/// The largest hub or tip inertia accepted [kg·m²].
+pub const MAX_INERTIA: f64 = 1e4;
+/// The heaviest tip mass accepted [kg].
+pub const MAX_TIP_MASS: f64 = 1e3;
+/// The softest contact accepted [N/m^1.5]: 2 N then need 1.6 m of
+/// indentation.
+pub const MIN_CONTACT_STIFFNESS: f64 = 1.0;
+/// The largest supervisor angle range [rad] and rate range [rad/s].
+pub const MAX_ANGLE: f64 = 1e4;
+/// See [`MAX_ANGLE`].
+pub const MAX_ANGULAR_RATE: f64 = 1e5;
+/// The longest scenario duration and ramp time constant [s] (a day).
+pub const MAX_DURATION: f64 = 86_400.0;
+/// The fastest scenario tip speed [m/s].
+pub const MAX_TIP_SPEED: f64 = 100.0;
+/// The finest encoder resolution accepted [rad/count] (0 is exact).
+pub const MIN_ENCODER_RESOLUTION: f64 = 1e-12;
+/// The smallest factor of `robustness.contact_stiffness_scale` and
+/// `robustness.tip_mass_scale` [-].
+pub const MIN_ROBUST_SCALE: f64 = 0.01;
+/// The most multi-starts of the paper's synthesis.
+pub const MAX_DESIGN_STARTS: usize = 1000;
+/// The highest `design.robust.band` edge [rad/s].
+pub const MAX_BAND_RAD_S: f64 = 1e6;
+/// The largest magnitude of a gain entry (G1, G2, the flexlink K) [SI].
+pub const MAX_GAIN_ENTRY: f64 = 1e6;
 
 /// The slowest loop rate accepted [Hz].
 pub const MIN_RATE_HZ: f64 = 100.0;
@@ -1482,6 +1956,20 @@ pub fn validate_flexlink_gains(g: &FlexlinkGains, m: usize) -> Result<(), Config
         );
     } else if g.rate_gain.iter().flatten().any(|x| !x.is_finite()) {
         v.fail("flexlink_gains.rate_gain", &g.rate_gain, "must be finite");
+    } else if let Some(x) = g
+        .rate_gain
+        .iter()
+        .flatten()
+        .find(|x| x.abs() > MAX_GAIN_ENTRY)
+    {
+        v.fail(
+            "flexlink_gains.rate_gain",
+            x,
+            format!(
+                "every entry must be within ±{} (SI units)",
+                Compact(MAX_GAIN_ENTRY)
+            ),
+        );
     }
     v.positive(
         "flexlink_gains.sensor_rolloff_rad_s",
@@ -1500,6 +1988,40 @@ pub fn validate_flexlink_gains(g: &FlexlinkGains, m: usize) -> Result<(), Config
         g.torque_rolloff_damping,
     );
     v.positive("flexlink_gains.washout_rad_s", g.washout_rad_s);
+    // The law's filters go through a matrix inverse (Tustin) and the
+    // sampled loop's exponential: keep them physical.
+    for (key, x) in [
+        (
+            "flexlink_gains.sensor_rolloff_rad_s",
+            g.sensor_rolloff_rad_s,
+        ),
+        (
+            "flexlink_gains.torque_rolloff_rad_s",
+            g.torque_rolloff_rad_s,
+        ),
+    ] {
+        v.bounded(key, x, 1.0, 1e6, "rad/s", "a roll-off corner");
+    }
+    for (key, x) in [
+        (
+            "flexlink_gains.sensor_rolloff_damping",
+            g.sensor_rolloff_damping,
+        ),
+        (
+            "flexlink_gains.torque_rolloff_damping",
+            g.torque_rolloff_damping,
+        ),
+    ] {
+        v.bounded(key, x, 1e-3, 10.0, "", "a roll-off damping ratio");
+    }
+    v.bounded(
+        "flexlink_gains.washout_rad_s",
+        g.washout_rad_s,
+        1e-3,
+        1e4,
+        "rad/s",
+        "a washout corner",
+    );
     v.finish()
 }
 
@@ -1529,6 +2051,17 @@ pub fn validate_gains(g: &Gains, m: usize) -> Result<(), ConfigErrors> {
         }
         // Square and finite already (SquareGain).
         let dm = mat.matrix().clone();
+        if dm.amax() > MAX_GAIN_ENTRY {
+            v.fail(
+                name,
+                mat,
+                format!(
+                    "every entry must be within ±{} (V/V, V·s/V)",
+                    Compact(MAX_GAIN_ENTRY)
+                ),
+            );
+            continue;
+        }
         let scale = dm.amax().max(f64::MIN_POSITIVE);
         if (&dm - dm.transpose()).amax() > 1e-9 * scale {
             v.fail(name, mat, "must be symmetric");
@@ -1574,6 +2107,27 @@ impl Validator {
         if !(x.is_finite() && x != 0.0) {
             self.fail(key, x, "must be finite and non-zero");
         }
+    }
+    /// `x` in [lo, hi] (`unit`, `what` for the message), unless an earlier
+    /// rule already refused `key`.
+    fn bounded(&mut self, key: &str, x: f64, lo: f64, hi: f64, unit: &str, what: &str) {
+        if self.0.iter().any(|e| e.key() == key) || (x.is_finite() && x >= lo && x <= hi) {
+            return;
+        }
+        let unit = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {unit}")
+        };
+        self.fail(
+            key,
+            x,
+            format!(
+                "must be in [{}, {}]{unit} ({what})",
+                Compact(lo),
+                Compact(hi)
+            ),
+        );
     }
     fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
         if !(x.is_finite() && x >= lo && x <= hi) {

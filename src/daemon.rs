@@ -28,6 +28,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use crate::bridge::OperatorBridge;
+use crate::config::Compact4;
 use crate::config::PreflightMode;
 use crate::config::{Config, Loaded, Profile};
 use crate::controller::{Controller, ControllerParams};
@@ -45,7 +46,7 @@ use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
 use crate::stability::closed_loop::{ControllerMatrices, paper_controller};
-use crate::stability::force_margin::{ForceLoopParams, check_kpf, kpf_limits};
+use crate::stability::force_margin::{ForceLoopParams, KpfError, check_kpf, kpf_limits};
 use crate::stability::robust::{robustness_report, sampled_kpf_limits};
 use crate::telemetry::{Recorder, RecordingInfo};
 
@@ -259,8 +260,25 @@ pub fn check_robustness(cfg: &Config, ctl: &ControllerMatrices) -> Result<(), Da
     Ok(())
 }
 
+/// Reads and checks the iceoryx2 config `opts` names (`--iceoryx-config`,
+/// else `$FLEXLINK_ICEORYX_CONFIG`, else this user's private domain, set
+/// up on first use): text, TOML, iceoryx2's keys
+/// ([`crate::protocol::domain::load_file`]). A refused file is bad input
+/// (exit code 2) that names the file; a private domain that cannot be set
+/// up is a runtime failure (exit code 1), as when the services open.
+pub fn check_iceoryx_config(opts: &DaemonOptions) -> Result<(), DaemonError> {
+    use crate::protocol::domain::{self, DomainError};
+    match domain::load(opts.iceoryx_config.as_deref()) {
+        Ok(_) => Ok(()),
+        Err(e @ DomainError::Config { .. }) => Err(DaemonError::Input(e.to_string())),
+        Err(e) => Err(DaemonError::Runtime(e.to_string())),
+    }
+}
+
 /// Loads the configuration named in `opts` (or the embedded default),
-/// applies the `--prefix` and `--rate` overrides and validates the result.
+/// applies the `--prefix` and `--rate` overrides and validates the result,
+/// and checks the iceoryx2 config ([`check_iceoryx_config`]): every input
+/// file is read and checked here, before [`run`] starts any thread.
 pub fn load_config(opts: &DaemonOptions) -> Result<Loaded, DaemonError> {
     let mut loaded = Config::load(opts.config.as_deref())
         .map_err(|e| DaemonError::Input(format!("invalid configuration:\n{e}")))?;
@@ -274,24 +292,34 @@ pub fn load_config(opts: &DaemonOptions) -> Result<Loaded, DaemonError> {
         .config
         .validate()
         .map_err(|e| DaemonError::Input(format!("invalid configuration:\n{e}")))?;
+    check_iceoryx_config(opts)?;
     Ok(loaded)
 }
 
-/// Runs the daemon on `loaded` (see the module docs) until `shared.stop`,
-/// the configured duration or an operator stop, and returns what the loop
-/// did. Logs as it goes (start-up, mode changes, faults, the exit summary).
-pub fn run(
+/// Whether the structural (piezo) loop runs: `control.piezo.enabled` and
+/// no `--no-structural`.
+pub fn structural(opts: &DaemonOptions, cfg: &Config) -> bool {
+    cfg.control.piezo.enabled && !opts.no_structural
+}
+
+/// Everything `flexlinkd` checks and computes from its inputs before it
+/// starts any thread or touches the RT set-up: the `--duration`, the
+/// controller's parameters, the exact sampled loop on the configured plant
+/// and on the robustness set, the K_pf margin and its limit table. A bad
+/// input of any kind is a [`DaemonError::Input`] (exit code 2) that names
+/// the key; nothing here panics on a validated config, however extreme its
+/// values (`tests/config_fuzz.rs` sweeps them).
+pub fn startup_analysis(
     opts: &DaemonOptions,
-    loaded: Loaded,
-    shared: Arc<LoopShared>,
-) -> Result<DaemonReport, DaemonError> {
+    loaded: &Loaded,
+) -> Result<ControllerParams, DaemonError> {
     if let Some(d) = opts.duration
         && !(d.is_finite() && d > 0.0)
     {
         return Err(DaemonError::Input(format!("--duration = {d}: must be > 0")));
     }
     let cfg = &loaded.config;
-    let structural = cfg.control.piezo.enabled && !opts.no_structural;
+    let structural = structural(opts, cfg);
     let params =
         ControllerParams::from_config(cfg, &loaded.gains, loaded.flexlink.as_ref(), structural)
             .map_err(|e| DaemonError::Input(e.to_string()))?;
@@ -304,12 +332,24 @@ pub fn run(
         Profile::Paper => {
             // The force-loop margin on the linearised contact model (Eq. 12
             // closed around Eq. 9): refuse an unstable K_pf.
-            let model = StructuralModel::design(cfg)
-                .map_err(|e| DaemonError::Input(format!("structural model: {e}")))?;
+            let model = StructuralModel::design(cfg).map_err(|e| {
+                DaemonError::Input(format!(
+                    "structural model of the link (beam.*, hub.*, tip.*, piezo.*, \
+                     model.element_length, design.modes): {e}"
+                ))
+            })?;
             let rotating = model.rotating();
             let margin = ForceLoopParams::from_config(cfg, &loaded.gains, model.alpha, structural);
-            let m = check_kpf(&rotating, &margin, cfg.control.force.kpf)
-                .map_err(|e| DaemonError::Input(e.to_string()))?;
+            let m = check_kpf(&rotating, &margin, cfg.control.force.kpf).map_err(|e| match e {
+                KpfError::Margin(m) => DaemonError::Input(format!(
+                    "the force-loop margin at control.force.desired = {} N on contact.stiffness = \
+                     {} N/m^1.5, control.force.kpf = {}: {m}",
+                    Compact4(cfg.control.force.desired),
+                    Compact4(cfg.contact.stiffness),
+                    cfg.control.force.kpf
+                )),
+                other => DaemonError::Input(other.to_string()),
+            })?;
             let ld = m.least_damped;
             tracing::info!(
                 "force loop stable at K_pf = {} (least damped pole {:.2} ± {:.2}i rad/s)",
@@ -324,7 +364,14 @@ pub fn run(
                 cfg.supervisor.force_limit,
                 16,
             )
-            .map_err(|e| DaemonError::Input(format!("K_pf limit table: {e}")))?
+            .map_err(|e| {
+                DaemonError::Input(format!(
+                    "K_pf limit table (control.force.contact_threshold = {} N to \
+                     supervisor.force_limit = {} N): {e}",
+                    Compact4(cfg.control.force.contact_threshold),
+                    Compact4(cfg.supervisor.force_limit)
+                ))
+            })?
         }
         // The same table from the exact sampled loop with the law in it.
         Profile::Flexlink => sampled_kpf_limits(
@@ -336,9 +383,22 @@ pub fn run(
         )
         .map_err(|e| DaemonError::Input(e.to_string()))?,
     };
-    let params = params
+    params
         .with_kpf_limits(limits)
-        .map_err(|e| DaemonError::Input(e.to_string()))?;
+        .map_err(|e| DaemonError::Input(e.to_string()))
+}
+
+/// Runs the daemon on `loaded` (see the module docs) until `shared.stop`,
+/// the configured duration or an operator stop, and returns what the loop
+/// did. Logs as it goes (start-up, mode changes, faults, the exit summary).
+pub fn run(
+    opts: &DaemonOptions,
+    loaded: Loaded,
+    shared: Arc<LoopShared>,
+) -> Result<DaemonReport, DaemonError> {
+    let params = startup_analysis(opts, &loaded)?;
+    let cfg = &loaded.config;
+    let structural = structural(opts, cfg);
     let mut controller = Controller::new(params);
 
     // No deep C-states for as long as the daemon runs (the hold ends when

@@ -1,7 +1,7 @@
 //! `flexlink-plant`: the plant simulator process.
 //!
 //! Start-up (may allocate, may fail with a clear message): load and check the
-//! config and the options, build the plant model (`plant.modes` modes), open
+//! config, the options and the iceoryx2 config (before any thread starts), build the plant model (`plant.modes` modes), open
 //! the plant side of the iceoryx2 services through the driver kit
 //! (`flexlink_driver::Driver`: dead-node clean-up, single instance), then run
 //! the kit's loop around the simulated hardware ([`plant_sim::SimHardware`])
@@ -161,8 +161,22 @@ fn supervise(signals: Arc<RunSignals>, done: Arc<std::sync::atomic::AtomicBool>)
     }
 }
 
+/// Reads and checks the iceoryx2 config (`--iceoryx-config`, else
+/// `$FLEXLINK_ICEORYX_CONFIG`, else the private domain) before anything is
+/// built or started: a refused file is bad input (exit 2, naming the file),
+/// a private domain that cannot be set up a runtime failure (exit 1).
+fn check_iceoryx_config(args: &Args) -> Result<(), Failure> {
+    use flexlink_protocol::domain::{self, DomainError};
+    match domain::load(args.iceoryx_config.as_deref()) {
+        Ok(_) => Ok(()),
+        Err(e @ DomainError::Config { .. }) => Err((2, e.to_string())),
+        Err(e) => Err((1, e.to_string())),
+    }
+}
+
 fn run(args: &Args) -> Result<(), Failure> {
     let cfg = load_config(args)?;
+    check_iceoryx_config(args)?;
     if let Some(d) = args.duration
         && !(d.is_finite() && d > 0.0)
     {

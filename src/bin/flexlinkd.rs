@@ -1,10 +1,12 @@
 //! `flexlinkd`: the controller daemon.
 //!
-//! This binary parses its arguments, installs the signal handler (first, so
-//! that a SIGTERM during start-up still stops cleanly) and the counting
-//! allocator (for `--strict-rt` and the RT allocation count), then hands
-//! over to [`flexlink::daemon`]: [`flexlink::daemon::load_config`] and
-//! [`flexlink::daemon::run`] do the start-up, the run and the exit summary.
+//! This binary parses its arguments, reads and checks every input file
+//! ([`flexlink::daemon::load_config`]: config, gains, iceoryx2 config)
+//! before any thread exists, installs the signal handler (next, so that a
+//! SIGTERM during the rest of the start-up still stops cleanly) and the
+//! counting allocator (for `--strict-rt` and the RT allocation count), then
+//! hands over to [`flexlink::daemon::run`]: the start-up analysis, the run
+//! and the exit summary.
 //!
 //! Exit codes: 0 clean stop, 1 runtime failure (e.g. another controller on
 //! the same prefix), 2 bad input (arguments, config, unstable gains) or a
@@ -85,7 +87,15 @@ fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
 fn main() -> ExitCode {
     flexlink::logging::init("info");
     let opts = DaemonOptions::from(Args::parse());
-    // Signals first: a SIGTERM during start-up must still stop cleanly.
+    // Every input file (config, gains, iceoryx2 config) is read and checked
+    // before any thread exists: a bad one exits 2 at once, with nothing
+    // set up. Reading them holds nothing a signal would have to release.
+    let loaded = match daemon::load_config(&opts) {
+        Ok(l) => l,
+        Err(e) => return fail(e.exit_code(), e),
+    };
+    // Then signals, before anything else: a SIGTERM during the rest of the
+    // start-up must still stop cleanly.
     let shared = Arc::new(LoopShared::default());
     {
         let s = shared.clone();
@@ -93,7 +103,7 @@ fn main() -> ExitCode {
             return fail(1, format!("cannot install the signal handler: {e}"));
         }
     }
-    let result = daemon::load_config(&opts).and_then(|loaded| daemon::run(&opts, loaded, shared));
+    let result = daemon::run(&opts, loaded, shared);
     match result {
         Ok(done) => {
             eprintln!("{}", done.stats.summary());

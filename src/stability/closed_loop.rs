@@ -50,6 +50,19 @@
 //! Before the eigen-solve F is balanced (a diagonal similarity, so the
 //! poles are unchanged): q in m·√kg, q̇ and volts differ by ten orders of
 //! magnitude otherwise.
+//!
+//! # When the matrix functions refuse
+//! The ZOH is nalgebra's matrix exponential, which unwraps an internal LU
+//! solve and panics (or, through a saturating cast, squares for ever) once
+//! the powers of its argument overflow: a contact stiffness of 10⁴⁰ N/m
+//! did that at start-up. So every exponential goes through [`expm`], which
+//! refuses a non-finite argument or one with ‖M‖₁ > [`MAX_EXPM_NORM`]
+//! (where nalgebra's algorithm is proven to stay finite), and a result that
+//! overflowed. [`PlantCase::sample`] turns a refusal into
+//! [`LoopError::Exponential`], which says which term of the plant made the
+//! argument that large ([`PlantTerm`], with the config keys behind it). The
+//! config's bounds (`src/config.rs`) keep every physical plant well inside
+//! the limit; this is the net under them.
 
 use core::fmt;
 
@@ -119,6 +132,131 @@ pub enum LoopError {
     },
     /// The eigen-solver failed.
     Modal(modal::ModalError),
+    /// The matrix exponential of the sampled plant was refused or failed
+    /// ([`expm`]).
+    Exponential {
+        /// The largest term of the plant's state matrix, the likely cause.
+        term: PlantTerm,
+        /// The sub-interval of the ZOH [s].
+        interval: f64,
+        /// What [`expm`] reported.
+        error: ExpmError,
+    },
+}
+
+/// A term of the sampled plant's state matrix, named by the config keys it
+/// comes from (for [`LoopError::Exponential`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlantTerm {
+    /// k_c·J_eᵀJ_e, the linearised contact.
+    Contact,
+    /// The link's own stiffness (its fastest mode).
+    Structure,
+    /// Joint and modal damping.
+    Damping,
+    /// The amplifier lag ω_a.
+    Amplifier,
+    /// The inputs: torque over inertia, piezo coupling over mass.
+    Inputs,
+}
+
+impl PlantTerm {
+    /// The config keys behind the term.
+    pub fn keys(self) -> &'static str {
+        match self {
+            Self::Contact => {
+                "control.force.desired (or the K_pf table's forces up to supervisor.force_limit) \
+                 and contact.stiffness"
+            }
+            Self::Structure => {
+                "plant.modes and the link: beam.flexural_rigidity, beam.mass_per_length, \
+                 beam.length, tip.mass, hub.inertia, piezo.*"
+            }
+            Self::Damping => "hub.damping and model.modal_damping",
+            Self::Amplifier => "plant.amplifier_bandwidth_hz",
+            Self::Inputs => "hub.inertia, tip.mass, tip.inertia and piezo.material.d31",
+        }
+    }
+}
+
+impl fmt::Display for PlantTerm {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Contact => "the contact stiffness",
+            Self::Structure => "the link's fastest mode",
+            Self::Damping => "the damping",
+            Self::Amplifier => "the amplifier bandwidth",
+            Self::Inputs => "the input gains",
+        })
+    }
+}
+
+/// Why [`expm`] refused its argument or its result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ExpmError {
+    /// An entry of the argument is NaN or infinite.
+    NotFinite,
+    /// ‖M‖₁ is above [`MAX_EXPM_NORM`].
+    TooLarge {
+        /// ‖M‖₁.
+        norm: f64,
+    },
+    /// The result is not finite (e^M overflowed).
+    Overflow {
+        /// ‖M‖₁.
+        norm: f64,
+    },
+}
+
+impl fmt::Display for ExpmError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        use crate::config::Compact4;
+        match self {
+            Self::NotFinite => write!(f, "expected a finite argument, got NaN or infinity"),
+            Self::TooLarge { norm } => write!(
+                f,
+                "expected a 1-norm of at most {}, got {}",
+                Compact4(MAX_EXPM_NORM),
+                Compact4(*norm)
+            ),
+            Self::Overflow { norm } => write!(
+                f,
+                "the result overflowed (argument 1-norm {})",
+                Compact4(*norm)
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ExpmError {}
+
+/// The largest 1-norm [`expm`] accepts. nalgebra's scaling-and-squaring
+/// Padé algorithm forms powers of its argument up to the 27th of |M|
+/// before it scales; below 10¹⁰ they stay finite (10²⁷⁰), so its internal
+/// LU solve cannot meet a NaN and its squaring count stays small. A
+/// physical plant sampled at the loop rate is far below it (the default
+/// 16-mode plant at 10 kHz: about 10⁷).
+pub const MAX_EXPM_NORM: f64 = 1e10;
+
+/// e^M, or why not: refuses a non-finite `m` or one with ‖M‖₁ above
+/// [`MAX_EXPM_NORM`], and a result that is not finite. Never panics.
+pub fn expm(m: &DMatrix<f64>) -> Result<DMatrix<f64>, ExpmError> {
+    if m.iter().any(|x| !x.is_finite()) {
+        return Err(ExpmError::NotFinite);
+    }
+    let norm = m.column_iter().map(|c| c.lp_norm(1)).fold(0.0, f64::max);
+    if !(norm <= MAX_EXPM_NORM) {
+        return Err(ExpmError::TooLarge { norm });
+    }
+    if m.is_empty() {
+        return Ok(m.clone());
+    }
+    let e = m.exp();
+    if e.iter().all(|x| x.is_finite()) {
+        Ok(e)
+    } else {
+        Err(ExpmError::Overflow { norm })
+    }
 }
 
 impl fmt::Display for LoopError {
@@ -131,6 +269,17 @@ impl fmt::Display for LoopError {
                 got.0, got.1, expected.0, expected.1
             ),
             Self::Modal(e) => write!(f, "closed-loop eigenvalues: {e}"),
+            Self::Exponential {
+                term,
+                interval,
+                error,
+            } => write!(
+                f,
+                "matrix exponential of the plant over {} s: {error}; the largest term is {term} \
+                 (from {}), far too fast for the loop period",
+                crate::config::Compact4(*interval),
+                term.keys()
+            ),
         }
     }
 }
@@ -178,17 +327,47 @@ fn param(name: &'static str, value: f64, ok: bool, rule: &'static str) -> Result
     }
 }
 
-/// Exact ZOH over `h`: (e^{A h}, ∫₀ʰ e^{A s} ds·B).
-fn zoh(a: &DMatrix<f64>, b: &DMatrix<f64>, h: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+/// Exact ZOH over `h`: (e^{A h}, ∫₀ʰ e^{A s} ds·B); `terms` says which
+/// plant term made a refused argument that large.
+fn zoh(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    h: f64,
+    terms: &[(PlantTerm, f64)],
+) -> Result<(DMatrix<f64>, DMatrix<f64>), LoopError> {
     let (n, m) = (a.nrows(), b.ncols());
     let mut big = DMatrix::zeros(n + m, n + m);
     big.view_mut((0, 0), (n, n)).copy_from(&(a * h));
     big.view_mut((0, n), (n, m)).copy_from(&(b * h));
-    let e = big.exp();
-    (
+    let e = expm(&big).map_err(|error| LoopError::Exponential {
+        term: largest_term(terms),
+        interval: h,
+        error,
+    })?;
+    Ok((
         e.view((0, 0), (n, n)).into_owned(),
         e.view((0, n), (n, m)).into_owned(),
-    )
+    ))
+}
+
+/// The term with the largest size (a NaN size counts as the largest).
+fn largest_term(terms: &[(PlantTerm, f64)]) -> PlantTerm {
+    terms
+        .iter()
+        .copied()
+        .max_by(|x, y| {
+            let key = |v: f64| if v.is_nan() { f64::INFINITY } else { v };
+            key(x.1).total_cmp(&key(y.1))
+        })
+        .map_or(PlantTerm::Structure, |(t, _)| t)
+}
+
+/// The 1-norm (largest absolute column sum) of `m`, NaN if any entry is.
+fn one_norm(m: &DMatrix<f64>) -> f64 {
+    if m.iter().any(|x| x.is_nan()) {
+        return f64::NAN;
+    }
+    m.column_iter().map(|c| c.lp_norm(1)).fold(0.0, f64::max)
 }
 
 impl PlantCase {
@@ -234,7 +413,8 @@ impl PlantCase {
             }
             _ => 0.0,
         };
-        let k = &rm.stiffness + &rm.j_e * rm.j_e.transpose() * kc;
+        let contact = &rm.j_e * rm.j_e.transpose() * kc;
+        let k = &rm.stiffness + &contact;
         let minv = rm
             .mass
             .clone()
@@ -277,17 +457,25 @@ impl PlantCase {
                 c[(3 + j, 1 + i)] = self.sensor[(j, i)];
             }
         }
+        // The size of each term of A (and B) per second, for an error.
+        let terms = [
+            (PlantTerm::Contact, one_norm(&(&minv * &contact))),
+            (PlantTerm::Structure, one_norm(&(&minv * &rm.stiffness))),
+            (PlantTerm::Damping, one_norm(&(&minv * &rm.damping))),
+            (PlantTerm::Amplifier, if amp { wa } else { 0.0 }),
+            (PlantTerm::Inputs, one_norm(&b).max(one_norm(&mbp))),
+        ];
         let delay = self.output_delay.min(period);
         let (ad, b_prev, b_new) = if delay > 0.0 {
-            let (a1, b1) = zoh(&a, &b, delay);
+            let (a1, b1) = zoh(&a, &b, delay, &terms)?;
             let (a2, b2) = if period - delay > 0.0 {
-                zoh(&a, &b, period - delay)
+                zoh(&a, &b, period - delay, &terms)?
             } else {
                 (DMatrix::identity(n, n), DMatrix::zeros(n, nu))
             };
             (&a2 * a1, &a2 * b1, b2)
         } else {
-            let (ad, bd) = zoh(&a, &b, period);
+            let (ad, bd) = zoh(&a, &b, period, &terms)?;
             (ad, DMatrix::zeros(n, nu), bd)
         };
         Ok(SampledPlant {
@@ -562,4 +750,75 @@ pub fn poles_of(f: &DMatrix<f64>, period: f64) -> Result<LoopPoles, LoopError> {
             .map(|p| LoopPole::new(p.lambda, period))
             .collect(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    #[test]
+    fn expm_refuses_what_nalgebra_would_panic_on() {
+        // e^0 = I, and a 1x1 exponential is exact.
+        let z = DMatrix::<f64>::zeros(3, 3);
+        assert_eq!(expm(&z).unwrap(), DMatrix::identity(3, 3));
+        let one = DMatrix::from_element(1, 1, 2.0);
+        assert!((expm(&one).unwrap()[(0, 0)] - 2f64.exp()).abs() < 1e-12);
+        // A rotation: e^{[[0, w], [-w, 0]]} = [[cos, sin], [-sin, cos]].
+        let w = 0.3;
+        let r = expm(&DMatrix::from_row_slice(2, 2, &[0.0, w, -w, 0.0])).unwrap();
+        assert!((r[(0, 0)] - w.cos()).abs() < 1e-14 && (r[(0, 1)] - w.sin()).abs() < 1e-14);
+        // nalgebra's exp panicked on these (its LU solve met NaN).
+        let huge = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, -1e40, -1e3]);
+        assert_eq!(expm(&huge).unwrap_err(), ExpmError::TooLarge { norm: 1e40 });
+        let nan = DMatrix::from_row_slice(2, 2, &[0.0, f64::NAN, 0.0, 0.0]);
+        assert_eq!(expm(&nan).unwrap_err(), ExpmError::NotFinite);
+        // Just below the limit, an unstable system overflows: an error, not inf.
+        let fast = DMatrix::from_row_slice(2, 2, &[1e9, 0.0, 0.0, 1.0]);
+        assert!(matches!(
+            expm(&fast).unwrap_err(),
+            ExpmError::Overflow { .. }
+        ));
+        // A stable one that fast decays to zero, finite (the slow entry
+        // to 1e-8: scaling by 2^-28 and squaring back costs digits).
+        let stiff = DMatrix::from_row_slice(2, 2, &[-1e9, 0.0, 0.0, -1.0]);
+        let e = expm(&stiff).unwrap();
+        assert!(
+            e[(0, 0)].abs() < 1e-300 && (e[(1, 1)] - (-1f64).exp()).abs() < 1e-8,
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_absurd_contact_stiffness_is_an_error_naming_the_force() {
+        // k_c of f_d = 1e100 N on the default surface: the start-up panic
+        // of issue 18, now an error that says where it came from.
+        let cfg = Config::embedded_default().unwrap();
+        let plant = crate::stability::robust::configured_plant(&cfg).unwrap();
+        let k_c = linearised_contact_stiffness(cfg.contact.stiffness, 1e100);
+        let regime = Regime::Contact {
+            stiffness: k_c,
+            lever: cfg.hub.radius + cfg.beam.length,
+            kpf: cfg.control.force.kpf,
+        };
+        let e = plant.case.sample(regime, cfg.period()).unwrap_err();
+        match &e {
+            LoopError::Exponential { term, error, .. } => {
+                assert_eq!(*term, PlantTerm::Contact);
+                assert!(matches!(error, ExpmError::TooLarge { .. }), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let msg = e.to_string();
+        assert!(msg.contains("control.force.desired"), "{msg}");
+        assert!(msg.contains("contact.stiffness"), "{msg}");
+        // The configured stiffness at the configured force samples fine.
+        let ok = linearised_contact_stiffness(cfg.contact.stiffness, cfg.control.force.desired);
+        let regime = Regime::Contact {
+            stiffness: ok,
+            lever: cfg.hub.radius + cfg.beam.length,
+            kpf: cfg.control.force.kpf,
+        };
+        assert!(plant.case.sample(regime, cfg.period()).is_ok());
+    }
 }

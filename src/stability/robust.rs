@@ -61,7 +61,13 @@ pub enum RobustError {
     /// A structural model failed.
     Model(ModelError),
     /// A loop could not be analysed.
-    Loop(LoopError),
+    Loop {
+        /// Which plant, regime and operating point, with the config keys
+        /// that set it (e.g. `control.force.desired = 1e100 N`).
+        at: String,
+        /// What went wrong.
+        error: LoopError,
+    },
     /// The K_pf table could not be built.
     Margin(super::force_margin::MarginError),
 }
@@ -69,8 +75,12 @@ pub enum RobustError {
 impl fmt::Display for RobustError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Model(e) => write!(f, "robustness set model: {e}"),
-            Self::Loop(e) => write!(f, "robustness set loop: {e}"),
+            Self::Model(e) => write!(
+                f,
+                "robustness set model (the link of beam.*, hub.*, tip.*, piezo.*, plant.modes, \
+                 robustness.modes, robustness.tip_mass_scale): {e}"
+            ),
+            Self::Loop { at, error } => write!(f, "robustness set loop: {at}: {error}"),
             Self::Margin(e) => write!(f, "K_pf limit table: {e}"),
         }
     }
@@ -78,10 +88,44 @@ impl fmt::Display for RobustError {
 
 impl std::error::Error for RobustError {}
 
-impl From<LoopError> for RobustError {
-    fn from(e: LoopError) -> Self {
-        Self::Loop(e)
+/// Where a loop was analysed, with the config keys that set its operating
+/// point, for [`RobustError::Loop`].
+fn loop_at(variant: &PlantVariant, regime: Regime, cfg: &Config, force: (&str, f64)) -> String {
+    use crate::config::Compact4;
+    match regime {
+        Regime::Contact { stiffness, .. } => format!(
+            "{variant}, contact loop at {} = {} N on contact.stiffness = {} N/m^1.5 x{} \
+             (k_c = {} N/m)",
+            force.0,
+            Compact4(force.1),
+            Compact4(cfg.contact.stiffness),
+            variant.contact_stiffness_scale,
+            Compact4(stiffness)
+        ),
+        Regime::Approach { kp, kd } => format!(
+            "{variant}, approach loop (control.approach.kp = {}, control.approach.kd = {})",
+            Compact4(kp),
+            Compact4(kd)
+        ),
+        Regime::Flight => format!("{variant}, flight loop"),
     }
+}
+
+/// [`regime_poles`] of `p` sampled for `regime`, an error saying where.
+fn analyse(
+    p: &RobustPlant,
+    regime: Regime,
+    ctl: &ControllerMatrices,
+    cfg: &Config,
+    force: (&str, f64),
+) -> Result<LoopPoles, RobustError> {
+    p.case
+        .sample(regime, cfg.period())
+        .and_then(|s| regime_poles(&s, ctl))
+        .map_err(|error| RobustError::Loop {
+            at: loop_at(&p.variant, regime, cfg, force),
+            error,
+        })
 }
 
 /// A plant of the set, ready to be sampled.
@@ -321,7 +365,7 @@ pub fn robustness_report(
     ctl: &ControllerMatrices,
 ) -> Result<RobustnessReport, RobustError> {
     let joint = JointParams::from_config(cfg);
-    let period = cfg.period();
+    let f_d = ("control.force.desired", cfg.control.force.desired);
     let mut plants = vec![configured_plant(cfg)?];
     plants.extend(robustness_set(cfg)?);
     let mut out = Vec::with_capacity(plants.len());
@@ -335,14 +379,14 @@ pub fn robustness_report(
         let free = match &free_cache {
             Some((k, v)) if *k == key => v.clone(),
             _ => {
-                let a = regime_poles(&p.case.sample(approach, period)?, ctl)?;
-                let f = regime_poles(&p.case.sample(flight, period)?, ctl)?;
+                let a = analyse(p, approach, ctl, cfg, f_d)?;
+                let f = analyse(p, flight, ctl, cfg, f_d)?;
                 let v = [verdict(&a, approach), verdict(&f, flight)];
                 free_cache = Some((key, v.clone()));
                 v
             }
         };
-        let c = regime_poles(&p.case.sample(contact, period)?, ctl)?;
+        let c = analyse(p, contact, ctl, cfg, f_d)?;
         let [a, f] = free;
         out.push(PlantVerdict {
             plant: p.variant,
@@ -370,7 +414,6 @@ pub fn sampled_kpf_limits(
 ) -> Result<super::force_margin::KpfLimits, RobustError> {
     let plant = configured_plant(cfg)?;
     let joint = JointParams::from_config(cfg);
-    let period = cfg.period();
     let n = points.max(2);
     let mut table = Vec::with_capacity(n);
     for i in 0..n {
@@ -382,7 +425,11 @@ pub fn sampled_kpf_limits(
                 lever: joint.lever,
                 kpf,
             };
-            Ok(regime_poles(&plant.case.sample(reg, period)?, ctl)?.radius() < 1.0)
+            // The table spans control.force.contact_threshold to
+            // supervisor.force_limit.
+            let at = "the K_pf table's force (control.force.contact_threshold to supervisor.force_limit)";
+            let poles = analyse(&plant, reg, ctl, cfg, (at, f_d))?;
+            Ok(poles.radius() < 1.0)
         };
         let limit = if !stable(0.0)? {
             0.0

@@ -19,8 +19,49 @@
 
 use nalgebra::DMatrix;
 
-use crate::law::differentiator::{Coefficients, Discretisation};
+use core::fmt;
+
+use super::closed_loop::{ExpmError, PlantTerm, expm};
+use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::model::{StructuralModel, modal};
+
+/// Why the sampled loop could not be analysed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SampledError {
+    /// The differentiator could not be designed (its cut-off or the
+    /// period is out of range; the message names the key).
+    Differentiator(DifferentiatorError),
+    /// The matrix exponential of the clamped link over one period was
+    /// refused ([`expm`]).
+    Exponential(ExpmError),
+    /// The eigen-solver failed.
+    Modal(modal::ModalError),
+}
+
+impl fmt::Display for SampledError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Differentiator(e) => write!(f, "sampled piezo loop: {e}"),
+            Self::Exponential(e) => write!(
+                f,
+                "sampled piezo loop: matrix exponential of the clamped link over one period \
+                 (control.rate_hz): {e}; the link's fastest mode (from {}) or {} is far too \
+                 fast for the loop period",
+                PlantTerm::Structure.keys(),
+                PlantTerm::Amplifier.keys()
+            ),
+            Self::Modal(e) => write!(f, "sampled piezo loop: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for SampledError {}
+
+impl From<modal::ModalError> for SampledError {
+    fn from(e: modal::ModalError) -> Self {
+        Self::Modal(e)
+    }
+}
 
 /// The sampled-data loop's parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -68,12 +109,12 @@ pub fn sampled_loop(
     g1: &DMatrix<f64>,
     g2: &DMatrix<f64>,
     lp: &SampledLoop,
-) -> Result<SampledMargin, modal::ModalError> {
+) -> Result<SampledMargin, SampledError> {
     let n = model.modes();
     let m = model.channels();
     let t = 1.0 / lp.rate_hz;
     let coeffs = Coefficients::design(lp.derivative_cutoff_hz, t, Discretisation::default())
-        .map_err(|_| modal::ModalError::EigenSolver)?;
+        .map_err(SampledError::Differentiator)?;
     let amp = lp.amplifier_bandwidth_hz.is_finite();
     let w_amp = std::f64::consts::TAU * lp.amplifier_bandwidth_hz;
     // Continuous plant with the amplifier output u as input:
@@ -104,7 +145,7 @@ pub fn sampled_loop(
     let mut big = DMatrix::zeros(nc + m, nc + m);
     big.view_mut((0, 0), (nc, nc)).copy_from(&(&a * t));
     big.view_mut((0, nc), (nc, m)).copy_from(&(&b * t));
-    let e = big.exp();
+    let e = expm(&big).map_err(SampledError::Exponential)?;
     let ad = e.view((0, 0), (nc, nc)).into_owned();
     let bd = e.view((0, nc), (nc, m)).into_owned();
     // Sensor, Eq. 7: y = α·B̄pᵀ·q.
@@ -172,8 +213,8 @@ pub fn stable_gain_scale(
     g2: &DMatrix<f64>,
     lp: &SampledLoop,
     min_decay: f64,
-) -> Result<f64, modal::ModalError> {
-    let ok = |s: f64| -> Result<bool, modal::ModalError> {
+) -> Result<f64, SampledError> {
+    let ok = |s: f64| -> Result<bool, SampledError> {
         Ok(sampled_loop(model, &(g1 * s), &(g2 * s), lp)?.decay_rate(lp.rate_hz) >= min_decay)
     };
     if ok(1.0)? {

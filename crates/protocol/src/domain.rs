@@ -45,6 +45,21 @@
 //! config file of its own and printing "No config file was loaded, a config
 //! with default values will be used" on every CLI call.
 //!
+//! # Checking a config file
+//! [`load_file`] reads and checks the file itself instead of handing it to
+//! `iceoryx2::config::Config::from_file`, which reads any bytes into a
+//! `String` unchecked: 3000 random bytes then panicked inside the TOML
+//! lexer (a string sliced inside a multi-byte character), on whichever
+//! thread opened the services first. The file is read up to
+//! [`MAX_CONFIG_BYTES`], must be UTF-8 text, TOML, of iceoryx2's schema,
+//! and use only keys that iceoryx2 knows (it ignores unknown keys without
+//! a word, so a typo silently falls back to a built-in value, and random
+//! TOML would pass as its built-in domain). Every refusal is a
+//! [`ConfigProblem`]; none quotes the file's
+//! bytes (a line, a value): a mistyped path may name any file. The
+//! binaries load the config this way before they start any thread, and
+//! exit 2 on a refusal.
+//!
 //! iceoryx2 makes every service file and segment owner-only anyway: the
 //! services of one domain are shared by the processes of **one user**. A
 //! second account (an operator's) reaches the deployed controller by
@@ -135,13 +150,228 @@ pub enum DomainError {
         /// The OS error.
         reason: String,
     },
-    /// The config file was not accepted by iceoryx2.
-    Parse {
+    /// The config file was refused ([`load_file`]).
+    Config {
         /// The file.
         path: PathBuf,
-        /// What iceoryx2 reported.
+        /// What is wrong with it.
+        problem: ConfigProblem,
+    },
+}
+
+/// The most bytes an iceoryx2 config file may have (1 MiB, as flexlink's
+/// own config; the deployed one is 3 kB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// What is wrong with an iceoryx2 config file. No variant holds bytes or
+/// lines of the file; a key is held as the file spells it, and printed
+/// escaped and shortened.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ConfigProblem {
+    /// It could not be opened or read.
+    Unreadable {
+        /// The OS error.
         reason: String,
     },
+    /// It is larger than [`MAX_CONFIG_BYTES`] (or endless, `/dev/zero`).
+    TooLarge {
+        /// The limit [bytes].
+        limit: u64,
+    },
+    /// It is not UTF-8 text.
+    NotText {
+        /// The offset of the first byte that is not [bytes].
+        offset: usize,
+    },
+    /// It is text but not TOML.
+    Syntax {
+        /// 1-based line.
+        line: usize,
+        /// 1-based column, in characters.
+        column: usize,
+        /// What the TOML parser expected (quoted text left out).
+        reason: String,
+    },
+    /// It is TOML but does not fit iceoryx2's schema.
+    Schema {
+        /// The key path where it failed (`.` for the top).
+        key: String,
+        /// What was expected (quoted values left out).
+        reason: String,
+    },
+    /// A key that iceoryx2 0.10 does not know (it would ignore it).
+    UnknownKey {
+        /// The key path.
+        key: String,
+    },
+}
+
+impl fmt::Display for ConfigProblem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Unreadable { reason } => write!(f, "cannot read it: {reason}"),
+            Self::TooLarge { limit } => write!(
+                f,
+                "larger than {limit} bytes, the most an iceoryx2 config may have; not read"
+            ),
+            Self::NotText { offset } => write!(
+                f,
+                "expected UTF-8 TOML text, got a byte that is not UTF-8 at offset {offset}"
+            ),
+            Self::Syntax {
+                line,
+                column,
+                reason,
+            } => write!(f, "line {line}, column {column}: not valid TOML: {reason}"),
+            Self::Schema { key, reason } => write!(
+                f,
+                "key {}: expected an iceoryx2 0.10 config value: {reason}",
+                shown_key(key)
+            ),
+            Self::UnknownKey { key } => write!(
+                f,
+                "key {}: not an iceoryx2 0.10 config key (iceoryx2 would ignore it and use its \
+                 built-in value)",
+                shown_key(key)
+            ),
+        }
+    }
+}
+
+/// A key path for a message: printable ASCII (`char::escape_default`), at
+/// most 80 characters.
+fn shown_key(key: &str) -> String {
+    let escaped: String = key.chars().flat_map(char::escape_default).collect();
+    let mut out: String = escaped.chars().take(80).collect();
+    if escaped.chars().count() > 80 {
+        out.push_str("...");
+    }
+    out
+}
+
+/// A parser's or serde's reason for a message: one line, text in double
+/// or single quotes (a value, which may come from the file) replaced by
+/// `...`, only printable ASCII (anything else becomes `?`), at most 200
+/// characters. Backticks quote the parser's own tokens and are kept.
+/// Works on characters, never on byte offsets.
+fn shown_reason(reason: &str) -> String {
+    let mut out = String::new();
+    let mut quote: Option<char> = None;
+    let mut token = false;
+    for c in reason.chars() {
+        let printable = if c.is_ascii_graphic() || c == ' ' {
+            c
+        } else if c.is_whitespace() {
+            ' '
+        } else {
+            '?'
+        };
+        match quote {
+            Some(q) if c == q => {
+                out.push_str("...");
+                out.push(c);
+                quote = None;
+            }
+            Some(_) => {}
+            None if c == '`' => {
+                token = !token;
+                out.push(c);
+            }
+            None if !token && (c == '"' || c == '\'') => {
+                out.push(c);
+                quote = Some(c);
+            }
+            None => out.push(printable),
+        }
+    }
+    if quote.is_some() {
+        out.push_str("...");
+    }
+    let out = out.split_whitespace().collect::<Vec<_>>().join(" ");
+    let mut short: String = out.chars().take(200).collect();
+    if out.chars().count() > 200 {
+        short.push_str("...");
+    }
+    short
+}
+
+/// The 1-based line and column (in characters) of byte offset `at` of
+/// `text` (moved back to a character boundary first).
+fn line_column(text: &str, at: usize) -> (usize, usize) {
+    let mut at = at.min(text.len());
+    while !text.is_char_boundary(at) {
+        at -= 1;
+    }
+    let before = text.get(..at).unwrap_or_default();
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
+}
+
+/// The key paths of `table` that `known` (iceoryx2's own serialisation of
+/// the parsed config) lacks, depth first.
+fn unknown_keys(table: &toml::Table, known: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    for (k, v) in table {
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match (v, known.get(k)) {
+            (_, None) => out.push(path),
+            (toml::Value::Table(sub), Some(toml::Value::Table(ksub))) => {
+                unknown_keys(sub, ksub, &path, out)
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Reads at most [`MAX_CONFIG_BYTES`] of `path`.
+fn read_bounded(path: &Path) -> Result<Vec<u8>, ConfigProblem> {
+    let unreadable = |e: std::io::Error| ConfigProblem::Unreadable {
+        reason: e.to_string(),
+    };
+    let file = std::fs::File::open(path).map_err(unreadable)?;
+    let mut bytes = Vec::new();
+    file.take(MAX_CONFIG_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(unreadable)?;
+    if bytes.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(ConfigProblem::TooLarge {
+            limit: MAX_CONFIG_BYTES,
+        });
+    }
+    Ok(bytes)
+}
+
+/// Checks iceoryx2 config `text` (see the module docs) and returns the
+/// config it describes.
+pub fn parse_config(text: &str) -> Result<Config, ConfigProblem> {
+    let table: toml::Table = toml::from_str(text).map_err(|e| {
+        let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
+        ConfigProblem::Syntax {
+            line,
+            column,
+            reason: shown_reason(e.message()),
+        }
+    })?;
+    let config: Config = serde_path_to_error::deserialize(toml::Value::Table(table.clone()))
+        .map_err(|e| ConfigProblem::Schema {
+            key: e.path().to_string(),
+            reason: shown_reason(&e.into_inner().to_string()),
+        })?;
+    // iceoryx2 serialises every key it knows (with the values just read).
+    let known = match toml::Value::try_from(&config) {
+        Ok(toml::Value::Table(t)) => t,
+        _ => toml::Table::new(),
+    };
+    let mut unknown = Vec::new();
+    unknown_keys(&table, &known, "", &mut unknown);
+    match unknown.into_iter().next() {
+        Some(key) => Err(ConfigProblem::UnknownKey { key }),
+        None => Ok(config),
+    }
 }
 
 impl fmt::Display for DomainError {
@@ -182,11 +412,9 @@ impl fmt::Display for DomainError {
                 "private iceoryx2 domain {}: cannot {action}: {reason}",
                 path.display()
             ),
-            Self::Parse { path, reason } => write!(
-                f,
-                "iceoryx2 config {}: expected a readable iceoryx2 TOML config, got {reason}",
-                path.display()
-            ),
+            Self::Config { path, problem } => {
+                write!(f, "iceoryx2 config {}: {problem}", path.display())
+            }
         }
     }
 }
@@ -332,17 +560,21 @@ pub fn private_config_file() -> Result<PathBuf, DomainError> {
 }
 
 /// Loads an iceoryx2 config file (without iceoryx2's own search, so
-/// without its "No config file was loaded" warning).
+/// without its "No config file was loaded" warning), checked as the module
+/// docs say: at most [`MAX_CONFIG_BYTES`], UTF-8 TOML text of iceoryx2's
+/// schema, only known keys. Never panics.
 pub fn load_file(path: &Path) -> Result<Config, DomainError> {
-    let text = path.to_string_lossy();
-    let file = FilePath::new(text.as_bytes()).map_err(|e| DomainError::Parse {
+    let refused = |problem| DomainError::Config {
         path: path.to_path_buf(),
-        reason: format!("not a valid file path ({e:?})"),
+        problem,
+    };
+    let bytes = read_bounded(path).map_err(refused)?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        refused(ConfigProblem::NotText {
+            offset: e.utf8_error().valid_up_to(),
+        })
     })?;
-    Config::from_file(&file).map_err(|e| DomainError::Parse {
-        path: path.to_path_buf(),
-        reason: format!("{e:?}"),
-    })
+    parse_config(&text).map_err(refused)
 }
 
 /// Which config this process uses (see the module docs): `explicit`, else
@@ -480,5 +712,114 @@ mod tests {
             Err(DomainError::NotAPlainEntry { .. })
         ));
         std::fs::remove_file(&link).unwrap();
+    }
+
+    fn problem(text: &str) -> ConfigProblem {
+        parse_config(text).expect_err("should be refused")
+    }
+
+    const DOMAIN: &str = "[global]\nroot-path = \"/tmp/x/\"\nprefix = \"flexlink_t_\"\n";
+
+    #[test]
+    fn a_config_must_be_utf8_toml_of_known_keys() {
+        assert!(parse_config(DOMAIN).is_ok());
+        // Random bytes: refused with the offset, nothing of the bytes.
+        let dir =
+            std::env::temp_dir().join(format!("flexlink-domain-bytes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir(&dir).unwrap();
+        let file = dir.join("garbage.toml");
+        let mut bytes = b"[global]\nprefix = \"".to_vec();
+        bytes.extend([0xe2, 0x82, 0x28, 0xff, 0x00, 0x1b]);
+        std::fs::write(&file, &bytes).unwrap();
+        let e = load_file(&file).unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                DomainError::Config {
+                    problem: ConfigProblem::NotText { offset: 19 },
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.contains("garbage.toml") && msg.contains("offset 19"),
+            "{msg}"
+        );
+        // Endless: read up to the limit only.
+        let e = load_file(Path::new("/dev/zero")).unwrap_err();
+        assert!(e.to_string().contains("larger than 1048576 bytes"), "{e}");
+        let e = load_file(&dir.join("missing.toml")).unwrap_err();
+        assert!(
+            e.to_string().contains("missing.toml: cannot read it"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn refusals_never_quote_the_file() {
+        // A syntax error inside multi-byte characters gives a place.
+        match problem("[global]\nprefix = \"ä€\u{1F600}\n root-path = ü") {
+            ConfigProblem::Syntax {
+                line,
+                column,
+                reason,
+            } => {
+                assert!(line >= 2 && column >= 1, "{line}:{column}");
+                assert!(reason.is_ascii() && !reason.contains('ü'), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // A wrong type names the key, not the value.
+        let p = problem(
+            "[global]\nroot-path = \"/tmp/x/\"\nprefix = \"p_\"\ncreation-timeout = \"secretvalue\"\n",
+        );
+        let msg = p.to_string();
+        assert!(matches!(p, ConfigProblem::Schema { .. }), "{p:?}");
+        assert!(msg.contains("global.creation-timeout"), "{msg}");
+        assert!(!msg.contains("secretvalue"), "{msg}");
+        // An unknown key is named (escaped), a typo is not ignored.
+        let p = problem(&format!(
+            "{DOMAIN}[global.node]\ncleanup-dead-nodes-on-creaton = true\n"
+        ));
+        assert_eq!(
+            p,
+            ConfigProblem::UnknownKey {
+                key: "global.node.cleanup-dead-nodes-on-creaton".into()
+            }
+        );
+        let p = problem(&format!("{DOMAIN}\"\\u0007bell\" = 1\n"));
+        assert!(p.to_string().contains("\\u{7}bell"), "{p}");
+        assert!(p.to_string().is_ascii(), "{p}");
+        assert!(!p.to_string().contains('\u{7}'), "{p}");
+        // Valid TOML that is no iceoryx2 config at all.
+        assert!(matches!(
+            problem("a = 1\n"),
+            ConfigProblem::UnknownKey { .. }
+        ));
+        // A partial config (or none at all) keeps iceoryx2's defaults.
+        assert!(parse_config("").is_ok());
+        assert!(parse_config("[global]\nprefix = \"p_\"\n").is_ok());
+    }
+
+    #[test]
+    fn shown_reasons_are_short_printable_ascii() {
+        assert_eq!(
+            shown_reason("invalid type: string \"abc\", expected u64"),
+            "invalid type: string \"...\", expected u64"
+        );
+        assert_eq!(
+            shown_reason("invalid basic string, expected `\"`"),
+            "invalid basic string, expected `\"`"
+        );
+        assert_eq!(shown_reason("a\nb\u{0}c€"), "a b?c?");
+        assert!(shown_reason(&"x".repeat(500)).chars().count() <= 203);
+        assert_eq!(shown_key(&"é".repeat(100)).chars().count(), 83);
+        assert!(shown_key("é\u{7}").is_ascii());
+        assert_eq!(line_column("ä\nöü", 5), (2, 2));
+        assert_eq!(line_column("ä\nöü", 4), (2, 1));
     }
 }

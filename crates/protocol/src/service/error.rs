@@ -79,11 +79,12 @@ pub enum IoError {
         /// Which rule it broke.
         reason: PrefixError,
     },
-    /// The iceoryx2 configuration file could not be loaded.
+    /// The iceoryx2 configuration file was refused
+    /// ([`crate::domain::load_file`]).
     IceoryxConfig {
         /// The file named in [`super::IpcOptions::iceoryx_config`].
         path: PathBuf,
-        /// What iceoryx2 reported.
+        /// What is wrong with it ([`crate::domain::ConfigProblem`]).
         reason: String,
     },
     /// The user's private iceoryx2 domain could not be set up
@@ -184,11 +185,9 @@ impl fmt::Display for IoError {
             Self::InvalidPrefix { prefix, reason } => {
                 write!(f, "ipc.prefix {prefix:?} refused: {reason}")
             }
-            Self::IceoryxConfig { path, reason } => write!(
-                f,
-                "iceoryx2 config {}: expected a readable iceoryx2 TOML config, got {reason}",
-                path.display()
-            ),
+            Self::IceoryxConfig { path, reason } => {
+                write!(f, "iceoryx2 config {}: {reason}", path.display())
+            }
             Self::Domain(e) => write!(f, "{e}"),
             Self::Node { reason } => write!(f, "cannot create the iceoryx2 node: {reason}"),
             Self::OpenService {
@@ -255,7 +254,10 @@ impl std::error::Error for IoError {}
 impl From<DomainError> for IoError {
     fn from(e: DomainError) -> Self {
         match e {
-            DomainError::Parse { path, reason } => Self::IceoryxConfig { path, reason },
+            DomainError::Config { path, problem } => Self::IceoryxConfig {
+                path,
+                reason: problem.to_string(),
+            },
             e => Self::Domain(e),
         }
     }
