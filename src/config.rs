@@ -1646,9 +1646,8 @@ fn validate_physical_ranges(cfg: &Config, v: &mut Validator) {
         "kg/m³",
         "a solid",
     );
-    if !v.0.iter().any(|e| e.key() == "piezo.material.d31")
-        && !(pm.d31.abs() >= 1e-15 && pm.d31.abs() <= 1e-8)
-    {
+    let d31_ok = (1e-15..=1e-8).contains(&pm.d31.abs());
+    if !d31_ok && !v.0.iter().any(|e| e.key() == "piezo.material.d31") {
         v.fail(
             "piezo.material.d31",
             pm.d31,
@@ -1723,7 +1722,8 @@ fn validate_physical_ranges(cfg: &Config, v: &mut Validator) {
         ),
         ("robustness.tip_mass_scale", &r.tip_mass_scale),
     ] {
-        if let Some(&x) = list.iter().find(|x| !(**x >= MIN_ROBUST_SCALE)) {
+        // NaN is refused by the rule above already.
+        if let Some(&x) = list.iter().find(|x| **x < MIN_ROBUST_SCALE) {
             v.bounded(key, x, MIN_ROBUST_SCALE, 10.0, "", "each factor of the set");
         }
     }

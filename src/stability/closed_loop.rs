@@ -245,7 +245,8 @@ pub fn expm(m: &DMatrix<f64>) -> Result<DMatrix<f64>, ExpmError> {
         return Err(ExpmError::NotFinite);
     }
     let norm = m.column_iter().map(|c| c.lp_norm(1)).fold(0.0, f64::max);
-    if !(norm <= MAX_EXPM_NORM) {
+    // The entries are finite, so the norm is a number (or +inf).
+    if norm > MAX_EXPM_NORM {
         return Err(ExpmError::TooLarge { norm });
     }
     if m.is_empty() {
