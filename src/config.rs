@@ -816,6 +816,49 @@ pub struct FlexlinkGains {
     pub verified: Option<VerifiedRanges>,
 }
 
+/// The largest magnitude of any value of a `[verified]` section: every
+/// physical quantity there is far below it, and a value beyond it can only
+/// be a corrupted or hand-edited file.
+pub const MAX_VERIFIED_VALUE: f64 = 1e12;
+
+/// Checks a `[verified]` section: every value finite and at most
+/// [`MAX_VERIFIED_VALUE`] in magnitude, every range with min ≤ max.
+fn validate_verified(v: &mut Validator, r: &VerifiedRanges) {
+    let key = |k: &str| format!("flexlink_gains.verified.{k}");
+    let value = |v: &mut Validator, k: String, x: f64| {
+        if !(x.is_finite() && x.abs() <= MAX_VERIFIED_VALUE) {
+            v.fail(
+                &k,
+                x,
+                format!("must be finite and at most {MAX_VERIFIED_VALUE:e} in magnitude"),
+            );
+        }
+    };
+    for (k, range) in [
+        ("contact_stiffness", r.contact_stiffness),
+        ("tip_mass", r.tip_mass),
+        ("output_delay", r.output_delay),
+        ("modal_damping", r.modal_damping),
+        ("flexural_rigidity", r.flexural_rigidity),
+    ] {
+        value(v, key(&format!("{k}[0]")), range[0]);
+        value(v, key(&format!("{k}[1]")), range[1]);
+        if !(range[0] <= range[1]) {
+            v.fail(&key(k), range, "must be [min, max] with min <= max");
+        }
+    }
+    if r.modes[0] > r.modes[1] || r.modes[1] > MAX_MODES {
+        v.fail(
+            &key("modes"),
+            r.modes,
+            format!("must be [min, max] with min <= max <= {MAX_MODES}"),
+        );
+    }
+    for (k, x) in &r.fixed {
+        value(v, key(&format!("fixed.{k}")), *x);
+    }
+}
+
 /// The absolute plant ranges a gain set was verified on
 /// (`[verified]` of a flexlink gains file).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -1264,7 +1307,12 @@ impl Config {
                 "must cover at least one control period",
             );
         }
-        v.positive("control.force.max_tare_offset", fc.max_tare_offset);
+        v.range(
+            "control.force.max_tare_offset",
+            fc.max_tare_offset,
+            1e-9,
+            1e4,
+        );
         v.range(
             "control.force.contact_sigmas",
             fc.contact_sigmas,
@@ -1321,7 +1369,7 @@ impl Config {
             1.0,
         );
         v.range("supervisor.health.band_share", hc.band_share, 0.0, 1.0);
-        v.positive("supervisor.health.voltage_rms", hc.voltage_rms);
+        v.range("supervisor.health.voltage_rms", hc.voltage_rms, 1e-9, 1e6);
         if c.force.contact_threshold >= c.force.desired {
             v.fail(
                 "control.force.contact_threshold",
@@ -1470,13 +1518,17 @@ impl Config {
         }
         v.range("design.robust.gain_reduction", rd.gain_reduction, 0.01, 1.0);
         v.positive("design.robust.washout_rad_s", rd.washout_rad_s);
-        v.positive(
+        v.range(
             "design.robust.max_noise_torque_rms",
             rd.max_noise_torque_rms,
+            1e-9,
+            1e4,
         );
-        v.positive(
+        v.range(
             "design.robust.max_noise_voltage_rms",
             rd.max_noise_voltage_rms,
+            1e-9,
+            1e6,
         );
         if rd.max_evaluations == 0 || rd.max_evaluations > 100_000 {
             v.fail(
@@ -1553,16 +1605,21 @@ impl Config {
             0.0,
             1e7,
         );
-        v.non_negative("plant.sensors.force_resolution", n.force_resolution);
-        v.non_negative("plant.sensors.vps_resolution", n.vps_resolution);
-        v.finite("plant.sensors.force_drift", n.force_drift);
+        v.range(
+            "plant.sensors.force_resolution",
+            n.force_resolution,
+            0.0,
+            1e4,
+        );
+        v.range("plant.sensors.vps_resolution", n.vps_resolution, 0.0, 1e4);
+        v.range("plant.sensors.force_drift", n.force_drift, -1e4, 1e4);
         v.range(
             "plant.torque_bandwidth_hz",
             pl.torque_bandwidth_hz,
             0.0,
             1e7,
         );
-        v.non_negative("hub.coulomb_friction", self.hub.coulomb_friction);
+        v.range("hub.coulomb_friction", self.hub.coulomb_friction, 0.0, 1e4);
         if !(1..=99).contains(&self.rt.priority) {
             v.fail("rt.priority", self.rt.priority, "must be in 1..=99");
         }
@@ -2200,6 +2257,9 @@ fn prefix_with(e: ConfigError, prefix: &str) -> ConfigError {
 /// washout positive and finite.
 pub fn validate_flexlink_gains(g: &FlexlinkGains, m: usize) -> Result<(), ConfigErrors> {
     let mut v = Validator::default();
+    if let Some(r) = &g.verified {
+        validate_verified(&mut v, r);
+    }
     if g.rate_gain.len() != 1 + m || g.rate_gain.iter().any(|r| r.len() != 2 + m) {
         v.fail(
             "flexlink_gains.rate_gain",
