@@ -843,7 +843,7 @@ fn validate_verified(v: &mut Validator, r: &VerifiedRanges) {
     ] {
         value(v, key(&format!("{k}[0]")), range[0]);
         value(v, key(&format!("{k}[1]")), range[1]);
-        if !(range[0] <= range[1]) {
+        if range[0] > range[1] {
             v.fail(&key(k), range, "must be [min, max] with min <= max");
         }
     }

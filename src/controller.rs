@@ -1434,9 +1434,9 @@ mod tests {
         // 10 s in Regulate with ±0.04 N (2σ of 0.02 N noise) of jitter and
         // the plates answering it with a few volts: no alarm.
         let mut c = controller();
-        let mut k = into_regulate(&mut c);
+        let k0 = into_regulate(&mut c);
         let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-        for _ in 0..100_000 {
+        for k in k0..k0 + 100_000 {
             x ^= x << 13;
             x ^= x >> 7;
             x ^= x << 17;
@@ -1449,7 +1449,6 @@ mod tests {
                 "false alarm at {k}: {:?}",
                 c.events()
             );
-            k += 1;
         }
         assert_eq!(c.mode(), Mode::Regulate);
         assert_eq!(c.supervisor().health().1, 0);

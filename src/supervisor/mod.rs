@@ -1095,15 +1095,11 @@ impl Supervisor {
                     self.latch(fault::FORCE_SENSOR, events);
                 }
             },
-            Mode::Approach => {
-                if self.detector.onset(s.force) {
-                    self.transition(Mode::Contact, Cause::ContactDetected, events);
-                }
+            Mode::Approach if self.detector.onset(s.force) => {
+                self.transition(Mode::Contact, Cause::ContactDetected, events);
             }
-            Mode::Contact | Mode::Regulate => {
-                if self.detector.lost(s.force) {
-                    self.transition(Mode::Approach, Cause::ContactLost, events);
-                }
+            Mode::Contact | Mode::Regulate if self.detector.lost(s.force) => {
+                self.transition(Mode::Approach, Cause::ContactLost, events);
             }
             _ => {}
         }

@@ -246,14 +246,15 @@ impl ForceTare {
         self.mean = mean;
         self.m2 = m2;
         self.done = Some(tare);
-        if !(tare.offset.abs() <= p.max_offset) {
+        // NaN statistics fail this test too (is_finite).
+        if !tare.offset.is_finite() || tare.offset.abs() > p.max_offset {
             return TareStep::Finished(Err(TareRefusal::Offset {
                 offset: tare.offset,
                 limit: p.max_offset,
             }));
         }
         let threshold = tare.threshold(&p);
-        if !(threshold <= p.max_threshold) {
+        if !threshold.is_finite() || threshold > p.max_threshold {
             return TareStep::Finished(Err(TareRefusal::Noise {
                 sigma: tare.sigma,
                 threshold,
