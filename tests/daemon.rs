@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use common::{config_with, prefix};
 use flexlink::daemon::{self, DaemonOptions};
+use flexlink::io::IoError;
 use flexlink::io::ipc::{ControlClient, IpcOptions, IpcPlantEndpoint, StatusSubscriber};
 use flexlink::protocol::{
     ControlRequest, Measurement, mode, outcome, param, plant_status, request_kind,
@@ -73,9 +74,19 @@ impl Drop for StopOnDrop {
 }
 
 fn request(client: &mut ControlClient, req: ControlRequest) -> (bool, String, f64) {
-    let r = client
-        .request(&req, Duration::from_secs(10))
-        .expect("control reply");
+    // iceoryx2 connects a new client to the server when the server next
+    // looks at its ports: on a loaded machine the first request can find
+    // no connection yet (`NotRunning`, nothing was sent to anyone). Such a
+    // request is not applied, so it is safe to send again.
+    let start = Instant::now();
+    let r = loop {
+        match client.request(&req, Duration::from_secs(10)) {
+            Err(IoError::NotRunning { .. }) if start.elapsed() < Duration::from_secs(10) => {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            other => break other.expect("control reply"),
+        }
+    };
     (
         r.outcome == outcome::APPLIED,
         r.message().to_string(),
