@@ -568,15 +568,23 @@ fn joint(regime: Regime, ny: usize) -> (DMatrix<f64>, bool) {
 /// drops the law's torque row in the approach, G is the joint law),
 /// returned as (E·C_k, K_y).
 pub fn joint_feedback(regime: Regime, ctl: &ControllerMatrices) -> (DMatrix<f64>, DMatrix<f64>) {
-    let ny = ctl.d.ncols();
-    let (g, torque_from_law) = joint(regime, ny);
+    let (e_ck, e_dk, g) = command_terms(regime, ctl);
+    (e_ck, e_dk + g)
+}
+
+/// The terms of u = E·C_k·x_k + E·D_k·y + G·y: (E·C_k, E·D_k, G).
+fn command_terms(
+    regime: Regime,
+    ctl: &ControllerMatrices,
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let (g, torque_from_law) = joint(regime, ctl.d.ncols());
     let mut e_dk = ctl.d.clone();
     let mut e_ck = ctl.c.clone();
     if !torque_from_law {
         e_dk.row_mut(0).fill(0.0);
         e_ck.row_mut(0).fill(0.0);
     }
-    (e_ck, e_dk + g)
+    (e_ck, e_dk, g)
 }
 
 /// The one-period transition matrix of the closed loop, state
@@ -602,14 +610,8 @@ pub fn transition_matrix(
     }
     let nk = ctl.a.nrows();
     let nd = if plant.delayed { nu } else { 0 };
-    let (g, torque_from_law) = joint(plant.regime, ny);
     // u = E·(C_k x_k + D_k y) + G·y, y = C x.
-    let mut e_dk = ctl.d.clone();
-    let mut e_ck = ctl.c.clone();
-    if !torque_from_law {
-        e_dk.row_mut(0).fill(0.0);
-        e_ck.row_mut(0).fill(0.0);
-    }
+    let (e_ck, e_dk, g) = command_terms(plant.regime, ctl);
     let mut u_x = &e_dk * &plant.c;
     if plant_part {
         u_x += &g * &plant.c;

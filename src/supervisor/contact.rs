@@ -90,6 +90,12 @@ impl ContactDetector {
         self.below = 0;
     }
 
+    /// Clears the run counters, keeping the levels (a new approach phase).
+    pub fn clear(&mut self) {
+        self.above = 0;
+        self.below = 0;
+    }
+
     /// The single-sample level `fast` [N].
     pub fn fast(&self) -> f64 {
         self.fast
@@ -127,11 +133,6 @@ impl ContactDetector {
         }
         self.above = 0;
         self.below >= self.params.loss_samples.max(1)
-    }
-
-    /// True while the last sample in contact was below `off` (in flight).
-    pub fn in_flight(&self) -> bool {
-        self.below > 0
     }
 }
 
@@ -176,14 +177,11 @@ mod tests {
         for _ in 0..100 {
             assert!(!d.lost(0.07));
         }
-        assert!(!d.in_flight());
         // Three below, one back above off, then four below: lost on the 4th.
         for _ in 0..3 {
             assert!(!d.lost(0.0));
         }
-        assert!(d.in_flight());
         assert!(!d.lost(0.06));
-        assert!(!d.in_flight());
         for i in 0..4 {
             assert_eq!(d.lost(0.01), i == 3);
         }

@@ -147,11 +147,6 @@ impl HealthMonitor {
         self.bad_windows.max(self.saturated_windows)
     }
 
-    /// Its parameters.
-    pub fn params(&self) -> &HealthParams {
-        &self.params
-    }
-
     /// Notes one accepted sample in Regulate: `out_of_band` if |f − f_d|
     /// exceeded the settle band.
     pub fn sample_in_regulate(&mut self, out_of_band: bool) {

@@ -840,9 +840,8 @@ impl Supervisor {
             self.detector.arm(floor, floor);
             self.degraded = false;
         }
-        if to == Mode::Approach && self.tare.result().is_some() {
-            let (on, fast) = (self.detector.on(), self.detector.fast());
-            self.detector.arm(on, fast);
+        if to == Mode::Approach {
+            self.detector.clear();
         }
         self.health.reset();
         self.settle_since = None;

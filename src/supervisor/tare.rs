@@ -172,11 +172,6 @@ impl ForceTare {
         self.done
     }
 
-    /// Its parameters.
-    pub fn params(&self) -> &TareParams {
-        &self.params
-    }
-
     /// Sets the largest usable threshold [N] (a live f_d change).
     pub fn set_max_threshold(&mut self, limit: f64) {
         self.params.max_threshold = limit;

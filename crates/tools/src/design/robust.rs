@@ -704,13 +704,14 @@ pub fn design_cases(
     // The first round's cases take the least structural damping of the
     // set (spillover is worst there) and the E_b·I_b nearest nominal; the
     // other values join as violators of the full check.
+    let nearest1 = |v: &[f64]| {
+        v.iter()
+            .copied()
+            .min_by(|a, b| (a - 1.0).abs().total_cmp(&(b - 1.0).abs()))
+            .unwrap_or(1.0)
+    };
     let zs = min(&r.modal_damping_scale);
-    let ei = r
-        .flexural_rigidity_scale
-        .iter()
-        .copied()
-        .min_by(|a, b| (a - 1.0).abs().total_cmp(&(b - 1.0).abs()))
-        .unwrap_or(1.0);
+    let ei = nearest1(&r.flexural_rigidity_scale);
     let find = |modes: usize, exact: bool, ke: f64, tip: f64, delay: f64| {
         set.iter().find(|p| {
             p.variant
@@ -724,12 +725,6 @@ pub fn design_cases(
                     flexural_rigidity_scale: ei,
                 }
         })
-    };
-    let nearest1 = |v: &[f64]| {
-        v.iter()
-            .copied()
-            .min_by(|a, b| (a - 1.0).abs().total_cmp(&(b - 1.0).abs()))
-            .unwrap_or(1.0)
     };
     let (ke1, tip1) = (
         nearest1(&r.contact_stiffness_scale),
