@@ -29,7 +29,7 @@ import iceoryx2 as iox2
 # ---------------------------------------------------------------- the wire
 
 MAX_CHANNELS = 8
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 4
 MAX_WATCHDOG_TIMEOUT_S = 0.010  # exclusive: the protocol's bound
 
 # Measurement.status (§5)
@@ -60,7 +60,7 @@ class PlantTruth(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "flexlink/plant-truth/v3"
+        return "flexlink/plant-truth/v4"
 
 
 class Measurement(ctypes.Structure):
@@ -82,7 +82,7 @@ class Measurement(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "flexlink/measurement/v3"
+        return "flexlink/measurement/v4"
 
 
 class Command(ctypes.Structure):
@@ -102,7 +102,7 @@ class Command(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "flexlink/command/v3"
+        return "flexlink/command/v4"
 
 
 # iceoryx2 matches type name, size and alignment: a drift here is a protocol bug.

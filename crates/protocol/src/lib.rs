@@ -71,7 +71,7 @@ pub const MAX_CHANNELS: usize = 8;
 ///   degraded), and two fault bits ([`fault::FORCE_SENSOR`],
 ///   [`fault::LIMIT_CYCLE`]); the measurement and the command keep their
 ///   v2 layout, but every name moves with the version.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The longest plant watchdog timeout the protocol allows [ns], exclusive:
 /// a driver zeroes its outputs *before* 10 ms without a new command.
@@ -282,7 +282,7 @@ pub mod mode {
 /// that recordings and metrics see what no sensor sees. A hardware driver
 /// leaves it zeroed and clears [`plant_status::TRUTH_VALID`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/plant-truth/v3")]
+#[type_name("flexlink/plant-truth/v4")]
 #[repr(C)]
 pub struct PlantTruth {
     /// Tip displacement y = (r_h+L)·θ + ψ(L)ᵀ·q_b [m], + towards the surface.
@@ -312,7 +312,7 @@ pub struct PlantTruth {
 
 /// One sample of the plant, published once per control period.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/measurement/v3")]
+#[type_name("flexlink/measurement/v4")]
 #[repr(C)]
 pub struct Measurement {
     /// Starts at 1 and increments by exactly 1 per published sample.
@@ -346,7 +346,7 @@ pub struct Measurement {
 
 /// The actuator command, published once per control period.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/command/v3")]
+#[type_name("flexlink/command/v4")]
 #[repr(C)]
 pub struct Command {
     /// Starts at 1 and increments by exactly 1 per published command.
@@ -377,7 +377,7 @@ pub const STATUS_PERCENTILES: usize = 4;
 /// The controller's health and timing, published at a low rate (about 10 Hz
 /// in real time, and on every mode change).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/status/v3")]
+#[type_name("flexlink/status/v4")]
 #[repr(C)]
 pub struct ControllerStatus {
     /// Increments by 1 per status sample.
@@ -490,7 +490,7 @@ pub const MAX_SET_PARAMS: usize = 3;
 
 /// One parameter of a `SET`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/param-value/v3")]
+#[type_name("flexlink/param-value/v4")]
 #[repr(C)]
 pub struct ParamValue {
     /// A [`param`] value.
@@ -515,7 +515,7 @@ pub const DEFAULT_REQUEST_WINDOW_NS: u64 = 500_000_000;
 /// reach in time is never applied later, and the answer says so
 /// ([`outcome::EXPIRED`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("flexlink/control-request/v3")]
+#[type_name("flexlink/control-request/v4")]
 #[repr(C)]
 pub struct ControlRequest {
     /// A [`request_kind`] value.
@@ -584,7 +584,7 @@ pub const MESSAGE_LEN: usize = 160;
 
 /// The controller's answer to a [`ControlRequest`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("flexlink/control-response/v3")]
+#[type_name("flexlink/control-response/v4")]
 #[repr(C)]
 pub struct ControlResponse {
     /// An [`outcome`] value: refused, applied, expired or unknown.
