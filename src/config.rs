@@ -209,8 +209,110 @@ pub struct ModelConfig {
     /// Largest finite-element length [m]; `beam.length / element_length`
     /// may not exceed [`MAX_FE_ELEMENTS`] (500).
     pub element_length: f64,
-    /// Open-loop modal damping ratio ζ of every flexible mode [-].
-    pub modal_damping: f64,
+    /// Open-loop structural damping ratio ζ of the flexible modes [-]:
+    /// one number for every mode, or a list, one per mode from the first
+    /// (an identified rig's, `flexlink identify`), whose last entry holds
+    /// for every mode beyond it.
+    pub modal_damping: ModalDamping,
+}
+
+/// The most entries a per-mode `model.modal_damping` list may have.
+pub const MAX_DAMPING_ENTRIES: usize = 64;
+
+/// Structural damping ratios ζ_i of the flexible modes [-] (`model.modal_damping`).
+///
+/// A link's structural damping is one number in a datasheet model and one
+/// per mode once it has been measured (glue, clamp and plates damp each mode
+/// differently), so the key takes either. Every user asks [`Self::of`] for a
+/// mode's ratio; the list's last entry holds for the modes beyond it, so a
+/// list fitted on the first four modes still gives a 16-mode plant a value.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum ModalDamping {
+    /// The same ζ for every mode.
+    Uniform(f64),
+    /// ζ of mode 1, 2, …; the last entry repeats for higher modes.
+    PerMode(Vec<f64>),
+}
+
+impl ModalDamping {
+    /// ζ of flexible mode `mode` (0-based).
+    pub fn of(&self, mode: usize) -> f64 {
+        match self {
+            Self::Uniform(z) => *z,
+            Self::PerMode(list) => match list.get(mode).or(list.last()) {
+                Some(z) => *z,
+                None => f64::NAN,
+            },
+        }
+    }
+
+    /// The entries as given (one for [`Self::Uniform`]).
+    pub fn values(&self) -> &[f64] {
+        match self {
+            Self::Uniform(z) => core::slice::from_ref(z),
+            Self::PerMode(list) => list,
+        }
+    }
+
+    /// Every ratio multiplied by `s` (a robustness scale).
+    pub fn scaled(&self, s: f64) -> Self {
+        match self {
+            Self::Uniform(z) => Self::Uniform(z * s),
+            Self::PerMode(list) => Self::PerMode(list.iter().map(|z| z * s).collect()),
+        }
+    }
+
+    /// The smallest ratio among the first `modes` modes.
+    pub fn min_of_first(&self, modes: usize) -> f64 {
+        (0..modes.max(1))
+            .map(|i| self.of(i))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+impl From<f64> for ModalDamping {
+    fn from(z: f64) -> Self {
+        Self::Uniform(z)
+    }
+}
+
+impl<'de> Deserialize<'de> for ModalDamping {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = ModalDamping;
+            fn expecting(&self, f: &mut core::fmt::Formatter) -> core::fmt::Result {
+                f.write_str("a damping ratio or a list of them, one per mode")
+            }
+            fn visit_f64<E>(self, z: f64) -> Result<ModalDamping, E> {
+                Ok(ModalDamping::Uniform(z))
+            }
+            fn visit_i64<E>(self, z: i64) -> Result<ModalDamping, E> {
+                Ok(ModalDamping::Uniform(z as f64))
+            }
+            fn visit_u64<E>(self, z: u64) -> Result<ModalDamping, E> {
+                Ok(ModalDamping::Uniform(z as f64))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<ModalDamping, A::Error> {
+                let mut list = Vec::new();
+                while let Some(z) = seq.next_element::<f64>()? {
+                    if list.len() == MAX_DAMPING_ENTRIES {
+                        return Err(serde::de::Error::invalid_length(
+                            MAX_DAMPING_ENTRIES + 1,
+                            &"at most 64 damping ratios",
+                        ));
+                    }
+                    list.push(z);
+                }
+                Ok(ModalDamping::PerMode(list))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
 }
 
 /// The reference scenario.
@@ -847,6 +949,17 @@ fn validate_verified(v: &mut Validator, r: &VerifiedRanges) {
             v.fail(&key(k), range, "must be [min, max] with min <= max");
         }
     }
+    for (i, range) in r.modal_damping_per_mode.iter().flatten().enumerate() {
+        value(v, key(&format!("modal_damping_per_mode[{i}][0]")), range[0]);
+        value(v, key(&format!("modal_damping_per_mode[{i}][1]")), range[1]);
+        if range[0] > range[1] {
+            v.fail(
+                &key(&format!("modal_damping_per_mode[{i}]")),
+                range,
+                "must be [min, max] with min <= max",
+            );
+        }
+    }
     if r.modes[0] > r.modes[1] || r.modes[1] > MAX_MODES {
         v.fail(
             &key("modes"),
@@ -874,8 +987,12 @@ pub struct VerifiedRanges {
     pub tip_mass: [f64; 2],
     /// Output delay [min, max] [s].
     pub output_delay: [f64; 2],
-    /// Open-loop modal damping ratio [min, max] [-].
+    /// Open-loop modal damping ratio [min, max] [-], over every mode.
     pub modal_damping: [f64; 2],
+    /// With a per-mode `model.modal_damping`: [min, max] of each mode's
+    /// ratio, the last entry for every mode beyond the list [-].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub modal_damping_per_mode: Option<Vec<[f64; 2]>>,
     /// E_b·I_b [min, max] [N·m²].
     pub flexural_rigidity: [f64; 2],
     /// Everything else the loop depends on, held at one value in the
@@ -1284,7 +1401,19 @@ impl Config {
                 ),
             );
         }
-        v.range("model.modal_damping", self.model.modal_damping, 0.0, 1.0);
+        match &self.model.modal_damping {
+            ModalDamping::Uniform(z) => v.range("model.modal_damping", *z, 0.0, 1.0),
+            ModalDamping::PerMode(list) if list.is_empty() => v.fail(
+                "model.modal_damping",
+                "[]",
+                "must be a number or a non-empty list, one per mode",
+            ),
+            ModalDamping::PerMode(list) => {
+                for (i, z) in list.iter().enumerate() {
+                    v.range(&format!("model.modal_damping[{i}]"), *z, 0.0, 1.0);
+                }
+            }
+        }
         let s = &self.scenario;
         v.positive("scenario.duration", s.duration);
         v.positive("scenario.surface_y", s.surface_y);
@@ -1975,6 +2104,18 @@ fn validate_physical_ranges(cfg: &Config, v: &mut Validator) {
         "",
         "a relative permittivity",
     );
+    let k31_sq = pm.d31 * pm.d31 / (pm.s11_e * pm.eps33_rel * crate::model::section::EPSILON_0);
+    if d31_ok && k31_sq.is_finite() && k31_sq >= 0.95 {
+        v.fail(
+            "piezo.material.d31",
+            pm.d31,
+            format!(
+                "gives a coupling factor k31² = d31²/(s11_e·ε33^T) = {}, which must be below 0.95 \
+                 (no material converts all its stored energy; PZT-5A has 0.12)",
+                Compact(k31_sq)
+            ),
+        );
+    }
     for (name, g) in [
         ("actuator", &cfg.piezo.actuator),
         ("sensor", &cfg.piezo.sensor),
@@ -2493,6 +2634,37 @@ mod tests {
     }
 
     #[test]
+    fn modal_damping_is_one_ratio_or_one_per_mode() {
+        let per_mode = with(|t| {
+            set(
+                t,
+                "model.modal_damping",
+                toml::Value::Array(vec![toml::Value::Float(0.004), toml::Value::Float(0.002)]),
+            )
+        })
+        .unwrap();
+        let z = &per_mode.model.modal_damping;
+        assert_eq!([z.of(0), z.of(1), z.of(7)], [0.004, 0.002, 0.002]);
+        assert_eq!(z.min_of_first(8), 0.002);
+        assert_eq!(z.scaled(2.0).of(0), 0.008);
+        let model = crate::model::StructuralModel::build(
+            &per_mode,
+            &crate::model::ModelOptions {
+                modes: 3,
+                with_plates: true,
+                element_length: None,
+            },
+        )
+        .unwrap();
+        assert_eq!(model.zeta.as_slice(), [0.004, 0.002, 0.002]);
+        // It reads back as written.
+        let text = toml::to_string(&per_mode).unwrap();
+        assert_eq!(Config::from_toml(&text).unwrap().model.modal_damping, *z);
+        let one = Config::embedded_default().unwrap();
+        assert_eq!(one.model.modal_damping, ModalDamping::Uniform(0.01));
+    }
+
+    #[test]
     fn message_names_key_value_and_rule() {
         let (key, msg) = first_key(with(|t| set(t, "beam.length", toml::Value::Float(-0.5))));
         assert_eq!(key, "beam.length");
@@ -2508,6 +2680,13 @@ mod tests {
             ("hub.inertia", Float(f64::NAN), "hub.inertia"),
             ("contact.stiffness", Integer(-1), "contact.stiffness"),
             ("model.modal_damping", Float(1.5), "model.modal_damping"),
+            (
+                "model.modal_damping",
+                Array(vec![Float(0.004), Float(-0.1)]),
+                "model.modal_damping[1]",
+            ),
+            ("model.modal_damping", Array(vec![]), "model.modal_damping"),
+            ("piezo.material.d31", Float(-1e-9), "piezo.material.d31"),
             ("control.rate_hz", Float(1e6), "control.rate_hz"),
             (
                 "control.piezo.derivative_cutoff_hz",

@@ -68,7 +68,12 @@ fn decay(profile: Profile, mode: usize, omega_hint: f64) -> (f64, f64, f64) {
     let dt = plant.period();
     let (mut t, mut x) = (Vec::new(), Vec::new());
     let (mut qs, mut vs) = (vec![0.0; d], vec![0.0; d]);
-    let periods = (6.0 / (-pole.s.re) / dt).min(2e5) as usize;
+    // Three of the mode's time constants: long enough for a clean slope,
+    // short enough that the mode still dominates its own coordinate. Over six
+    // (as before α used the strain-constrained permittivity), the slower
+    // closed-loop poles the loop couples into q_4 take over the tail
+    // (a 1e-6 start: they dominate at once) and the fit reads their decay.
+    let periods = (3.0 / (-pole.s.re) / dt).min(2e5) as usize;
     for k in 0..periods {
         let c = ctl.step(Some(&m), k as f64 * dt);
         m = plant.step(Some(&c), Watch::Off);

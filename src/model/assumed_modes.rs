@@ -254,7 +254,7 @@ impl StructuralModel {
         let psi_tilde = shapes.transpose() * &m_rigid;
         let j_tot = cfg.hub.inertia + rigid.dot(&m_rigid);
 
-        let zeta = DVector::from_element(n, cfg.model.modal_damping);
+        let zeta = DVector::from_fn(n, |i, _| cfg.model.modal_damping.of(i));
         let (bp, sensor_exact) = coupling(&layout, &fe.nodes, &shapes);
         Ok(Self {
             m_b: DMatrix::identity(n, n),

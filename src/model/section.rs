@@ -118,7 +118,8 @@ pub struct LinkLayout {
     pub channels: usize,
     /// e31 = d31/s11^E [C/m²] (negative for PZT).
     pub e31: f64,
-    /// Sensor plate capacitance C_s = ε33^T·A_s/s_s [F].
+    /// Sensor plate capacitance C_s = ε33^T·(1 − k31²)·A_s/s_s [F]
+    /// ([`clamped_capacitance`]).
     pub sensor_capacitance: f64,
     /// α of Eq. 7 derived from the plate sizes (see [`LinkLayout::alpha`]).
     pub alpha: f64,
@@ -126,6 +127,22 @@ pub struct LinkLayout {
 
 /// The permittivity of vacuum ε0 [F/m].
 pub const EPSILON_0: f64 = 8.854_187_812_8e-12;
+
+/// The capacitance [F] of a plate of `area` [m²] and `thickness` [m] whose
+/// in-plane strain S1 the beam imposes: C = ε33^T·(1 − k31²)·A/s.
+///
+/// From the d-form constitutive law of the plate, S1 = s11^E·T1 + d31·E3 and
+/// D3 = d31·T1 + ε33^T·E3, with S1 given (the 1-D beam model of Eq. 7, the
+/// plate bonded to the beam) eliminating T1 leaves
+/// D3 = e31·S1 + ε33^T·(1 − k31²)·E3, e31 = d31/s11^E, k31² = d31²/(s11^E·ε33^T).
+/// Open-circuit (∫D3 dA = 0) the plate reads v = e31·∫S1 dA/(ε33^T(1 − k31²)·A/s):
+/// its short-circuit charge over this strain-constrained capacitance. The
+/// free-plate ε33^T would under-read PZT-5A by 1 − k31² ≈ 0.88.
+pub fn clamped_capacitance(m: &crate::config::PiezoMaterial, area: f64, thickness: f64) -> f64 {
+    let eps_t = m.eps33_rel * EPSILON_0;
+    let k31_sq = m.d31 * m.d31 / (m.s11_e * eps_t);
+    eps_t * (1.0 - k31_sq) * area / thickness
+}
 
 /// Builds the segments of the configured link. With `with_plates = false`
 /// the link is the bare beam.
@@ -204,16 +221,19 @@ pub fn stations(cfg: &Config, with_plates: bool) -> LinkLayout {
     }
 
     let e31 = p.material.d31 / p.material.s11_e;
-    let sensor_capacitance =
-        p.material.eps33_rel * EPSILON_0 * p.sensor.width * p.sensor.length / ts;
+    let sensor_capacitance = clamped_capacitance(&p.material, p.sensor.width * p.sensor.length, ts);
     // α (Eq. 7): under a curvature κ that is uniform over an actuator span,
-    // the sensor reads v_s = −e31·w_s·|z_s|·b_s·κ / C_s and the pair's column
-    // of B̄p is −e31·w_a·(z_top − z_bot)·b_a·κ; their ratio is α. It depends
-    // only on the relative size of sensor and actuator, as the paper says.
-    // The lever arms are taken on the bare-bimorph section.
-    let bimorph = composite(&[beam_layer, top, bottom]);
-    let z_s = (sensor.z_mid - bimorph.neutral_axis).abs();
-    let z_pair = (top.z_mid - bimorph.neutral_axis) - (bottom.z_mid - bimorph.neutral_axis);
+    // the sensor's mid-plane strain is S1 = −z_s·κ, its short-circuit charge
+    // e31·w_s·b_s·S1, and it reads that charge over its capacitance C_s; the
+    // pair's column of B̄p is −e31·w_a·(z_top − z_bot)·b_a·κ; their ratio is
+    // α. It depends only on the relative size of sensor and actuator, as the
+    // paper says. The sensor's lever arm z_s is taken from the neutral axis
+    // of the section it sits in (beam, both actuators and the sensor itself,
+    // the same section the exact sensor of `assumed_modes` uses); the pair's
+    // arm z_top − z_bot does not depend on the axis.
+    let with_sensor = composite(&[beam_layer, top, bottom, sensor]);
+    let z_s = (sensor.z_mid - with_sensor.neutral_axis).abs();
+    let z_pair = top.z_mid - bottom.z_mid;
     let alpha = (p.sensor.width * z_s * p.sensor.length)
         / (sensor_capacitance * p.actuator.width * z_pair * p.actuator.length);
     LinkLayout {
@@ -284,5 +304,42 @@ mod tests {
             },
         ]);
         assert!(s.neutral_axis > 0.0 && s.neutral_axis < 0.002);
+    }
+
+    /// α of the default link by hand, from Eq. 7's definition: PZT-5A
+    /// (s11^E = 16.4e-12 m²/N, d31 = −171 pm/V, ε33^T = 1700·ε0) on the 3 mm
+    /// aluminium beam (E_b·I_b = 4.70 N·m², 30 mm wide), 1 mm actuators 30 mm
+    /// wide and 100 mm long, a 0.5 mm sensor 10 × 10 mm outside the bottom
+    /// actuator.
+    #[test]
+    fn alpha_of_the_default_link_matches_a_hand_computation() {
+        let cfg = Config::embedded_default().unwrap();
+        let eps0 = 8.854_187_812_8e-12;
+        // k31² = d31²/(s11^E·ε33^T) = (171e-12)²/(16.4e-12·1700·ε0) = 0.118454.
+        let k31_sq = (171e-12f64).powi(2) / (16.4e-12 * 1700.0 * eps0);
+        assert!((k31_sq - 0.118_454).abs() < 1e-6);
+        // C_s = ε33^T(1 − k31²)·A/s = 1700·ε0·0.881546·1e-4/5e-4 = 2.6538 nF.
+        let c_s = 1700.0 * eps0 * (1.0 - k31_sq) * 1e-4 / 5e-4;
+        assert!((c_s - 2.6538e-9).abs() < 1e-13);
+        // Neutral axis of beam + 2 actuators + sensor: Σ E·A·z / Σ E·A with
+        // E_b = 4.70/(0.03·0.003³/12) = 69.63 GPa, E_p = 60.98 GPa:
+        // the two actuators cancel, the sensor (z = −2.75 mm, A = 5e-6 m²)
+        // pulls the axis down by 81.96 µm.
+        let e_b = 4.70 / (0.03 * 0.003f64.powi(3) / 12.0);
+        let e_p = 1.0 / 16.4e-12;
+        let (a_b, a_a, a_s) = (0.03 * 0.003, 0.03 * 0.001, 0.01 * 0.0005);
+        let z_sensor = -0.0015 - 0.001 - 0.00025;
+        let z_n = e_p * a_s * z_sensor / (e_b * a_b + 2.0 * e_p * a_a + e_p * a_s);
+        assert!((z_n + 81.956e-6).abs() < 1e-9);
+        // α = w_s·|z_s|·b_s / (C_s·w_a·(z_top − z_bot)·b_a), z_top − z_bot = 4 mm.
+        let alpha = 0.01 * (z_sensor - z_n).abs() * 0.01 / (c_s * 0.03 * 0.004 * 0.1);
+        assert!((alpha - 8.378e6).abs() < 1e3, "{alpha}");
+        let layout = stations(&cfg, true);
+        assert!(
+            (layout.alpha / alpha - 1.0).abs() < 1e-9,
+            "{} against {alpha}",
+            layout.alpha
+        );
+        assert!((layout.sensor_capacitance / c_s - 1.0).abs() < 1e-12);
     }
 }

@@ -248,7 +248,7 @@ pub fn robustness_set(cfg: &Config) -> Result<Vec<RobustPlant>, RobustError> {
     for (tip, zs, ei) in structure {
         let mut c = cfg.clone();
         c.tip.mass *= tip;
-        c.model.modal_damping *= zs;
+        c.model.modal_damping = c.model.modal_damping.scaled(zs);
         c.beam.flexural_rigidity *= ei;
         let full = StructuralModel::build(
             &c,
@@ -302,7 +302,8 @@ pub const STRUCTURAL_SHARE: f64 = 0.5;
 
 /// The damping margin every pole of `variant` must keep:
 /// min(`robustness.min_damping`, [`STRUCTURAL_SHARE`]·ζ_s), ζ_s its
-/// open-loop modal damping (`model.modal_damping` × its scale).
+/// open-loop modal damping (`model.modal_damping` × its scale, the least
+/// of the plant's modes when it is given per mode).
 ///
 /// A mode the loop can barely reach (a high mode, far from the plates'
 /// authority) keeps about its open-loop ζ_s whatever the gains; a margin
@@ -312,7 +313,7 @@ pub const STRUCTURAL_SHARE: f64 = 0.5;
 /// make it unstable. On the default set (ζ_s = 1 %) this is the configured
 /// 0.5 % unchanged.
 pub fn required_damping(cfg: &Config, variant: &PlantVariant) -> f64 {
-    let zs = cfg.model.modal_damping * variant.modal_damping_scale;
+    let zs = cfg.model.modal_damping.min_of_first(variant.modes) * variant.modal_damping_scale;
     cfg.robustness.min_damping.min(STRUCTURAL_SHARE * zs)
 }
 

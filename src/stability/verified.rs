@@ -25,7 +25,7 @@
 use core::fmt;
 use std::collections::BTreeMap;
 
-use crate::config::{Config, VerifiedRanges};
+use crate::config::{Config, ModalDamping, VerifiedRanges};
 
 /// One configured value outside the verified ranges.
 #[derive(Debug, Clone, PartialEq)]
@@ -133,11 +133,21 @@ pub fn verified_ranges(cfg: &Config) -> VerifiedRanges {
         ),
         tip_mass: with(&r.tip_mass_scale, cfg.tip.mass, cfg.tip.mass),
         output_delay: with(&r.output_delay_periods, period, cfg.plant.output_delay),
-        modal_damping: with(
-            &r.modal_damping_scale,
-            cfg.model.modal_damping,
-            cfg.model.modal_damping,
+        modal_damping: span(
+            cfg.model
+                .modal_damping
+                .values()
+                .iter()
+                .flat_map(|&z| with(&r.modal_damping_scale, z, z)),
         ),
+        modal_damping_per_mode: match &cfg.model.modal_damping {
+            ModalDamping::Uniform(_) => None,
+            ModalDamping::PerMode(list) => Some(
+                list.iter()
+                    .map(|&z| with(&r.modal_damping_scale, z, z))
+                    .collect(),
+            ),
+        },
         flexural_rigidity: with(
             &r.flexural_rigidity_scale,
             cfg.beam.flexural_rigidity,
@@ -185,11 +195,26 @@ pub fn outside(ranges: &VerifiedRanges, cfg: &Config) -> Vec<Outside> {
         cfg.plant.output_delay,
         ranges.output_delay,
     );
-    check(
-        "model.modal_damping",
-        cfg.model.modal_damping,
-        ranges.modal_damping,
-    );
+    match (&cfg.model.modal_damping, &ranges.modal_damping_per_mode) {
+        (ModalDamping::Uniform(z), None) => check("model.modal_damping", *z, ranges.modal_damping),
+        (configured, per_mode) => {
+            // Mode by mode, each against its own range (or the common one),
+            // over as many modes as either side lists.
+            let listed = per_mode.as_ref().map_or(1, Vec::len);
+            for i in 0..configured.values().len().max(listed) {
+                let range = per_mode
+                    .as_ref()
+                    .and_then(|p| p.get(i).or(p.last()))
+                    .copied()
+                    .unwrap_or(ranges.modal_damping);
+                check(
+                    &format!("model.modal_damping[{i}]"),
+                    configured.of(i),
+                    range,
+                );
+            }
+        }
+    }
     check(
         "beam.flexural_rigidity",
         cfg.beam.flexural_rigidity,

@@ -693,9 +693,14 @@ mod tests {
             std::fs::write(&p, toml::to_string(&c).unwrap()).unwrap();
             p
         };
-        let ok = write("ok.toml", &|c| c.model.modal_damping *= 0.5);
+        let ok = write("ok.toml", &|c| {
+            c.model.modal_damping = c.model.modal_damping.scaled(0.5)
+        });
         let p = load_plant_config(&ok, &controller).ok().unwrap();
-        assert_eq!(p.model.modal_damping, 0.5 * controller.model.modal_damping);
+        assert_eq!(
+            p.model.modal_damping,
+            controller.model.modal_damping.scaled(0.5)
+        );
         let rate = write("rate.toml", &|c| c.control.rate_hz = 5000.0);
         let e = load_plant_config(&rate, &controller).err().unwrap();
         assert_eq!(e.code, 2);
