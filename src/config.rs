@@ -99,6 +99,67 @@ pub struct Config {
     /// The plants every gain set must keep stable (the robustness set).
     #[serde(default)]
     pub robustness: RobustnessConfig,
+    /// The identification experiment (`flexlinkd --identify`,
+    /// `src/identify/`).
+    #[serde(default)]
+    pub identify: IdentifyConfig,
+}
+
+/// The identification experiment: a zippered random-phase multisine on the
+/// joint torque and every plate voltage, with the hub held by the joint PD
+/// (`src/identify/`). Missing keys take the defaults of
+/// `config/default.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdentifyConfig {
+    /// The hub is held, without excitation, this long before the signal
+    /// starts [s], in [0, 600].
+    pub hold_seconds: f64,
+    /// The multisine's period P [s], a whole number of control periods, in
+    /// [0.01, 100]; its lines are at k/P.
+    pub period_seconds: f64,
+    /// Periods over which the amplitude ramps in (raised cosine) [-], at
+    /// most 100.
+    pub ramp_periods: u32,
+    /// Periods after the ramp that the fit discards (the transient) [-], at
+    /// most 10 000.
+    pub transient_periods: u32,
+    /// Periods that the fit averages [-], in 1..=10 000.
+    pub periods: u32,
+    /// Lowest excited frequency [Hz], in [1e-3, 1e5].
+    pub f_min_hz: f64,
+    /// Highest excited frequency [Hz], above `f_min_hz`, at most 1e5; the
+    /// plan cuts it to 0.4·`control.rate_hz`.
+    pub f_max_hz: f64,
+    /// Peak of the torque excitation, added to the hold law's torque
+    /// [N·m], in [0, `control.limits.torque`].
+    pub torque_amplitude: f64,
+    /// Peak of each plate's voltage excitation [V], in [0,
+    /// `control.limits.voltage`].
+    pub voltage_amplitude: f64,
+    /// A tared contact force of magnitude above this aborts the experiment
+    /// into a latched fault [N], in [1e-6, `supervisor.force_limit`].
+    pub force_guard: f64,
+    /// Seed of the lines' random phases [-].
+    pub seed: u64,
+}
+
+impl Default for IdentifyConfig {
+    fn default() -> Self {
+        Self {
+            hold_seconds: 1.0,
+            period_seconds: 1.0,
+            ramp_periods: 2,
+            transient_periods: 10,
+            periods: 40,
+            f_min_hz: 1.0,
+            f_max_hz: 500.0,
+            torque_amplitude: 0.5,
+            voltage_amplitude: 100.0,
+            force_guard: 1.0,
+            seed: 1,
+        }
+    }
 }
 
 /// The bare aluminium beam.
@@ -1635,6 +1696,7 @@ impl Config {
         }
         validate_rt_threads(&self.rt, &mut v);
         validate_physical_ranges(self, &mut v);
+        validate_identify(self, &mut v);
         v.finish()
     }
 
@@ -1646,6 +1708,56 @@ impl Config {
     /// The number of piezo channels m.
     pub fn channels(&self) -> usize {
         self.piezo.stations.len()
+    }
+}
+
+impl From<crate::identify::PlanError> for ConfigError {
+    fn from(e: crate::identify::PlanError) -> Self {
+        match e {
+            crate::identify::PlanError::Invalid { key, value, rule } => Self::Invalid {
+                key: key.to_string(),
+                value,
+                rule,
+            },
+        }
+    }
+}
+
+/// The rules of `[identify]`: the plan's own (`identify::check`, which
+/// needs the rate and the channels) and the bounds set by other sections
+/// (the output limits and the force limit).
+fn validate_identify(cfg: &Config, v: &mut Validator) {
+    let id = &cfg.identify;
+    // The plan's rules need a valid rate; a bad rate is reported already.
+    if cfg.control.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&cfg.control.rate_hz)
+    {
+        for e in crate::identify::check(id, cfg.control.rate_hz, cfg.channels()) {
+            v.0.push(e.into());
+        }
+    }
+    let l = &cfg.control.limits;
+    if id.torque_amplitude.is_finite() && l.torque.is_finite() && id.torque_amplitude > l.torque {
+        v.fail(
+            "identify.torque_amplitude",
+            id.torque_amplitude,
+            format!("must be <= control.limits.torque ({})", Compact(l.torque)),
+        );
+    }
+    if id.voltage_amplitude.is_finite() && l.voltage.is_finite() && id.voltage_amplitude > l.voltage
+    {
+        v.fail(
+            "identify.voltage_amplitude",
+            id.voltage_amplitude,
+            format!("must be <= control.limits.voltage ({})", Compact(l.voltage)),
+        );
+    }
+    let fl = cfg.supervisor.force_limit;
+    if id.force_guard.is_finite() && fl.is_finite() && id.force_guard > fl {
+        v.fail(
+            "identify.force_guard",
+            id.force_guard,
+            format!("must be <= supervisor.force_limit ({})", Compact(fl)),
+        );
     }
 }
 

@@ -19,6 +19,7 @@ pub mod bridge;
 pub mod config;
 pub mod controller;
 pub mod daemon;
+pub mod identify;
 pub mod io;
 pub mod law;
 pub mod logging;

@@ -178,3 +178,28 @@ fn drive(profile: Profile) {
         assert!(s, "mode {} never reached", names[i]);
     }
 }
+
+/// The identification plan's per-cycle call, over a whole default
+/// experiment (hold, ramp, transient, measured periods and past the end),
+/// allocates nothing.
+#[test]
+fn identify_excitation_never_allocates() {
+    let cfg = Config::load(None).unwrap().config;
+    let plan =
+        flexlink::identify::Plan::new(&cfg.identify, cfg.control.rate_hz, cfg.channels()).unwrap();
+    let mut out = flexlink::identify::Excitation::default();
+    let mut sum = 0.0;
+    let (allocations_before, _) = thread_rt_counts();
+    enter_rt_section();
+    for n in 0..plan.total_cycles() + 1000 {
+        plan.excitation(n, &mut out);
+        sum += out.torque.abs() + out.v_pa[0].abs();
+    }
+    leave_rt_section();
+    assert_eq!(
+        thread_rt_counts().0 - allocations_before,
+        0,
+        "allocations in the plan's excitation"
+    );
+    assert!(sum > 0.0 && sum.is_finite());
+}
