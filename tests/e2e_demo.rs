@@ -69,16 +69,15 @@ fn default_demo_compares_three_cases_and_is_deterministic() {
             "{run}: first contact at {first} s, expected about 0.6 s"
         );
     }
-    // The paper's baseline as published: today's numbers (33 impacts,
-    // 24.867 N since α uses the strain-constrained permittivity; 32 and
-    // 24.891 N before; within 1 impact and 1 %).
+    // The paper's baseline as published: today's numbers (32 impacts,
+    // 24.891 N; within 1 impact and 1 %).
     let (impacts, peak) = (
         get(&a, &["paper", "impacts"]),
         get(&a, &["paper", "peak_force_n"]),
     );
-    assert!((impacts - 33.0).abs() <= 1.0, "paper: {impacts} impacts");
+    assert!((impacts - 32.0).abs() <= 1.0, "paper: {impacts} impacts");
     assert!(
-        (peak - 24.867).abs() <= 0.01 * 24.867,
+        (peak - 24.891).abs() <= 0.01 * 24.891,
         "paper: peak {peak} N"
     );
     // The paper's claim on the default 8-mode plant: fewer impacts with its

@@ -170,34 +170,14 @@ pub fn synthesize(cfg: &Config) -> Result<DesignResult, DesignError> {
 pub fn synthesize_with_threads(cfg: &Config, threads: usize) -> Result<DesignResult, DesignError> {
     let t0 = Instant::now();
     let d = &cfg.design;
-    if d.zeta_desired.len() != d.modes {
+    // The design's inputs are a config's, and their rules live in the
+    // config's validator, once (the frequency band used to be [0, 1) here
+    // and [0, 0.5] there): a config built in code is held to them too.
+    if let Err(errors) = cfg.validate() {
+        let first = errors.0.first();
         return Err(DesignError::Config {
-            key: "design.zeta_desired".into(),
-            reason: format!(
-                "expected design.modes = {} entries, got {}",
-                d.modes,
-                d.zeta_desired.len()
-            ),
-        });
-    }
-    if d.starts == 0 {
-        return Err(DesignError::Config {
-            key: "design.starts".into(),
-            reason: "expected >= 1, got 0".into(),
-        });
-    }
-    for (i, &z) in d.zeta_desired.iter().enumerate() {
-        if !(z.is_finite() && (0.0..=1.0).contains(&z)) {
-            return Err(DesignError::Config {
-                key: format!("design.zeta_desired[{i}]"),
-                reason: format!("expected a value in [0, 1], got {z}"),
-            });
-        }
-    }
-    if !(d.frequency_band.is_finite() && d.frequency_band >= 0.0 && d.frequency_band < 1.0) {
-        return Err(DesignError::Config {
-            key: "design.frequency_band".into(),
-            reason: format!("expected a value in [0, 1), got {}", d.frequency_band),
+            key: first.map_or("config", |e| e.key()).into(),
+            reason: errors.to_string(),
         });
     }
     let model = StructuralModel::design(cfg)?;

@@ -323,3 +323,22 @@ fn bad_design_config_is_named() {
     let e = synthesize(&cfg).unwrap_err();
     assert!(e.to_string().contains("design.starts"), "{e}");
 }
+
+#[test]
+fn the_frequency_band_has_one_rule_the_configs() {
+    // [0, 0.5] in the config's validator; the synthesis used to accept
+    // anything in [0, 1) on a config built in code.
+    for (band, ok) in [(0.0, true), (0.5, true), (0.7, false), (f64::NAN, false)] {
+        let mut c = small_cfg();
+        c.design.frequency_band = band;
+        assert_eq!(c.validate().is_ok(), ok, "band {band}");
+        if !ok {
+            match synthesize(&c) {
+                Err(DesignError::Config { key, reason }) => {
+                    assert_eq!(key, "design.frequency_band", "{reason}");
+                }
+                other => panic!("band {band}: {other:?}"),
+            }
+        }
+    }
+}
