@@ -41,7 +41,7 @@ use crate::rt::clock::now_ns;
 use crate::rt::events::{EventLogger, event_queue};
 use crate::rt::pm_qos::CpuDmaLatency;
 use crate::rt::preflight::PreflightFigures;
-use crate::rt::{RtSetup, RtSetupError, RtStats};
+use crate::rt::{RtSetupError, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
@@ -58,7 +58,9 @@ pub struct DaemonOptions {
     pub config: Option<PathBuf>,
     /// Service-name prefix (overrides `ipc.prefix`).
     pub prefix: Option<String>,
-    /// An explicit iceoryx2 config file (iceoryx2 reads no env variable).
+    /// The iceoryx2 config file of the domain to serve in (default: the file
+    /// named by $FLEXLINK_ICEORYX_CONFIG if set, else this user's private
+    /// domain, generated on first use; `flexlink ipc-config` prints its path).
     pub iceoryx_config: Option<PathBuf>,
     /// Disable the piezo damping loop (Eq. 10), for the comparison.
     pub no_structural: bool,
@@ -533,7 +535,7 @@ pub fn run(
 
     let mut ipc = IpcOptions::from(&cfg.ipc);
     ipc.iceoryx_config = opts.iceoryx_config.clone();
-    let setup = RtSetup::from_config(&cfg.rt, opts.require_rt);
+    let setup = crate::rt::setup::from_config(&cfg.rt, opts.require_rt);
     if opts.strict_rt {
         alloc::set_strict(true);
     }

@@ -182,6 +182,36 @@ fn an_explicit_config_or_the_environment_names_another_domain() {
     );
 }
 
+/// The `--help` of both binaries says what the test above shows: without
+/// `--iceoryx-config`, `$FLEXLINK_ICEORYX_CONFIG` names the domain, else the
+/// user's private one (it once said "iceoryx2 reads no env variable").
+#[test]
+fn the_help_says_where_the_domain_comes_from() {
+    for bin in [daemon(), plant()] {
+        let o = Command::new(&bin).arg("--help").output().unwrap();
+        assert!(o.status.success(), "{} --help", bin.display());
+        let help = String::from_utf8_lossy(&o.stdout);
+        let option = help
+            .split("--iceoryx-config")
+            .nth(1)
+            .and_then(|rest| rest.split("\n  -").next())
+            .unwrap_or_else(|| panic!("{}: no --iceoryx-config in\n{help}", bin.display()));
+        let option = option.split_whitespace().collect::<Vec<_>>().join(" ");
+        for needed in [
+            "$FLEXLINK_ICEORYX_CONFIG",
+            "private domain",
+            "flexlink ipc-config",
+        ] {
+            assert!(
+                option.contains(needed),
+                "{} --help, --iceoryx-config: no {needed:?} in {option:?}",
+                bin.display()
+            );
+        }
+        assert!(!help.contains("no env variable"), "{help}");
+    }
+}
+
 /// The `*.node_monitor` files under a domain's `nodes/` directory: one per
 /// node that iceoryx2 still knows, alive or dead.
 fn node_monitors(nodes: &std::path::Path) -> Vec<String> {

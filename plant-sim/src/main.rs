@@ -95,7 +95,9 @@ struct Args {
     /// Publish this many piezo channels instead of the configured count.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=MAX_CHANNELS as i64))]
     channels: Option<u32>,
-    /// An explicit iceoryx2 config file (iceoryx2 reads no env variable).
+    /// The iceoryx2 config file of the domain to serve in (default: the file
+    /// named by $FLEXLINK_ICEORYX_CONFIG if set, else this user's private
+    /// domain, generated on first use; `flexlink ipc-config` prints its path).
     #[arg(long, value_name = "PATH")]
     iceoryx_config: Option<PathBuf>,
 }
@@ -274,7 +276,7 @@ fn run(args: &Args) -> Result<(), Failure> {
         let setup = flexlink::rt::RtSetup {
             priority: (cfg.rt.priority - 1).max(1),
             cpu: None,
-            ..flexlink::rt::RtSetup::from_config(&cfg.rt, false)
+            ..flexlink::rt::setup::from_config(&cfg.rt, false)
         };
         match setup.apply() {
             Ok(report) => report

@@ -36,7 +36,9 @@ struct Args {
     /// Service-name prefix (overrides `ipc.prefix`).
     #[arg(long)]
     prefix: Option<String>,
-    /// An explicit iceoryx2 config file (iceoryx2 reads no env variable).
+    /// The iceoryx2 config file of the domain to serve in (default: the file
+    /// named by $FLEXLINK_ICEORYX_CONFIG if set, else this user's private
+    /// domain, generated on first use; `flexlink ipc-config` prints its path).
     #[arg(long)]
     iceoryx_config: Option<PathBuf>,
     /// Disable the piezo damping loop (Eq. 10), for the comparison.

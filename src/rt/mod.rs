@@ -8,7 +8,9 @@
 //!
 //! - [`setup`]: `mlockall`, heap and stack prefaulting, `SCHED_FIFO` and CPU
 //!   affinity for the calling thread, with a per-step report so that a
-//!   container without privileges degrades with warnings instead of failing.
+//!   container without privileges degrades with warnings instead of failing
+//!   (the code is the protocol crate's `flexlink_protocol::rt`, which the
+//!   driver kit runs too; [`setup::from_config`] maps `[rt]` onto it).
 //! - [`clock`]: a periodic clock sleeping to absolute `CLOCK_MONOTONIC`
 //!   deadlines; overruns skip whole periods and keep the phase.
 //! - [`stats`]: preallocated latency and phase histograms, percentiles for
@@ -16,7 +18,8 @@
 //! - [`alloc`]: a counting global allocator with a per-thread "RT section"
 //!   flag that can make any allocation inside the cycle fatal (STYLE.md §5).
 //! - [`pm_qos`]: the `/dev/cpu_dma_latency` hold (no deep C-states while
-//!   the daemon runs); [`affinity`]: the non-RT threads' CPUs;
+//!   the daemon runs); [`affinity`]: the non-RT threads' CPUs (also the
+//!   protocol crate's);
 //!   [`preflight`]: the wake-up latency check before any output.
 //! - [`events`]: fixed-size event records pushed through a lock-free SPSC
 //!   queue to a logger thread, which throttles repeated warnings (STYLE.md §8).

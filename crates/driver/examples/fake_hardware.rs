@@ -12,10 +12,27 @@
 //!
 //! Options: --prefix P (default flexlink), --lockstep | --realtime (default),
 //! --rate HZ (default 10000, the controller's control.rate_hz), --channels N
-//! (default 4), --watchdog-timeout S (default 0.005), --iceoryx-config FILE.
+//! (default 4), --watchdog-timeout S (default 0.005), --iceoryx-config FILE,
+//! --priority N (SCHED_FIFO priority of the loop thread, 1..=99; default 0,
+//! a normal thread; a refusal is a warning).
+//!
+//! **In your own crate** this file builds with the kit as its only
+//! dependency (it re-exports the wire types, `tracing` and a logging
+//! set-up). `examples/driver-template/` in the repository is such a crate,
+//! ready to copy; or add to your `Cargo.toml`
+//!
+//! ```toml
+//! [dependencies]
+//! flexlink-driver = { path = "/path/to/flexlink/crates/driver" }
+//! # or from git: { git = "<the flexlink repository>", package = "flexlink-driver" }
+//! ```
+//!
+//! and copy this file to `src/main.rs`.
 
-use flexlink_driver::{Driver, DriverConfig, Hardware, Pacing, Tick, plant_status};
-use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
+use flexlink_driver::{
+    Command, Driver, DriverConfig, Hardware, MAX_CHANNELS, Measurement, Pacing, RtSetup, Tick,
+    plant_status, tracing,
+};
 
 /// The fake bench: a rigid joint on a damped spring surface (SI units).
 struct FakeBench {
@@ -90,9 +107,7 @@ impl Hardware for FakeBench {
 }
 
 fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .init();
+    flexlink_driver::logging::init("info");
     let (mut prefix, mut pacing, mut rate, mut channels, mut timeout, mut iox) = (
         "flexlink".to_string(),
         Pacing::Realtime,
@@ -101,6 +116,7 @@ fn main() -> std::process::ExitCode {
         0.005,
         None,
     );
+    let mut priority = 0;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut value = || args.next().unwrap_or_default();
@@ -112,6 +128,7 @@ fn main() -> std::process::ExitCode {
             "--channels" => channels = value().parse().unwrap_or(u32::MAX),
             "--watchdog-timeout" => timeout = value().parse().unwrap_or(f64::NAN),
             "--iceoryx-config" => iox = Some(value().into()),
+            "--priority" => priority = value().parse().unwrap_or(-1),
             other => return fail(2, &format!("unknown argument {other:?}")),
         }
     }
@@ -119,7 +136,11 @@ fn main() -> std::process::ExitCode {
         return fail(2, &format!("--channels: expected 0..={MAX_CHANNELS}"));
     }
     let config = match DriverConfig::new(&prefix, pacing, rate, timeout) {
-        Ok(c) => c.with_iceoryx_config(iox),
+        Ok(c) => c.with_iceoryx_config(iox).with_rt(RtSetup {
+            priority,
+            lock_memory: priority > 0,
+            ..RtSetup::default()
+        }),
         Err(e) => return fail(2, &e.to_string()),
     };
     let mut driver = match Driver::open(config, "fake-hardware") {

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use flexlink_protocol::ports::DriverPorts;
+use flexlink_protocol::rt::setup::{RtReport, RtSetup, RtSetupError};
 use flexlink_protocol::service::{IoError, IpcOptions};
 
 use crate::hardware::Hardware;
@@ -21,6 +22,12 @@ pub struct DriverConfig {
     pub ipc: IpcOptions,
     /// Pacing, period and watchdog timeout.
     pub timing: Timing,
+    /// The real-time set-up of the loop thread ([`RtSetup`]: `SCHED_FIFO`
+    /// priority, CPU, `mlockall`, whether a refusal is an error), applied
+    /// by [`Driver::run`] on the thread that calls it, just before the
+    /// loop. The same code as `flexlinkd`'s `[rt]` set-up. Default: none
+    /// (a normal thread), see [`DriverConfig::with_rt`].
+    pub rt: RtSetup,
 }
 
 impl DriverConfig {
@@ -36,7 +43,21 @@ impl DriverConfig {
         Ok(Self {
             ipc: IpcOptions::new(prefix),
             timing: Timing::new(pacing, rate_hz, watchdog_timeout_s)?,
+            rt: RtSetup::default(),
         })
+    }
+
+    /// The same with a real-time set-up for the loop thread: `SCHED_FIFO`
+    /// at `rt.priority` (1..=99; 0 leaves the scheduler alone), pinned to
+    /// `rt.cpu`, memory locked and prefaulted with `rt.lock_memory`. In real
+    /// time at 1 kHz and above a driver on a normal thread misses periods
+    /// on a loaded machine, so a lab driver wants e.g. priority 79 (one
+    /// below `flexlinkd`'s default 80) and `lock_memory`. Without the
+    /// privileges (`CAP_SYS_NICE`, `RLIMIT_MEMLOCK`) each refused step is
+    /// one warning and the driver runs without it, unless `rt.require`.
+    pub fn with_rt(mut self, rt: RtSetup) -> Self {
+        self.rt = rt;
+        self
     }
 
     /// The same with an explicit iceoryx2 config file (as the deployed
@@ -57,6 +78,10 @@ pub enum DriverError {
     Io(IoError),
     /// The SIGINT/SIGTERM handler could not be installed.
     Signals(ctrlc::Error),
+    /// The real-time set-up asked for is invalid (a priority outside
+    /// `SCHED_FIFO`'s range, a CPU beyond `cpu_set_t`), or a step was
+    /// refused and [`RtSetup::require`] is set.
+    RealTime(RtSetupError),
 }
 
 impl fmt::Display for DriverError {
@@ -65,6 +90,7 @@ impl fmt::Display for DriverError {
             Self::Timing(e) => write!(f, "{e}"),
             Self::Io(e) => write!(f, "{e}"),
             Self::Signals(e) => write!(f, "cannot install the SIGINT/SIGTERM handler: {e}"),
+            Self::RealTime(e) => write!(f, "real-time set-up: {e}"),
         }
     }
 }
@@ -74,6 +100,12 @@ impl std::error::Error for DriverError {}
 impl From<TimingError> for DriverError {
     fn from(e: TimingError) -> Self {
         Self::Timing(e)
+    }
+}
+
+impl From<RtSetupError> for DriverError {
+    fn from(e: RtSetupError) -> Self {
+        Self::RealTime(e)
     }
 }
 
@@ -88,6 +120,7 @@ impl From<IoError> for DriverError {
 pub struct Driver {
     ports: DriverPorts,
     timing: Timing,
+    rt: RtSetup,
     signals: Arc<RunSignals>,
 }
 
@@ -109,10 +142,13 @@ impl Driver {
         node_name: &str,
         signals: Arc<RunSignals>,
     ) -> Result<Self, DriverError> {
+        // A set-up that can never apply is refused before any service opens.
+        config.rt.validate()?;
         let ports = DriverPorts::open_named(&config.ipc, node_name)?;
         Ok(Self {
             ports,
             timing: config.timing,
+            rt: config.rt,
             signals,
         })
     }
@@ -127,13 +163,32 @@ impl Driver {
         self.timing.pacing()
     }
 
-    /// Runs `hw` until it flags `FINISHED` or a signal stops it (outputs
-    /// safe, one last sample published), then gives the controller up to
-    /// 200 ms to take that sample before the ports close.
+    /// The real-time set-up ([`DriverConfig::rt`]) on the calling thread:
+    /// each refused step is logged as one warning (`tracing::warn!`, saying
+    /// what is missing) and the driver goes on without it, unless
+    /// [`RtSetup::require`], which makes the refusal an error. [`Self::run`]
+    /// calls it; call it yourself only to see the report.
+    pub fn apply_rt(&self) -> Result<RtReport, RtSetupError> {
+        let report = self.rt.apply()?;
+        for failure in report.failures() {
+            tracing::warn!(
+                "real-time set-up: {failure}; the driver may miss periods on a loaded machine \
+                 (grant CAP_SYS_NICE and a large enough RLIMIT_MEMLOCK, see deploy/README.md)"
+            );
+        }
+        Ok(report)
+    }
+
+    /// Applies the real-time set-up on the calling thread ([`Self::apply_rt`];
+    /// threads spawned from it afterwards inherit its scheduling, so spawn
+    /// helpers first), then runs `hw` until it flags `FINISHED` or a signal
+    /// stops it (outputs safe, one last sample published), then gives the
+    /// controller up to 200 ms to take that sample before the ports close.
     pub fn run<H: Hardware>(
         &mut self,
         hw: &mut H,
     ) -> Result<RunSummary, RunError<H::Error, IoError>> {
+        self.apply_rt().map_err(RunError::RealTime)?;
         let summary = run(hw, &mut self.ports, &self.timing, &self.signals)?;
         self.linger(Duration::from_millis(200));
         Ok(summary)

@@ -25,11 +25,21 @@
 //!   `channels` and the ground truth without `TRUTH_VALID` zeroed;
 //! - **`enable = 0` and shutdown**: any command with `enable != 1` is the
 //!   safe state; SIGINT/SIGTERM ([`RunSignals::install`]) → safe state, one
-//!   last sample, return.
+//!   last sample, return;
+//! - **the real-time set-up** of the loop thread ([`DriverConfig::with_rt`],
+//!   [`RtSetup`]): `SCHED_FIFO` at a priority, CPU affinity, `mlockall` and
+//!   prefaulting, with one warning per step the machine refuses. It is the
+//!   protocol crate's [`flexlink_protocol::rt`], the same code `flexlinkd`
+//!   runs.
+//!
+//! A driver crate needs only this crate as a dependency: it re-exports the
+//! wire types ([`Command`], [`Measurement`], …), the whole protocol crate
+//! ([`protocol`]), `tracing` (for the driver's own log lines) and a logging
+//! set-up ([`logging::init`]). `examples/driver-template/` in the repository
+//! is a standalone crate to start from.
 //!
 //! ```no_run
-//! use flexlink_driver::{Driver, DriverConfig, Hardware, Pacing, Tick};
-//! use flexlink_protocol::{Command, Measurement};
+//! use flexlink_driver::{Command, Driver, DriverConfig, Hardware, Measurement, Pacing, Tick};
 //!
 //! struct Bench; // your amplifiers, drive and force sensor
 //!
@@ -50,7 +60,9 @@
 //!     }
 //! }
 //!
-//! let config = DriverConfig::new("flexlink", Pacing::Realtime, 10_000.0, 0.005)?;
+//! flexlink_driver::logging::init("info");
+//! let config = DriverConfig::new("flexlink", Pacing::Realtime, 10_000.0, 0.005)?
+//!     .with_rt(flexlink_driver::RtSetup { priority: 79, lock_memory: true, ..Default::default() });
 //! let summary = Driver::open(config, "my-driver")?.run(&mut Bench)?;
 //! eprintln!("{summary:?}");
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -66,7 +78,7 @@
 //! `tests/no_alloc.rs`); the hardware's own calls must keep to that too.
 //!
 //! Dependencies: `flexlink-protocol` (iceoryx2), `ctrlc`, `libc`,
-//! `tracing`. Nothing else of flexlink.
+//! `tracing`, `tracing-subscriber`. Nothing else of flexlink.
 
 #![deny(missing_docs)]
 
@@ -74,18 +86,26 @@ mod clock;
 mod driver;
 mod endpoint;
 mod hardware;
+pub mod logging;
 mod run;
 mod watchdog;
 
 pub use clock::{monotonic_ns, sleep_until_ns};
 pub use driver::{Driver, DriverConfig, DriverError};
 pub use endpoint::Endpoint;
+/// The whole wire contract (`flexlink-protocol`), for what the kit does
+/// not re-export by name.
+pub use flexlink_protocol as protocol;
+pub use flexlink_protocol::rt::setup::{RtReport, RtSetup, RtSetupError, RtStep, StepOutcome};
+pub use flexlink_protocol::service::IoError;
 pub use flexlink_protocol::{
     Command, DEFAULT_WATCHDOG_TIMEOUT_NS, MAX_CHANNELS, MAX_WATCHDOG_TIMEOUT_NS, Measurement,
-    PlantTruth, plant_status,
+    PROTOCOL_VERSION, PlantTruth, plant_status,
 };
 pub use hardware::{Hardware, Tick};
 pub use run::{
     MAX_CATCH_UP, Pacing, RunEnd, RunError, RunSignals, RunSummary, Timing, TimingError, run,
 };
+/// `tracing`, for the driver's own log lines (`tracing::info!`, …).
+pub use tracing;
 pub use watchdog::Watchdog;

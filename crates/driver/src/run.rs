@@ -262,6 +262,11 @@ pub enum RunError<H, E> {
         /// The transport's error.
         error: E,
     },
+    /// The real-time set-up was refused and [`RtSetup::require`] is set
+    /// (before the loop started; no output was touched).
+    ///
+    /// [`RtSetup::require`]: flexlink_protocol::rt::setup::RtSetup::require
+    RealTime(flexlink_protocol::rt::setup::RtSetupError),
 }
 
 impl<H: fmt::Display, E: fmt::Display> fmt::Display for RunError<H, E> {
@@ -269,6 +274,7 @@ impl<H: fmt::Display, E: fmt::Display> fmt::Display for RunError<H, E> {
         match self {
             Self::Hardware { during, error } => write!(f, "hardware {during} failed: {error}"),
             Self::Endpoint { during, error } => write!(f, "{during} failed: {error}"),
+            Self::RealTime(e) => write!(f, "real-time set-up: {e}"),
         }
     }
 }

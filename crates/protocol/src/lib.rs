@@ -8,7 +8,8 @@
 //! the helpers that open the services the way `docs/protocol.md` says
 //! ([`service`]: node creation, `open_or_create` with the contract's QoS,
 //! the clean-up of dead nodes, the single-instance check, and the
-//! allocation-free [`rt_service`]). Its only heavy dependency is iceoryx2:
+//! allocation-free [`rt_service`]), and the real-time set-up of a thread
+//! that the controller and every driver share ([`rt`]). Its only heavy dependency is iceoryx2:
 //! no linear algebra, no plotting, no optimisation, no recording. The
 //! controller (`flexlink`, which re-exports this crate as
 //! `flexlink::protocol`), the plant simulator (`plant-sim`) and the CLI
@@ -49,6 +50,7 @@
 pub mod clock;
 pub mod domain;
 pub mod ports;
+pub mod rt;
 pub mod rt_service;
 pub mod service;
 
