@@ -49,6 +49,7 @@ const HEAVY: [&str; 5] = ["plotters", "slsqp", "faer", "mcap", "nalgebra"];
 fn the_protocol_and_the_kit_link_nothing_heavy() {
     assert_none("flexlink-protocol", &HEAVY);
     assert_none("flexlink-driver", &HEAVY);
+    assert_none("flexlink-driver-c", &HEAVY);
     // The kit adds only these to the protocol crate.
     let protocol = tree("flexlink-protocol");
     let extra: Vec<_> = tree("flexlink-driver")
@@ -66,6 +67,13 @@ fn the_protocol_and_the_kit_link_nothing_heavy() {
                 "bitflags",
                 "libc",
                 "tracing",
+                // The kit's logging set-up (fmt and the Targets filter,
+                // without the regex-based env-filter).
+                "tracing-subscriber",
+                "sharded-slab",
+                "lazy_static",
+                "thread_local",
+                "nu-ansi-term",
                 "dispatch",
                 "dispatch2",
                 "objc2",
@@ -81,4 +89,24 @@ fn the_protocol_and_the_kit_link_nothing_heavy() {
 fn the_daemon_and_the_simulator_link_no_offline_tools() {
     assert_none("flexlink", &["plotters", "slsqp"]);
     assert_none("plant-sim", &["plotters", "slsqp"]);
+}
+
+/// A C driver links the C library, which is the kit behind a C ABI and adds
+/// nothing to it: no controller, no simulator, no offline tools.
+#[test]
+fn the_c_driver_library_is_the_kit_and_nothing_more() {
+    let kit = tree("flexlink-driver");
+    let extra: Vec<_> = tree("flexlink-driver-c")
+        .into_iter()
+        .filter(|c| !kit.contains(c))
+        .collect();
+    assert_eq!(
+        extra,
+        ["flexlink-driver-c"],
+        "flexlink-driver-c pulls in {extra:?}"
+    );
+    assert_none(
+        "flexlink-driver-c",
+        &["flexlink", "plant-sim", "flexlink-tools"],
+    );
 }

@@ -221,8 +221,23 @@ fn run(args: &Args) -> Result<(), Failure> {
                 ),
             )
         })?;
+    // A real amplifier keeps its own hard clock; the simulator gets as
+    // close as the machine allows: SCHED_FIFO one below the controller
+    // (whose thread wants the CPU first), memory locked, applied by the kit
+    // on this thread when the run starts (the protocol crate's set-up, the
+    // one flexlinkd runs). Refusals are warnings: the simulator still
+    // runs, only later.
+    let rt = if pacing == Pacing::Realtime {
+        flexlink::rt::RtSetup {
+            priority: (cfg.rt.priority - 1).max(1),
+            cpu: None,
+            ..flexlink::rt::setup::from_config(&cfg.rt, false)
+        }
+    } else {
+        flexlink::rt::RtSetup::default()
+    };
     let mut driver = Driver::open_with_signals(
-        DriverConfig { ipc, timing },
+        DriverConfig { ipc, timing, rt },
         "flexlink-plant",
         signals.clone(),
     )
@@ -268,23 +283,6 @@ fn run(args: &Args) -> Result<(), Failure> {
             .spawn(move || supervise(s, d))
             .map_err(|e| (1, format!("cannot start the supervisor thread: {e}")))?
     };
-    if pacing == Pacing::Realtime {
-        // A real amplifier keeps its own hard clock; the simulator gets as
-        // close as the machine allows: SCHED_FIFO one below the controller
-        // (whose thread wants the CPU first), memory locked. Refusals are
-        // warnings: the simulator still runs, only later.
-        let setup = flexlink::rt::RtSetup {
-            priority: (cfg.rt.priority - 1).max(1),
-            cpu: None,
-            ..flexlink::rt::setup::from_config(&cfg.rt, false)
-        };
-        match setup.apply() {
-            Ok(report) => report
-                .failures()
-                .for_each(|f| tracing::warn!("RT set-up: {f}")),
-            Err(e) => tracing::warn!("RT set-up: {e}"),
-        }
-    }
     let outcome = driver.run(&mut SimHardware::new(&mut plant));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     done.store(true, Ordering::Relaxed);

@@ -126,7 +126,7 @@ fn header_structs(header: &str) -> Vec<(String, Vec<String>)> {
             let decl = l.trim_end_matches(';');
             let decl = decl.split('[').next().unwrap_or(decl);
             let field = decl
-                .rsplit(|c: char| c == ' ' || c == '*')
+                .rsplit([' ', '*'])
                 .next()
                 .unwrap_or_else(|| panic!("{name}: cannot read the field in {l:?}"));
             fields.push(field.to_owned());

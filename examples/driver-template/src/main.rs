@@ -46,7 +46,11 @@ impl Rig {
     /// Simulation only: a spring surface 50 mm from the start, at 0.5 m.
     fn force(&self) -> f64 {
         let y = 0.5 * self.theta - 0.05;
-        if y > 0.0 { (2000.0 * y + 25.0 * self.theta_dot).max(0.0) } else { 0.0 }
+        if y > 0.0 {
+            (2000.0 * y + 25.0 * self.theta_dot).max(0.0)
+        } else {
+            0.0
+        }
     }
 }
 
