@@ -68,7 +68,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
-//! `examples/fake_hardware.rs` is a whole driver in under 150 lines, and
+//! `examples/fake_hardware.rs` is a whole driver in under 200 lines, and
 //! the simulator `flexlink-plant` is one more implementation of
 //! [`Hardware`]; `flexlink check-driver --prefix P` checks any running
 //! driver, in whatever language, against the protocol.

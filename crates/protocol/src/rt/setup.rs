@@ -34,7 +34,7 @@
 //! and the errno text.
 //!
 //! This is the one implementation: `flexlinkd` (through `flexlink::rt`),
-//! the simulator and the driver kit (`flexlink-driver`'s `RtOptions`, and
+//! the simulator and the driver kit (`flexlink-driver`'s `DriverConfig::with_rt`, and
 //! through it the C driver library) all call it, so a driver gets the same
 //! set-up and the same warnings as the controller. It lives in the protocol
 //! crate because a driver links only this crate and the kit; it needs
