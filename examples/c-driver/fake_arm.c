@@ -5,11 +5,8 @@
 #include <stdlib.h>
 #include <string.h>
 #include "flexlink_driver.h"
-
 typedef struct { double theta, theta_dot, torque, v_pa[FLEXLINK_MAX_CHANNELS]; } Arm;
-
 static double clamp(double x, double lim) { return x > lim ? lim : x < -lim ? -lim : x; }
-
 static double force(const Arm *a) { /* + in compression [N] */
     double y = 0.5 * a->theta - 0.05, f = 2000.0 * y + 25.0 * a->theta_dot;
     return y > 0.0 && f > 0.0 ? f : 0.0;
@@ -17,15 +14,16 @@ static double force(const Arm *a) { /* + in compression [N] */
 
 static int32_t apply(void *user, const FlexlinkCommand *cmd) {
     Arm *a = user;
-    a->torque = clamp(cmd->torque, 5.0); /* the drive's limit [N m] */
+    a->torque = clamp(cmd->torque, 5.0); /* the drive's limit [N m], the amplifiers' [V] */
     for (uint32_t i = 0; i < FLEXLINK_MAX_CHANNELS; i++)
         a->v_pa[i] = i < cmd->channels && i < 4 ? clamp(cmd->v_pa[i], 200.0) : 0.0;
     return 0;
 }
 
-static int32_t safe_state(void *user) {
+static int32_t safe_state(void *user) { /* zero volts, zero torque, now */
     Arm *a = user;
-    memset(a->v_pa, 0, sizeof a->v_pa), a->torque = 0.0; /* zero volts, zero torque, now */
+    memset(a->v_pa, 0, sizeof a->v_pa);
+    a->torque = 0.0;
     return 0;
 }
 
