@@ -167,7 +167,8 @@ impl Driver {
     /// each refused step is logged as one warning (`tracing::warn!`, saying
     /// what is missing) and the driver goes on without it, unless
     /// [`RtSetup::require`], which makes the refusal an error. [`Self::run`]
-    /// calls it; call it yourself only to see the report.
+    /// calls it; calling it before `run` as well (to see the report) applies
+    /// the same steps twice, which changes nothing but the log.
     pub fn apply_rt(&self) -> Result<RtReport, RtSetupError> {
         let report = self.rt.apply()?;
         for failure in report.failures() {
