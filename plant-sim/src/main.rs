@@ -95,7 +95,9 @@ struct Args {
     /// Publish this many piezo channels instead of the configured count.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(0..=MAX_CHANNELS as i64))]
     channels: Option<u32>,
-    /// An explicit iceoryx2 config file (iceoryx2 reads no env variable).
+    /// The iceoryx2 config file of the domain to serve in (default: the file
+    /// named by $FLEXLINK_ICEORYX_CONFIG if set, else this user's private
+    /// domain, generated on first use; `flexlink ipc-config` prints its path).
     #[arg(long, value_name = "PATH")]
     iceoryx_config: Option<PathBuf>,
 }
@@ -219,8 +221,23 @@ fn run(args: &Args) -> Result<(), Failure> {
                 ),
             )
         })?;
+    // A real amplifier keeps its own hard clock; the simulator gets as
+    // close as the machine allows: SCHED_FIFO one below the controller
+    // (whose thread wants the CPU first), memory locked, applied by the kit
+    // on this thread when the run starts (the protocol crate's set-up, the
+    // one flexlinkd runs). Refusals are warnings: the simulator still
+    // runs, only later.
+    let rt = if pacing == Pacing::Realtime {
+        flexlink::rt::RtSetup {
+            priority: (cfg.rt.priority - 1).max(1),
+            cpu: None,
+            ..flexlink::rt::setup::from_config(&cfg.rt, false)
+        }
+    } else {
+        flexlink::rt::RtSetup::default()
+    };
     let mut driver = Driver::open_with_signals(
-        DriverConfig { ipc, timing },
+        DriverConfig { ipc, timing, rt },
         "flexlink-plant",
         signals.clone(),
     )
@@ -266,23 +283,6 @@ fn run(args: &Args) -> Result<(), Failure> {
             .spawn(move || supervise(s, d))
             .map_err(|e| (1, format!("cannot start the supervisor thread: {e}")))?
     };
-    if pacing == Pacing::Realtime {
-        // A real amplifier keeps its own hard clock; the simulator gets as
-        // close as the machine allows: SCHED_FIFO one below the controller
-        // (whose thread wants the CPU first), memory locked. Refusals are
-        // warnings: the simulator still runs, only later.
-        let setup = flexlink::rt::RtSetup {
-            priority: (cfg.rt.priority - 1).max(1),
-            cpu: None,
-            ..flexlink::rt::RtSetup::from_config(&cfg.rt, false)
-        };
-        match setup.apply() {
-            Ok(report) => report
-                .failures()
-                .for_each(|f| tracing::warn!("RT set-up: {f}")),
-            Err(e) => tracing::warn!("RT set-up: {e}"),
-        }
-    }
     let outcome = driver.run(&mut SimHardware::new(&mut plant));
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     done.store(true, Ordering::Relaxed);
