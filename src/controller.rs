@@ -29,6 +29,14 @@
 //! raising f_d stiffens the linearised contact and can make a K_pf unstable
 //! that was fine before.
 //!
+//! # Identify
+//! In the identification experiment ([`crate::identify`]) the joint PD of
+//! the approach law (`control.approach.kp`, `kd`) holds the hub at the
+//! angle it had on entry, the plan's torque is added to the PD's, the
+//! plan's voltages go to the plates open loop (no structural law), and
+//! both are saturated per output. The command carries what was applied
+//! (the fit's inputs).
+//!
 //! # Differentiator state
 //! The piezo differentiator is primed with the held v_ps whenever the
 //! controller enters an active mode or structural control is switched on,
@@ -156,6 +164,9 @@ pub struct ControllerParams {
     /// The largest stable K_pf per f_d; [`KpfLimits::none`] until
     /// [`with_kpf_limits`](Self::with_kpf_limits) sets it.
     pub kpf_limits: KpfLimits,
+    /// The identification experiment (`[identify]`); `None`: `identify`
+    /// is refused.
+    pub identify: Option<crate::identify::Plan>,
 }
 
 impl ControllerParams {
@@ -230,6 +241,11 @@ impl ControllerParams {
             rate_feedback,
             supervisor: SupervisorParams::from_config(config),
             kpf_limits: KpfLimits::none(),
+            identify: Some(
+                crate::identify::Plan::new(&config.identify, c.rate_hz, m).map_err(|e| {
+                    ParamsError::Config(ConfigErrors(vec![crate::config::ConfigError::from(e)]))
+                })?,
+            ),
         })
     }
 
@@ -357,7 +373,7 @@ impl fmt::Display for Refusal {
             Self::UnknownRequest { kind } => {
                 write!(
                     f,
-                    "request kind {kind}: expected start (1), stop (2) or reset (3)"
+                    "request kind {kind}: expected start (1), stop (2), reset (3) or identify (6)"
                 )
             }
             Self::UnknownParam { param } => write!(
@@ -461,6 +477,10 @@ pub struct Controller {
     /// the hub's speed, capped to the ramp's v_max).
     approach_origin: Option<(f64, f64, f64)>,
     prime_piezo: bool,
+    /// The angle the identification holds the hub at [rad].
+    hold_theta: f64,
+    /// This cycle's excitation (a field, so `step` needs no stack copy).
+    excitation: crate::identify::Excitation,
     events: Events,
     pending: Events,
     counters: Counters,
@@ -476,7 +496,14 @@ impl Controller {
                 structural: params.structural,
             },
             staged: Staged::default(),
-            supervisor: Supervisor::new(params.supervisor),
+            // The supervisor runs the experiment this controller has.
+            supervisor: Supervisor::new(SupervisorParams {
+                identify_total: params
+                    .identify
+                    .as_ref()
+                    .map_or(0, crate::identify::Plan::total_cycles),
+                ..params.supervisor
+            }),
             force: params.force,
             piezo: PiezoDamping::new(params.g1, params.g2, params.differentiator),
             rate_feedback: params.rate_feedback.map(RateFeedback::new),
@@ -484,6 +511,8 @@ impl Controller {
             prev_mode: Mode::Idle,
             approach_origin: None,
             prime_piezo: true,
+            hold_theta: 0.0,
+            excitation: crate::identify::Excitation::default(),
             events: Events::new(),
             pending: Events::new(),
             counters: Counters::default(),
@@ -699,7 +728,22 @@ impl Controller {
             let entering = !self.prev_mode.is_active();
             // An active mode always has an accepted sample; without one the
             // outputs stay zero and check_request still decides.
-            if let Some(s) = obs.sample {
+            if let Some(s) = obs.sample
+                && mode == Mode::Identify
+            {
+                if self.prev_mode != Mode::Identify {
+                    self.hold_theta = s.theta;
+                }
+                let a = &self.params.approach;
+                torque = a.kp * (self.hold_theta - s.theta) - a.kd * s.theta_dot;
+                if let Some(plan) = &self.params.identify {
+                    plan.excitation(self.supervisor.identify_cycle(), &mut self.excitation);
+                    torque += self.excitation.torque;
+                    for i in 0..self.params.channels {
+                        v_pa[i] = self.excitation.v_pa[i];
+                    }
+                }
+            } else if let Some(s) = obs.sample {
                 if mode == Mode::Approach
                     && (self.prev_mode != Mode::Approach || self.approach_origin.is_none())
                 {
@@ -773,6 +817,13 @@ impl Controller {
         let mut out = None;
         if mode.is_active() {
             let o = match self.params.profile {
+                // Identify: each output clamped on its own, so a plate's
+                // excitation is never scaled by another's.
+                _ if mode == Mode::Identify => {
+                    self.params
+                        .limits
+                        .apply(torque, &v_pa, self.params.channels)
+                }
                 Profile::Paper => self
                     .params
                     .limits
@@ -787,7 +838,7 @@ impl Controller {
             let (m, degrade) = self.supervisor.outputs(
                 o.report.any(),
                 v_sq,
-                self.live.structural,
+                self.live.structural && mode != Mode::Identify,
                 &mut self.events,
             );
             mode = m;

@@ -76,6 +76,10 @@ pub struct DaemonOptions {
     pub strict_rt: bool,
     /// Override `control.rate_hz` [Hz].
     pub rate: Option<f64>,
+    /// Run the identification experiment (`[identify]`) from the first
+    /// fresh measurement, record it to `record`, then stop
+    /// ([`DaemonReport::identify`] says how it ended).
+    pub identify: bool,
 }
 
 /// Why the daemon stopped with an error, with the exit code it means.
@@ -140,7 +144,52 @@ pub struct DaemonReport {
     pub recording: Option<RecordingOutcome>,
     /// The pre-flight figures, if the check ran.
     pub preflight: Option<PreflightFigures>,
+    /// How the identification experiment went (`--identify` only).
+    pub identify: Option<IdentifyOutcome>,
 }
+
+/// How a `--identify` run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IdentifyOutcome {
+    /// Cycles of the experiment that ran.
+    pub cycles: u64,
+    /// Cycles of the plan.
+    pub total: u64,
+    /// Fault bits latched at the end (e.g. the force guard).
+    pub faults: u32,
+}
+
+impl IdentifyOutcome {
+    /// True if every cycle of the plan ran and no fault latched.
+    pub fn completed(&self) -> bool {
+        self.cycles == self.total && self.total > 0 && self.faults == 0
+    }
+
+    /// Why it was cut short, for the exit message; `None` if it completed.
+    pub fn reason(&self) -> Option<String> {
+        if self.completed() {
+            return None;
+        }
+        let faults: Vec<&str> = crate::protocol::fault::NAMES
+            .iter()
+            .filter(|(bit, _)| self.faults & bit != 0)
+            .map(|(_, name)| *name)
+            .collect();
+        let why = if faults.is_empty() {
+            "stopped before the end (operator stop, signal or the plant's end of run)".to_string()
+        } else {
+            format!("fault: {}", faults.join(", "))
+        };
+        Some(format!(
+            "identification cut short after {} of {} cycles: {why}",
+            self.cycles, self.total
+        ))
+    }
+}
+
+/// `flexlinkd`'s exit code for a `--identify` run cut short (the force
+/// guard, a fault, a stop).
+pub const EXIT_IDENTIFY_ABORTED: u8 = 4;
 
 /// How a recording ended.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -166,6 +215,9 @@ impl DaemonReport {
     /// `flexlinkd`'s exit code for this run: 0, or
     /// [`EXIT_RECORDING_INCOMPLETE`] when the recording lost data.
     pub fn exit_code(&self) -> u8 {
+        if self.identify.is_some_and(|i| !i.completed()) {
+            return EXIT_IDENTIFY_ABORTED;
+        }
         match &self.recording {
             Some(r) if r.lost_data() => EXIT_RECORDING_INCOMPLETE,
             _ => 0,
@@ -441,9 +493,36 @@ pub fn run(
     loaded: Loaded,
     shared: Arc<LoopShared>,
 ) -> Result<DaemonReport, DaemonError> {
-    let params = startup_analysis(opts, &loaded)?;
+    if opts.identify && opts.record.is_none() {
+        return Err(DaemonError::Input(
+            "--identify records the experiment: expected --record FILE.mcap".into(),
+        ));
+    }
+    let mut params = startup_analysis(opts, &loaded)?;
     let cfg = &loaded.config;
     let structural = structural(opts, cfg);
+    if opts.identify {
+        // Into Identify on the first fresh measurement, never the approach.
+        params.supervisor.autostart = true;
+        params.supervisor.autostart_identify = true;
+        if let Some(plan) = &params.identify {
+            tracing::info!(
+                "identification: {} cycles ({:.1} s): hold {} cycles, then {} + {} + {} periods of {} cycles; torque ±{} N·m and plates ±{} V on {} lines from {} Hz",
+                plan.total_cycles(),
+                plan.total_cycles() as f64 / cfg.control.rate_hz,
+                plan.hold_cycles(),
+                plan.ramp_periods(),
+                plan.transient_periods(),
+                plan.measured_periods(),
+                plan.period_cycles(),
+                plan.amplitude(0),
+                plan.amplitude(1),
+                (0..plan.inputs()).map(|i| plan.bins(i).len()).sum::<usize>(),
+                plan.bins(0).first().map_or(0.0, |&k| k as f64 / cfg.identify.period_seconds),
+            );
+        }
+    }
+    let identify_total = params.identify.as_ref().map_or(0, |p| p.total_cycles());
     let mut controller = Controller::new(params);
 
     // No deep C-states for as long as the daemon runs (the hold ends when
@@ -469,6 +548,7 @@ pub fn run(
         status_every: (cfg.control.rate_hz / 10.0).max(1.0) as u64,
         warmup_cycles: 100,
         max_cycles: None,
+        identify: opts.identify,
     };
 
     // Non-RT companions, all sized here.
@@ -482,7 +562,11 @@ pub fn run(
             let cycles = opts
                 .duration
                 .map_or(1 << 16, |d| (d * cfg.control.rate_hz) as usize + 1024);
-            let capacity = if opts.lockstep {
+            let capacity = if opts.lockstep && opts.identify {
+                // The writer keeps pace with a lockstep loop; a quarter of
+                // a million cycles (≈ 150 MB) absorbs its stalls.
+                (identify_total as usize + 1024).min(1 << 18)
+            } else if opts.lockstep {
                 cycles.min(1 << 20)
             } else {
                 1 << 16
@@ -819,11 +903,25 @@ pub fn run(
         report.rt_allocations.0,
         report.rt_allocations.1
     );
+    let identify = opts.identify.then_some(IdentifyOutcome {
+        cycles: report.identify_cycles,
+        total: identify_total,
+        faults: report.faults,
+    });
+    match identify.as_ref().map(IdentifyOutcome::reason) {
+        Some(None) => tracing::info!(
+            "identification complete: {} cycles recorded with mode IDENTIFY",
+            identify_total
+        ),
+        Some(Some(why)) => tracing::error!("{why}"),
+        None => {}
+    }
     Ok(DaemonReport {
         report,
         stats,
         recording,
         preflight: preflight_figures,
+        identify,
     })
 }
 

@@ -84,6 +84,10 @@ pub struct LoopOptions {
     pub warmup_cycles: u64,
     /// Stop after this many cycles (None: no limit); for tests and benches.
     pub max_cycles: Option<u64>,
+    /// The identification run (`flexlinkd --identify`): stop once the
+    /// controller has left Identify (the experiment ended or was cut
+    /// short) or latched a fault.
+    pub identify: bool,
 }
 
 /// State shared with the non-RT threads (atomics only).
@@ -215,6 +219,9 @@ pub struct LoopReport {
     pub faults: u32,
     /// Controller time at exit [s].
     pub time_s: f64,
+    /// The identification experiment's cycles run (the supervisor's
+    /// `identify_cycle` at exit).
+    pub identify_cycles: u64,
 }
 
 /// A mode's name for logs ("Idle", "Regulate"…; "unknown" for other
@@ -345,12 +352,14 @@ fn cause_text(c: crate::supervisor::Cause) -> &'static str {
         Operator(Operator::Start) => "operator start",
         Operator(Operator::Stop) => "operator stop",
         Operator(Operator::Reset) => "operator reset",
+        Operator(Operator::Identify) => "operator identify",
         Autostart => "autostart",
         ContactDetected => "contact detected",
         ContactLost => "contact lost: back to the approach law",
         Settled => "force settled",
         Fault => "a fault latched",
         RunFinished => "the plant finished its run",
+        IdentifyFinished => "the identification experiment ran all its cycles",
     }
 }
 
@@ -464,7 +473,9 @@ pub fn run<P: PlantIo>(
         mode: ctrl.mode().wire(),
         faults: 0,
         time_s: 0.0,
+        identify_cycles: 0,
     };
+    let mut identified = false;
     let mut status = ControllerStatus::default();
     let mut last_mode = u32::MAX;
     let mut in_rt = false;
@@ -624,7 +635,11 @@ pub fn run<P: PlantIo>(
         }
         cycle += 1;
         shared.progress.store(cycle, Ordering::Relaxed);
-        if opts.duration_s.is_some_and(|d| now_s >= d)
+        identified |= cmd.mode == crate::protocol::mode::IDENTIFY;
+        let identify_over = opts.identify
+            && ((identified && cmd.mode != crate::protocol::mode::IDENTIFY) || cmd.faults != 0);
+        if identify_over
+            || opts.duration_s.is_some_and(|d| now_s >= d)
             || opts.max_cycles.is_some_and(|n| cycle >= n)
         {
             break;
@@ -651,6 +666,7 @@ pub fn run<P: PlantIo>(
     report.mode = ctrl.mode().wire();
     report.faults = ctrl.faults();
     report.time_s = now_s;
+    report.identify_cycles = ctrl.supervisor().identify_cycle();
     Ok(report)
 }
 
@@ -684,4 +700,6 @@ fn fill_status(
     s.health = symptom.map_or(0, |x| x.code());
     s.health_alarms = alarms;
     s.degraded = u32::from(sup.degraded());
+    s.identify_cycle = sup.identify_cycle();
+    s.identify_total = sup.params().identify_total;
 }

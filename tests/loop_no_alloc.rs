@@ -179,6 +179,7 @@ fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport
         status_every: 1_000,
         warmup_cycles: warmup,
         max_cycles: Some(max_cycles),
+        identify: false,
     };
     let shared = Arc::new(LoopShared::default());
     let bridge = OperatorBridge::new(req_tx, reply_rx, shared.clone());

@@ -11,7 +11,9 @@
 //! Exit codes: 0 clean stop, 1 runtime failure (e.g. another controller on
 //! the same prefix), 2 bad input (arguments, config, unstable gains) or a
 //! refused pre-flight check (the machine cannot hold the deadline), 3 the
-//! run finished but its recording lost cycles (e.g. a full disk).
+//! run finished but its recording lost cycles (e.g. a full disk), 4 an
+//! identification run (`--identify`) cut short (the force guard, a fault,
+//! a stop), with the reason.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -60,6 +62,11 @@ struct Args {
     /// Override `control.rate_hz` [Hz].
     #[arg(long)]
     rate: Option<f64>,
+    /// Run the identification experiment ([identify]) from the first fresh
+    /// measurement, record it (needs --record), then stop; exit 4 if it was
+    /// cut short (force guard, fault, stop).
+    #[arg(long)]
+    identify: bool,
 }
 
 impl From<Args> for DaemonOptions {
@@ -75,6 +82,7 @@ impl From<Args> for DaemonOptions {
             require_rt: a.require_rt,
             strict_rt: a.strict_rt,
             rate: a.rate,
+            identify: a.identify,
         }
     }
 }
@@ -107,6 +115,9 @@ fn main() -> ExitCode {
     match result {
         Ok(done) => {
             eprintln!("{}", done.stats.summary());
+            if let Some(why) = done.identify.and_then(|i| i.reason()) {
+                eprintln!("flexlinkd: error: {why}");
+            }
             ExitCode::from(done.exit_code())
         }
         Err(e) => fail(e.exit_code(), e),

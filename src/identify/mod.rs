@@ -144,6 +144,16 @@ pub fn check(cfg: &IdentifyConfig, rate_hz: f64, channels: usize) -> Vec<PlanErr
     counts(cfg, rate_hz, channels).err().unwrap_or_default()
 }
 
+/// The cycles of the experiment [`Plan::new`] would build
+/// (`total_cycles`), without building its table; the first error if the
+/// section is invalid.
+pub fn total_cycles(cfg: &IdentifyConfig, rate_hz: f64, channels: usize) -> Result<u64, PlanError> {
+    let c = counts(cfg, rate_hz, channels).map_err(|mut e| e.swap_remove(0))?;
+    let periods =
+        u64::from(cfg.ramp_periods) + u64::from(cfg.transient_periods) + u64::from(cfg.periods);
+    Ok(c.hold + periods * c.period)
+}
+
 fn counts(cfg: &IdentifyConfig, rate_hz: f64, channels: usize) -> Result<Counts, Vec<PlanError>> {
     let mut e = Vec::new();
     let mut range = |key: &'static str, x: f64, lo: f64, hi: f64, unit: &str| {
@@ -319,7 +329,7 @@ impl SplitMix {
 
 /// One identification experiment at one rate and channel count (see the
 /// module docs). Built once, before the loop; read every cycle.
-#[derive(Debug, Clone)]
+#[derive(Clone, PartialEq)]
 pub struct Plan {
     hold: u64,
     period: u64,
@@ -337,6 +347,23 @@ pub struct Plan {
     table: Vec<f64>,
     names: Vec<String>,
     rate_hz: f64,
+}
+
+impl fmt::Debug for Plan {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        // The table is 10⁴–10⁶ samples: its shape, not its contents.
+        f.debug_struct("Plan")
+            .field("hold", &self.hold)
+            .field("period", &self.period)
+            .field("ramp_periods", &self.ramp_periods)
+            .field("transient_periods", &self.transient_periods)
+            .field("measured_periods", &self.measured_periods)
+            .field("channels", &self.channels)
+            .field("lines", &self.bins.iter().map(Vec::len).sum::<usize>())
+            .field("amplitude", &self.amplitude)
+            .field("rate_hz", &self.rate_hz)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Plan {

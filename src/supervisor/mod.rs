@@ -93,6 +93,30 @@
 //!
 //! The plant's FINISHED flag in an active mode moves to Stopped (the end of
 //! the run).
+//!
+//! # Identify (the identification experiment, issue 16)
+//! ```text
+//!   Idle / Stopped ──identify──► Identify ──plan done──► Stopped
+//!                                   │ ├── |tared force| > identify.force_guard ──► Fault (IDENTIFY_GUARD)
+//!                                   │ └── any interlock above ──► Fault
+//!                                   └── stop / plant FINISHED ──► Stopped
+//! ```
+//! Identify is an *active* mode: every interlock above stays armed. The
+//! hub is held by the joint PD at the angle it had on entry and the plan's
+//! excitation ([`crate::identify`]) is added; structural control is off.
+//! `identify` is refused like `start` (wrong mode, a latched fault, no
+//! fresh measurement), without a plan, and while the tip touches: a last
+//! tared force above `identify.force_guard`. On entry the force sensor is
+//! tared again (during the plan's hold); while the tare runs, a raw force
+//! beyond `max_tare_offset + force_guard`, or a tare that ends at a rise,
+//! trips the guard; after it, a tared force of magnitude above the guard
+//! does. The supervisor counts the experiment's cycles
+//! ([`Supervisor::identify_cycle`], 0 on the first Identify cycle) and
+//! moves to Stopped when the plan's `total_cycles` have run, so a
+//! recording holds exactly that many commands with mode IDENTIFY.
+//! `SupervisorParams::autostart_identify` makes the autostart enter
+//! Identify instead of Approach (`flexlinkd --identify`); refused there
+//! because the tip touches, it latches the guard.
 
 pub mod contact;
 pub mod health;
@@ -132,6 +156,9 @@ pub enum Mode {
     Fault,
     /// Stopped by the operator or at the end of the run; outputs safe.
     Stopped,
+    /// The identification experiment: the hub held, the plan's excitation
+    /// added, structural control off.
+    Identify,
 }
 
 impl Mode {
@@ -144,6 +171,7 @@ impl Mode {
             Self::Regulate => mode::REGULATE,
             Self::Fault => mode::FAULT,
             Self::Stopped => mode::STOPPED,
+            Self::Identify => mode::IDENTIFY,
         }
     }
 
@@ -156,14 +184,18 @@ impl Mode {
             mode::REGULATE => Some(Self::Regulate),
             mode::FAULT => Some(Self::Fault),
             mode::STOPPED => Some(Self::Stopped),
+            mode::IDENTIFY => Some(Self::Identify),
             _ => None,
         }
     }
 
-    /// True in Approach, Contact and Regulate: the controller commands
-    /// motion and the interlocks are armed.
+    /// True in Approach, Contact, Regulate and Identify: the controller
+    /// commands motion and the interlocks are armed.
     pub const fn is_active(self) -> bool {
-        matches!(self, Self::Approach | Self::Contact | Self::Regulate)
+        matches!(
+            self,
+            Self::Approach | Self::Contact | Self::Regulate | Self::Identify
+        )
     }
 
     /// The mode's name in lower case, from the protocol's one table of
@@ -189,6 +221,8 @@ pub enum Operator {
     Stop,
     /// Fault or Stopped → Idle, clearing faults.
     Reset,
+    /// Idle or Stopped → Identify: the identification experiment.
+    Identify,
 }
 
 impl Operator {
@@ -200,6 +234,7 @@ impl Operator {
             request_kind::START => Some(Self::Start),
             request_kind::STOP => Some(Self::Stop),
             request_kind::RESET => Some(Self::Reset),
+            request_kind::IDENTIFY => Some(Self::Identify),
             _ => None,
         }
     }
@@ -210,6 +245,7 @@ impl Operator {
             Self::Start => "start",
             Self::Stop => "stop",
             Self::Reset => "reset",
+            Self::Identify => "identify",
         }
     }
 }
@@ -233,6 +269,8 @@ pub enum Cause {
     Fault,
     /// The plant reported the end of its run.
     RunFinished,
+    /// The identification experiment ran all its cycles.
+    IdentifyFinished,
 }
 
 /// A measurement field, for rejection reports.
@@ -498,6 +536,15 @@ pub struct SupervisorParams {
     pub settle_dwell: f64,
     /// `supervisor.autostart`.
     pub autostart: bool,
+    /// The autostart enters Identify instead of Approach
+    /// (`flexlinkd --identify`).
+    pub autostart_identify: bool,
+    /// The cycles of the identification experiment
+    /// (`identify::Plan::total_cycles`); 0: no experiment, `identify` is
+    /// refused.
+    pub identify_total: u64,
+    /// `identify.force_guard` [N].
+    pub identify_guard: f64,
 }
 
 impl SupervisorParams {
@@ -544,6 +591,10 @@ impl SupervisorParams {
             desired_force: f.desired,
             settle_dwell: SETTLE_DWELL_S,
             autostart: s.autostart,
+            autostart_identify: false,
+            identify_total: crate::identify::total_cycles(&config.identify, rate, config.channels())
+                .unwrap_or(0),
+            identify_guard: config.identify.force_guard,
         }
     }
 }
@@ -579,7 +630,7 @@ pub struct Observation {
 }
 
 /// Why an operator request was refused; nothing changed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum OperatorRefusal {
     /// The request does not apply in this mode.
     WrongMode {
@@ -596,6 +647,16 @@ pub enum OperatorRefusal {
     /// `start` needs an accepted measurement fewer than
     /// `supervisor.stale_cycles` cycles old.
     NoFreshMeasurement,
+    /// `identify` without an identification plan.
+    NoExperiment,
+    /// `identify` while the tip touches: the last tared force exceeds
+    /// `identify.force_guard`.
+    TipInContact {
+        /// The last tared force [N].
+        force: f64,
+        /// `identify.force_guard` [N].
+        guard: f64,
+    },
 }
 
 impl fmt::Display for OperatorRefusal {
@@ -603,8 +664,8 @@ impl fmt::Display for OperatorRefusal {
         match self {
             Self::WrongMode { request, mode } => {
                 let allowed = match request {
-                    Operator::Start => "idle or stopped",
-                    Operator::Stop => "idle, approach, contact, regulate or stopped",
+                    Operator::Start | Operator::Identify => "idle or stopped",
+                    Operator::Stop => "idle, approach, contact, regulate, identify or stopped",
                     Operator::Reset => "fault or stopped",
                 };
                 write!(
@@ -619,7 +680,15 @@ impl fmt::Display for OperatorRefusal {
             ),
             Self::NoFreshMeasurement => write!(
                 f,
-                "start refused: no fresh valid measurement (the plant is not publishing, or its samples are rejected)"
+                "refused: no fresh valid measurement (the plant is not publishing, or its samples are rejected)"
+            ),
+            Self::NoExperiment => write!(f, "identify refused: no identification plan configured"),
+            Self::TipInContact { force, guard } => write!(
+                f,
+                "identify refused: the tip touches (tared force {:.3} N, identify.force_guard {} N); \
+                 move it free of the surface",
+                force,
+                crate::config::Compact(*guard)
             ),
         }
     }
@@ -656,6 +725,8 @@ pub struct Supervisor {
     /// sample that carried it (protocol v2).
     trips_seen: Option<(u64, u64)>,
     desired_force: f64,
+    /// The identification experiment's cycle (see the module docs).
+    identify_cycle: u64,
 }
 
 impl Supervisor {
@@ -683,7 +754,15 @@ impl Supervisor {
             health: HealthMonitor::new(params.health),
             degraded: false,
             alarms: 0,
+            identify_cycle: 0,
         }
+    }
+
+    /// The identification experiment's cycle: in Identify, this cycle's
+    /// index from the first Identify cycle (the plan's `n`); after it, the
+    /// cycles it ran (`identify_total` if it completed).
+    pub fn identify_cycle(&self) -> u64 {
+        self.identify_cycle
     }
 
     /// The force tare in use: `(offset, σ̂)` [N] and its state: 0 no
@@ -794,6 +873,9 @@ impl Supervisor {
         if !self.mode.is_active() {
             return (self.mode, None);
         }
+        if self.mode == Mode::Identify {
+            self.identify_cycle += 1;
+        }
         let Some(alarm) = self
             .health
             .cycle(saturated, self.mode == Mode::Regulate, v_sq)
@@ -842,6 +924,15 @@ impl Supervisor {
         }
         if to == Mode::Approach {
             self.detector.clear();
+        }
+        if to == Mode::Identify {
+            // The experiment tares the sensor again in its hold.
+            self.tare.reset();
+            let floor = self.params.contact_threshold;
+            self.detector.arm(floor, floor);
+            self.detector.clear();
+            self.degraded = false;
+            self.identify_cycle = 0;
         }
         self.health.reset();
         self.settle_since = None;
@@ -1041,9 +1132,22 @@ impl Supervisor {
                 }
             }
         }
+        if self.mode == Mode::Identify && self.identify_cycle >= self.params.identify_total {
+            self.transition(Mode::Stopped, Cause::IdentifyFinished, events);
+        }
         if let Some((s, _)) = accepted {
             if self.mode == Mode::Idle && self.autostart_pending {
-                self.transition(Mode::Approach, Cause::Autostart, events);
+                if self.params.autostart_identify {
+                    match self.identify_refusal() {
+                        None => self.transition(Mode::Identify, Cause::Autostart, events),
+                        Some(_) => {
+                            self.autostart_pending = false;
+                            self.latch(fault::IDENTIFY_GUARD, events);
+                        }
+                    }
+                } else {
+                    self.transition(Mode::Approach, Cause::Autostart, events);
+                }
             }
             self.detect_contact(&s, raw_force, events);
             if self.mode == Mode::Regulate {
@@ -1100,8 +1204,48 @@ impl Supervisor {
             Mode::Contact | Mode::Regulate if self.detector.lost(s.force) => {
                 self.transition(Mode::Approach, Cause::ContactLost, events);
             }
+            Mode::Identify => self.identify_guard(s, raw, events),
             _ => {}
         }
+    }
+
+    /// The identification's tare and force guard on an accepted sample
+    /// `s` (tared force) whose raw force was `raw` [N] (module docs).
+    fn identify_guard(&mut self, s: &Sample, raw: f64, events: &mut Events) {
+        let guard = self.params.identify_guard;
+        if self.tare.result().is_none() {
+            match self.tare.push(raw) {
+                TareStep::Collecting => {
+                    if raw.abs() > self.params.tare.max_offset + guard {
+                        self.latch(fault::IDENTIFY_GUARD, events);
+                    }
+                }
+                TareStep::Finished(Ok(t)) => {
+                    let threshold = t.threshold(&self.params.tare);
+                    events.push(Event::TareFinished { tare: t, threshold });
+                    if t.cut_by_contact || (raw - t.offset).abs() > guard {
+                        self.latch(fault::IDENTIFY_GUARD, events);
+                    }
+                }
+                TareStep::Finished(Err(r)) => {
+                    events.push(Event::TareRefused(r));
+                    self.latch(fault::FORCE_SENSOR, events);
+                }
+            }
+        } else if s.force.abs() > guard {
+            self.latch(fault::IDENTIFY_GUARD, events);
+        }
+    }
+
+    /// Why `identify` may not start now, if it may not: no plan, or the
+    /// tip touches (the last tared force beyond the guard).
+    fn identify_refusal(&self) -> Option<OperatorRefusal> {
+        if self.params.identify_total == 0 {
+            return Some(OperatorRefusal::NoExperiment);
+        }
+        let force = self.last_good.map_or(0.0, |s| s.force);
+        let guard = self.params.identify_guard;
+        (force.abs() > guard).then_some(OperatorRefusal::TipInContact { force, guard })
     }
 
     /// Phase 2 of a cycle: checks the law's request — torque `torque`
@@ -1144,7 +1288,7 @@ impl Supervisor {
         events: &mut Events,
     ) -> Result<(), OperatorRefusal> {
         match request {
-            Operator::Start => {
+            Operator::Start | Operator::Identify => {
                 if !matches!(self.mode, Mode::Idle | Mode::Stopped) {
                     return Err(OperatorRefusal::WrongMode {
                         request,
@@ -1160,7 +1304,14 @@ impl Supervisor {
                 {
                     return Err(OperatorRefusal::NoFreshMeasurement);
                 }
-                self.transition(Mode::Approach, Cause::Operator(request), events);
+                if request == Operator::Identify {
+                    if let Some(r) = self.identify_refusal() {
+                        return Err(r);
+                    }
+                    self.transition(Mode::Identify, Cause::Operator(request), events);
+                } else {
+                    self.transition(Mode::Approach, Cause::Operator(request), events);
+                }
             }
             Operator::Stop => {
                 if self.mode == Mode::Fault {

@@ -147,11 +147,15 @@ pub mod fault {
     /// The health monitor saw a sustained oscillation (limit cycle) that
     /// switching the structural loop off did not end: a safe stop.
     pub const LIMIT_CYCLE: u32 = 1 << 10;
+    /// The identification experiment's force guard: a tared contact force
+    /// above `identify.force_guard` (the tip touched something) aborted
+    /// the experiment into a safe stop.
+    pub const IDENTIFY_GUARD: u32 = 1 << 12;
 
     /// The one table of fault names, `(bit, name)` for every bit above:
     /// the daemon's log (`fault: <name>`), `flexlink status` and every other
     /// place that names a fault read it through [`name`].
-    pub const NAMES: [(u32, &str); 11] = [
+    pub const NAMES: [(u32, &str); 12] = [
         (STALE_MEASUREMENT, "stale measurement"),
         (INVALID_MEASUREMENT, "invalid measurement"),
         (SEQUENCE, "sequence error"),
@@ -163,6 +167,7 @@ pub mod fault {
         (NON_FINITE_OUTPUT, "non-finite law output"),
         (FORCE_SENSOR, "force sensor tare refused"),
         (LIMIT_CYCLE, "limit cycle"),
+        (IDENTIFY_GUARD, "identification force guard"),
     ];
 
     /// The name of one fault bit (`"unknown fault"` for anything else,
@@ -195,6 +200,9 @@ pub mod mode {
     pub const FAULT: u32 = 4;
     /// Stopped by an operator or at the end of the run; outputs safe.
     pub const STOPPED: u32 = 5;
+    /// The identification experiment: the hub held by the joint PD, the
+    /// plan's excitation added, structural control off.
+    pub const IDENTIFY: u32 = 6;
 
     /// The names of one mode, one row of [`NAMES`].
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -213,7 +221,7 @@ pub mod mode {
     /// The one table of mode names, indexed by wire value. The spellings
     /// differ by use (and are kept as they have always been printed), but
     /// they live here only.
-    pub const NAMES: [Names; 6] = [
+    pub const NAMES: [Names; 7] = [
         Names {
             value: IDLE,
             name: "Idle",
@@ -249,6 +257,12 @@ pub mod mode {
             name: "Stopped",
             lower: "stopped",
             tag: "STOPPED",
+        },
+        Names {
+            value: IDENTIFY,
+            name: "Identify",
+            lower: "identify",
+            tag: "IDENTIFY",
         },
     ];
 
@@ -446,6 +460,13 @@ pub struct ControllerStatus {
     pub degraded: u32,
     /// Always 0 (alignment).
     pub reserved: u32,
+    /// The identification experiment's cycle, counted from its first
+    /// IDENTIFY cycle (the plan's `n`); 0 before any experiment, kept
+    /// after one ends.
+    pub identify_cycle: u64,
+    /// The cycles of the experiment running or last run
+    /// (`Plan::total_cycles`); 0 before any experiment.
+    pub identify_total: u64,
 }
 
 /// [`ControllerStatus::preflight`] values: how the pre-flight latency check
@@ -473,6 +494,9 @@ pub mod request_kind {
     pub const SET: u32 = 4;
     /// Read the live parameters; changes nothing.
     pub const GET: u32 = 5;
+    /// Idle or Stopped → Identify: run the identification experiment
+    /// (refused while the tip touches the surface).
+    pub const IDENTIFY: u32 = 6;
 }
 
 /// Live parameters that `SET` may change ([`ParamValue::param`]).

@@ -50,6 +50,8 @@ enum Command {
     Stop(ops::Target),
     /// Fault/Stopped → Idle, clears latched faults.
     Reset(ops::Target),
+    /// Idle/Stopped → Identify: run the identification experiment ([identify]) on a running flexlinkd; it ends in Stopped (record it with flexlinkd --record).
+    IdentifyRun(ops::Target),
     /// Change live parameters, all at once or none: f_d=<N>, kpf=<->, structural=on|off.
     Set(ops::SetArgs),
     /// Print the live parameters.
@@ -137,6 +139,7 @@ fn main() -> ExitCode {
         Command::Start(t) => ops::operator(&t, request_kind::START),
         Command::Stop(t) => ops::operator(&t, request_kind::STOP),
         Command::Reset(t) => ops::operator(&t, request_kind::RESET),
+        Command::IdentifyRun(t) => ops::operator(&t, request_kind::IDENTIFY),
         Command::Set(a) => ops::set(&a),
         Command::Get(t) => ops::get(&t),
         Command::Export(a) => ops::export(&a),
