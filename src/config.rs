@@ -154,7 +154,7 @@ impl Default for IdentifyConfig {
             periods: 40,
             f_min_hz: 1.0,
             f_max_hz: 500.0,
-            torque_amplitude: 0.5,
+            torque_amplitude: 2.0,
             voltage_amplitude: 100.0,
             force_guard: 1.0,
             seed: 1,
@@ -1749,6 +1749,18 @@ fn validate_identify(cfg: &Config, v: &mut Validator) {
             "identify.voltage_amplitude",
             id.voltage_amplitude,
             format!("must be <= control.limits.voltage ({})", Compact(l.voltage)),
+        );
+    }
+    let tare = cfg.control.force.tare_seconds;
+    if id.hold_seconds.is_finite() && tare.is_finite() && id.hold_seconds < tare {
+        v.fail(
+            "identify.hold_seconds",
+            id.hold_seconds,
+            format!(
+                "must be >= control.force.tare_seconds ({}): the force guard's tare runs in the hold, \
+                 before the excitation moves the tip",
+                Compact(tare)
+            ),
         );
     }
     let fl = cfg.supervisor.force_limit;

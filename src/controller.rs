@@ -1504,4 +1504,183 @@ mod tests {
         assert_eq!(c.mode(), Mode::Regulate);
         assert_eq!(c.supervisor().health().1, 0);
     }
+
+    /// A short experiment at 10 kHz: hold 5 ms, period 10 ms, 1 + 1 + 2
+    /// periods (45 ms), lines 100 Hz … 4 kHz.
+    fn identify_controller() -> Controller {
+        controller_with(false, |c| {
+            c.identify.hold_seconds = 0.005;
+            c.identify.period_seconds = 0.01;
+            c.identify.ramp_periods = 1;
+            c.identify.transient_periods = 1;
+            c.identify.periods = 2;
+            c.identify.f_min_hz = 100.0;
+            c.identify.f_max_hz = 4000.0;
+            c.control.force.tare_seconds = 0.002;
+        })
+    }
+
+    #[test]
+    fn identify_holds_the_hub_adds_the_plan_and_stops_at_its_end() {
+        let mut c = identify_controller();
+        let plan = c.params().identify.clone().unwrap();
+        let total = plan.total_cycles();
+        assert_eq!(total, 50 + 4 * 100);
+        let (kp, kd) = (c.params().approach.kp, c.params().approach.kd);
+        // Idle, one fresh sample at θ = 0.1 rad.
+        let mut k = 1;
+        assert_safe(&c.step(Some(&meas(k, 0.1, 0.0, 0.0, V)), 0.0));
+        c.operator(request_kind::IDENTIFY).unwrap();
+        let mut n_identify = 0u64;
+        let mut exc = crate::identify::Excitation::default();
+        let mut ramped = false;
+        while n_identify <= total + 5 {
+            k += 1;
+            // The hub drifts a little around 0.1 rad.
+            let theta = 0.1 + 1e-3 * ((k as f64) * 0.01).sin();
+            let cmd = c.step(Some(&meas(k, theta, 0.02, 0.0, V)), k as f64 * T);
+            if cmd.mode != mode::IDENTIFY {
+                assert_eq!(cmd.mode, mode::STOPPED, "cycle {n_identify}");
+                assert_safe(&cmd);
+                break;
+            }
+            assert_eq!(cmd.enable, 1);
+            plan.excitation(n_identify, &mut exc);
+            // Held at the angle of the first Identify sample.
+            let theta0 = 0.1 + 1e-3 * (0.02f64).sin();
+            let hold = kp * (theta0 - theta) - kd * 0.02;
+            assert!((cmd.torque - (hold + exc.torque)).abs() < 1e-12, "cycle {n_identify}");
+            for i in 0..4 {
+                // Open loop: the plan's voltage, no structural law.
+                assert_eq!(cmd.v_pa[i], exc.v_pa[i], "cycle {n_identify}, plate {i}");
+            }
+            if n_identify < plan.hold_cycles() {
+                assert!(exc.v_pa.iter().all(|&v| v == 0.0));
+            } else if n_identify > plan.hold_cycles() {
+                ramped |= exc.v_pa[0] != 0.0;
+            }
+            assert_eq!(c.supervisor().identify_cycle(), n_identify + 1);
+            n_identify += 1;
+        }
+        assert!(ramped);
+        assert_eq!(n_identify, total, "exactly total_cycles() commands carry IDENTIFY");
+        assert_eq!(c.mode(), Mode::Stopped);
+        assert_eq!(c.faults(), 0);
+        assert!(c.events().iter().any(|e| matches!(
+            e,
+            Event::ModeChanged {
+                from: Mode::Identify,
+                to: Mode::Stopped,
+                cause: Cause::IdentifyFinished
+            }
+        )));
+        // Stays stopped; the count stays for the status.
+        k += 1;
+        assert_safe(&c.step(Some(&meas(k, 0.1, 0.0, 0.0, V)), k as f64 * T));
+        assert_eq!(c.supervisor().identify_cycle(), total);
+    }
+
+    #[test]
+    fn the_force_guard_aborts_into_a_latched_fault_with_safe_outputs() {
+        let mut c = identify_controller();
+        let guard = c.params().supervisor.identify_guard;
+        let mut k = 1;
+        c.step(Some(&meas(k, 0.0, 0.0, 0.0, V)), 0.0);
+        c.operator(request_kind::IDENTIFY).unwrap();
+        // Past the tare (20 cycles) and into the excitation.
+        for _ in 0..80 {
+            k += 1;
+            let cmd = c.step(Some(&meas(k, 0.0, 0.0, 0.0, V)), k as f64 * T);
+            assert_eq!(cmd.mode, mode::IDENTIFY);
+        }
+        // The tip touches: just above the guard.
+        k += 1;
+        let cmd = c.step(Some(&meas(k, 0.0, 0.0, guard * 1.01, V)), k as f64 * T);
+        assert_eq!(cmd.mode, mode::FAULT);
+        assert_safe(&cmd);
+        assert_eq!(c.faults(), fault::IDENTIFY_GUARD);
+        assert_eq!(c.first_fault(), fault::IDENTIFY_GUARD);
+        // Latched: the force goes away, the outputs stay safe, and neither
+        // identify nor start nor stop leaves Fault; reset does.
+        for _ in 0..10 {
+            k += 1;
+            assert_safe(&c.step(Some(&meas(k, 0.0, 0.0, 0.0, V)), k as f64 * T));
+        }
+        assert!(c.operator(request_kind::IDENTIFY).is_err());
+        assert!(c.operator(request_kind::START).is_err());
+        assert!(c.operator(request_kind::STOP).is_err());
+        assert_eq!(c.mode(), Mode::Fault);
+        c.operator(request_kind::RESET).unwrap();
+        k += 1;
+        c.step(Some(&meas(k, 0.0, 0.0, 0.0, V)), k as f64 * T);
+        assert_eq!(c.mode(), Mode::Idle);
+        // A contact during the tare trips it too (a raw force beyond any
+        // offset the tare accepts plus the guard).
+        c.operator(request_kind::IDENTIFY).unwrap();
+        k += 1;
+        let cmd = c.step(Some(&meas(k, 0.0, 0.0, 0.0, V)), k as f64 * T);
+        assert_eq!(cmd.mode, mode::IDENTIFY);
+        k += 1;
+        let cmd = c.step(Some(&meas(k, 0.0, 0.0, 7.0, V)), k as f64 * T);
+        assert_eq!(cmd.mode, mode::FAULT);
+        assert_eq!(c.faults(), fault::IDENTIFY_GUARD);
+    }
+
+    #[test]
+    fn identify_is_refused_while_the_tip_touches_and_in_the_wrong_mode() {
+        let mut c = identify_controller();
+        // No measurement yet.
+        assert!(matches!(
+            c.operator(request_kind::IDENTIFY),
+            Err(Refusal::Operator(OperatorRefusal::NoFreshMeasurement))
+        ));
+        c.step(Some(&meas(1, 0.0, 0.0, 3.0, V)), 0.0);
+        let e = c.operator(request_kind::IDENTIFY).unwrap_err();
+        assert!(
+            matches!(e, Refusal::Operator(OperatorRefusal::TipInContact { .. })),
+            "{e}"
+        );
+        assert!(e.to_string().contains("the tip touches"), "{e}");
+        assert_eq!(c.mode(), Mode::Idle);
+        c.step(Some(&meas(2, 0.0, 0.0, 0.0, V)), T);
+        c.operator(request_kind::START).unwrap();
+        c.step(Some(&meas(3, 0.0, 0.0, 0.0, V)), 2.0 * T);
+        assert_eq!(c.mode(), Mode::Approach);
+        let e = c.operator(request_kind::IDENTIFY).unwrap_err();
+        assert!(e.to_string().contains("expected idle or stopped"), "{e}");
+        // Stop, then identify from Stopped; stop cuts it short.
+        c.operator(request_kind::STOP).unwrap();
+        c.step(Some(&meas(4, 0.0, 0.0, 0.0, V)), 3.0 * T);
+        c.operator(request_kind::IDENTIFY).unwrap();
+        let cmd = c.step(Some(&meas(5, 0.0, 0.0, 0.0, V)), 4.0 * T);
+        assert_eq!(cmd.mode, mode::IDENTIFY);
+        c.operator(request_kind::STOP).unwrap();
+        assert_safe(&c.step(Some(&meas(6, 0.0, 0.0, 0.0, V)), 5.0 * T));
+        assert_eq!(c.mode(), Mode::Stopped);
+        assert_eq!(c.supervisor().identify_cycle(), 1);
+    }
+
+    #[test]
+    fn identify_keeps_every_interlock_armed() {
+        let mut c = identify_controller();
+        c.step(Some(&meas(1, 0.0, 0.0, 0.0, V)), 0.0);
+        c.operator(request_kind::IDENTIFY).unwrap();
+        c.step(Some(&meas(2, 0.0, 0.0, 0.0, V)), T);
+        // The plant goes silent: stale after supervisor.stale_cycles.
+        for i in 0..3 {
+            c.step(None, (3 + i) as f64 * T);
+        }
+        assert_eq!(c.mode(), Mode::Fault);
+        assert_eq!(c.faults(), fault::STALE_MEASUREMENT);
+        // An autostart into Identify while the tip touches latches the
+        // guard instead.
+        let mut c = controller_with(true, |_| {});
+        let mut p = c.params().clone();
+        p.supervisor.autostart_identify = true;
+        c = Controller::new(p);
+        let cmd = c.step(Some(&meas(1, 0.0, 0.0, 5.0, V)), 0.0);
+        assert_eq!(cmd.mode, mode::FAULT);
+        assert_eq!(c.faults(), fault::IDENTIFY_GUARD);
+    }
+
 }

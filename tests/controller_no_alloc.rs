@@ -203,3 +203,101 @@ fn identify_excitation_never_allocates() {
     );
     assert!(sum > 0.0 && sum.is_finite());
 }
+
+/// A whole identification run through `Controller::step` (request, hold,
+/// tare, excitation, the end into Stopped), then a second one that the
+/// force guard aborts on a rigid surface the excitation reaches, a reset
+/// and a refused request: no allocation anywhere.
+#[test]
+fn identify_run_never_allocates() {
+    let loaded = Config::load(None).unwrap();
+    let mut cfg = loaded.config.clone();
+    cfg.control.profile = Profile::Paper;
+    // 0.3 s: hold 0.1 s (the tare's), then 1 + 1 + 2 periods of 50 ms.
+    cfg.identify.hold_seconds = 0.1;
+    cfg.identify.period_seconds = 0.05;
+    cfg.identify.ramp_periods = 1;
+    cfg.identify.transient_periods = 1;
+    cfg.identify.periods = 2;
+    cfg.supervisor.autostart = false;
+    // This rigid stand-in moves the tip by ±50 µm; a guard of 50 mN trips
+    // at 1.4 µm into its surface.
+    cfg.identify.force_guard = 0.05;
+    let m = cfg.channels();
+    let gains = Gains {
+        source: "test".into(),
+        g1: SquareGain::diagonal(m, 2.0),
+        g2: SquareGain::diagonal(m, 1e-3),
+    };
+    let params = ControllerParams::from_config(&cfg, &gains, None, true)
+        .unwrap()
+        .with_kpf_limits(KpfLimits::from_points(&[(0.1, 0.38), (59.0, 0.3)]).unwrap())
+        .unwrap();
+    let total = params.identify.as_ref().unwrap().total_cycles();
+    let period = params.period;
+    let mut c = Controller::new(params);
+    let mut plant = Plant {
+        ke: 1.0e6,
+        theta: 0.0,
+        theta_dot: 0.0,
+        t: 0.0,
+    };
+    let mut seq = 0u64;
+    let mut identify_cycles = 0u64;
+    let mut modes = [0u64; 7];
+    let mut surface: Option<f64> = None;
+    let mut faults = 0u32;
+    let (allocations_before, _) = thread_rt_counts();
+    enter_rt_section();
+    for k in 0..3 * total + 1500 {
+        seq += 1;
+        let mut meas = Measurement {
+            seq,
+            stamp_ns: (plant.t * 1e9) as u64 + 1,
+            command_seq: seq - 1,
+            theta: plant.theta,
+            theta_dot: plant.theta_dot,
+            // The second run's surface sits 10 µm from where the tip is
+            // held: the excitation reaches it.
+            force: surface.map_or(0.0, |y| {
+                let d = Plant::LEVER * plant.theta - y;
+                if d > 0.0 { plant.ke * d * d.sqrt() } else { 0.0 }
+            }),
+            channels: m as u32,
+            ..Default::default()
+        };
+        meas.v_ps[0] = 0.01 * plant.theta_dot;
+        if k == 5 {
+            c.operator(request_kind::IDENTIFY).unwrap();
+        }
+        // The second run once the arm has come to rest after the first.
+        if k == total + 1500 {
+            surface = Some(Plant::LEVER * plant.theta + 1e-5);
+            c.operator(request_kind::IDENTIFY).unwrap();
+        }
+        if k == 2 * total + 1500 {
+            assert!(c.operator(request_kind::IDENTIFY).is_err());
+            c.operator(request_kind::RESET).unwrap();
+        }
+        let cmd = c.step(Some(&meas), k as f64 * period);
+        modes[cmd.mode as usize] += 1;
+        faults |= cmd.faults;
+        if cmd.mode == flexlink::protocol::mode::IDENTIFY && k < total + 1500 {
+            identify_cycles += 1;
+        }
+        let applied = if cmd.enable == 1 { cmd.torque } else { 0.0 };
+        plant.advance(applied, period);
+    }
+    leave_rt_section();
+    assert_eq!(
+        thread_rt_counts().0 - allocations_before,
+        0,
+        "allocations in an identification run"
+    );
+    assert_eq!(identify_cycles, total);
+    assert_eq!(faults, flexlink::protocol::fault::IDENTIFY_GUARD);
+    assert_eq!(c.mode(), Mode::Idle);
+    assert!(modes[flexlink::protocol::mode::FAULT as usize] > 0, "{modes:?}");
+    assert!(modes[flexlink::protocol::mode::STOPPED as usize] > 0, "{modes:?}");
+    let _ = MAX_CHANNELS;
+}

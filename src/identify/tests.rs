@@ -308,7 +308,7 @@ fn config_validation_names_identify_keys() {
     let text = crate::config::DEFAULT_TOML;
     for (from, to, key) in [
         (
-            "torque_amplitude = 0.5 ",
+            "torque_amplitude = 2.0 ",
             "torque_amplitude = 6.0 ",
             "identify.torque_amplitude",
         ),

@@ -150,7 +150,7 @@ pub mod fault {
     /// The identification experiment's force guard: a tared contact force
     /// above `identify.force_guard` (the tip touched something) aborted
     /// the experiment into a safe stop.
-    pub const IDENTIFY_GUARD: u32 = 1 << 12;
+    pub const IDENTIFY_GUARD: u32 = 1 << 11;
 
     /// The one table of fault names, `(bit, name)` for every bit above:
     /// the daemon's log (`fault: <name>`), `flexlink status` and every other
