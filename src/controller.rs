@@ -1549,7 +1549,10 @@ mod tests {
             // Held at the angle of the first Identify sample.
             let theta0 = 0.1 + 1e-3 * (0.02f64).sin();
             let hold = kp * (theta0 - theta) - kd * 0.02;
-            assert!((cmd.torque - (hold + exc.torque)).abs() < 1e-12, "cycle {n_identify}");
+            assert!(
+                (cmd.torque - (hold + exc.torque)).abs() < 1e-12,
+                "cycle {n_identify}"
+            );
             for i in 0..4 {
                 // Open loop: the plan's voltage, no structural law.
                 assert_eq!(cmd.v_pa[i], exc.v_pa[i], "cycle {n_identify}, plate {i}");
@@ -1563,7 +1566,10 @@ mod tests {
             n_identify += 1;
         }
         assert!(ramped);
-        assert_eq!(n_identify, total, "exactly total_cycles() commands carry IDENTIFY");
+        assert_eq!(
+            n_identify, total,
+            "exactly total_cycles() commands carry IDENTIFY"
+        );
         assert_eq!(c.mode(), Mode::Stopped);
         assert_eq!(c.faults(), 0);
         assert!(c.events().iter().any(|e| matches!(
@@ -1682,5 +1688,4 @@ mod tests {
         assert_eq!(cmd.mode, mode::FAULT);
         assert_eq!(c.faults(), fault::IDENTIFY_GUARD);
     }
-
 }

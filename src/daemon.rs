@@ -517,8 +517,12 @@ pub fn run(
                 plan.period_cycles(),
                 plan.amplitude(0),
                 plan.amplitude(1),
-                (0..plan.inputs()).map(|i| plan.bins(i).len()).sum::<usize>(),
-                plan.bins(0).first().map_or(0.0, |&k| k as f64 / cfg.identify.period_seconds),
+                (0..plan.inputs())
+                    .map(|i| plan.bins(i).len())
+                    .sum::<usize>(),
+                plan.bins(0)
+                    .first()
+                    .map_or(0.0, |&k| k as f64 / cfg.identify.period_seconds),
             );
         }
     }

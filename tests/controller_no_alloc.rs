@@ -261,7 +261,11 @@ fn identify_run_never_allocates() {
             // held: the excitation reaches it.
             force: surface.map_or(0.0, |y| {
                 let d = Plant::LEVER * plant.theta - y;
-                if d > 0.0 { plant.ke * d * d.sqrt() } else { 0.0 }
+                if d > 0.0 {
+                    plant.ke * d * d.sqrt()
+                } else {
+                    0.0
+                }
             }),
             channels: m as u32,
             ..Default::default()
@@ -297,7 +301,13 @@ fn identify_run_never_allocates() {
     assert_eq!(identify_cycles, total);
     assert_eq!(faults, flexlink::protocol::fault::IDENTIFY_GUARD);
     assert_eq!(c.mode(), Mode::Idle);
-    assert!(modes[flexlink::protocol::mode::FAULT as usize] > 0, "{modes:?}");
-    assert!(modes[flexlink::protocol::mode::STOPPED as usize] > 0, "{modes:?}");
+    assert!(
+        modes[flexlink::protocol::mode::FAULT as usize] > 0,
+        "{modes:?}"
+    );
+    assert!(
+        modes[flexlink::protocol::mode::STOPPED as usize] > 0,
+        "{modes:?}"
+    );
     let _ = MAX_CHANNELS;
 }

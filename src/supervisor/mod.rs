@@ -592,8 +592,12 @@ impl SupervisorParams {
             settle_dwell: SETTLE_DWELL_S,
             autostart: s.autostart,
             autostart_identify: false,
-            identify_total: crate::identify::total_cycles(&config.identify, rate, config.channels())
-                .unwrap_or(0),
+            identify_total: crate::identify::total_cycles(
+                &config.identify,
+                rate,
+                config.channels(),
+            )
+            .unwrap_or(0),
             identify_guard: config.identify.force_guard,
         }
     }

@@ -110,7 +110,10 @@ fn lockstep_identification_on_the_default_plant_records_every_cycle_far_from_the
     let after = &r.records[r.records.len() - 1];
     assert_eq!(after.command.mode, mode::STOPPED);
     assert_eq!(after.command.enable, 0);
-    assert!(x.iter().all(|c| c.command.faults == 0 && c.command.enable == 1));
+    assert!(
+        x.iter()
+            .all(|c| c.command.faults == 0 && c.command.enable == 1)
+    );
     // The plates carry exactly the plan (open loop), peak = amplitude.
     let mut e = flexlink::identify::Excitation::default();
     for (n, c) in x.iter().enumerate() {
@@ -123,7 +126,10 @@ fn lockstep_identification_on_the_default_plant_records_every_cycle_far_from_the
         .fold(0.0f64, |a, v| a.max(v.abs()));
     assert!((peak_v - plan.amplitude(1)).abs() < 1e-9, "{peak_v}");
     // Far from the surface (50 mm), by the plant's truth.
-    assert!(x.iter().all(|c| c.measurement.status & plant_status::TRUTH_VALID != 0));
+    assert!(
+        x.iter()
+            .all(|c| c.measurement.status & plant_status::TRUTH_VALID != 0)
+    );
     let y0 = x[0].measurement.truth.tip_y;
     let excursion = x
         .iter()
@@ -135,10 +141,7 @@ fn lockstep_identification_on_the_default_plant_records_every_cycle_far_from_the
         "tip excursion {excursion} m"
     );
     assert!(x.iter().all(|c| c.measurement.truth.contact_force == 0.0));
-    let peak_tau = x
-        .iter()
-        .map(|c| c.command.torque.abs())
-        .fold(0.0, f64::max);
+    let peak_tau = x.iter().map(|c| c.command.torque.abs()).fold(0.0, f64::max);
     assert!(peak_tau < 5.0, "the drive never clamps: {peak_tau}");
     // The sensors' response over the measured periods, against their
     // noise (σ = 0.05 V): well above it on every plate.
@@ -188,7 +191,8 @@ fn the_force_guard_aborts_when_the_surface_is_within_reach() {
     let (code, stderr) = identify(&cfg, &p, &rec, &["--lockstep"]);
     assert_eq!(code, Some(4), "{stderr}");
     assert!(
-        stderr.contains("identification cut short") && stderr.contains("identification force guard"),
+        stderr.contains("identification cut short")
+            && stderr.contains("identification force guard"),
         "{stderr}"
     );
     let r = read_recording(&rec).unwrap();
@@ -257,7 +261,10 @@ fn realtime_identify(
 fn check_realtime(r: &Recording, plan: &Plan) {
     let x = experiment(r);
     assert_eq!(x.len() as u64, plan.total_cycles());
-    assert!(x.iter().all(|c| c.command.faults == 0 && c.command.enable == 1));
+    assert!(
+        x.iter()
+            .all(|c| c.command.faults == 0 && c.command.enable == 1)
+    );
     let v = x
         .iter()
         .flat_map(|c| c.command.v_pa[..4].iter())

@@ -105,6 +105,7 @@ fn print_status(s: &ControllerStatus, json: bool) {
                          "contact_threshold_n": s.contact_threshold},
                 "health": {"last_window": health_text(s.health), "alarms": s.health_alarms,
                            "structural_off_by_monitor": s.degraded == 1},
+                "identify": {"cycle": s.identify_cycle, "total": s.identify_total},
                 "recording": {"cycles": s.recorded_cycles, "lost_cycles": s.recorder_lost_cycles,
                               "error": recorder_error(s.recorder_errno)},
                 "preflight": {"result": preflight_text(s.preflight),
@@ -164,6 +165,16 @@ fn print_status(s: &ControllerStatus, json: bool) {
         s.health_alarms,
         if s.degraded == 1 {
             "; structural control switched off by the monitor"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "identify     cycle {} of {}{}",
+        s.identify_cycle,
+        s.identify_total,
+        if s.mode == flexlink::protocol::mode::IDENTIFY {
+            " (running)"
         } else {
             ""
         }
