@@ -16,6 +16,7 @@
 
 pub mod analysis;
 pub mod design;
+pub mod identify;
 pub mod joint_damping;
 pub mod metrics;
 pub mod report;

@@ -1,0 +1,199 @@
+//! The fit on synthetic spectra with known parameters, and the quality
+//! gate on noise.
+
+use super::fit::{FitOptions, Gate, fit};
+use super::frf::{C64, Frf, Line};
+use super::model::{GreyBox, with_damping};
+use crate::config::Config;
+use flexlink::model::{StructuralModel, modal};
+
+/// A deterministic uniform(0, 1) sequence (SplitMix64).
+struct Rng(u64);
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn phase(&mut self) -> C64 {
+        C64::from_polar(1.0, std::f64::consts::TAU * self.uniform())
+    }
+    /// A complex normal of variance `var` (Box–Muller).
+    fn cnormal(&mut self, var: f64) -> C64 {
+        let r = (-(1.0 - self.uniform()).ln() * var).sqrt();
+        r * self.phase()
+    }
+}
+
+/// The "known plant": the default link with E_b·I_b +8 %,
+/// structural damping 0.004, d31 −10 % and a 0.55 kg tip.
+pub(crate) fn true_plant() -> (Config, Vec<f64>) {
+    let mut c = Config::embedded_default().unwrap();
+    c.beam.flexural_rigidity *= 1.08;
+    c.piezo.material.d31 *= 0.9;
+    c.tip.mass = 0.55;
+    (c, vec![0.004; 8])
+}
+
+/// The first four design-model modes (ω_d, ζ) of `cfg` with the damping
+/// ratios `zeta` per mode: what `flexlink modes --json` reports.
+fn design_modes(cfg: &Config, zeta: &[f64]) -> Vec<(f64, f64)> {
+    let mut m = StructuralModel::design(cfg).unwrap();
+    with_damping(&mut m, zeta);
+    modal::open_loop(&m)
+        .unwrap()
+        .modes
+        .iter()
+        .take(4)
+        .map(|md| (md.omega_d, md.zeta))
+        .collect()
+}
+
+/// Synthetic averaged spectra of the experiment's shape (1 s period,
+/// lines 1…500 Hz dealt to the five inputs, the torque carrying a small
+/// feedback component at the plates' lines), from the plant `truth` with
+/// damping `zeta`, with complex noise of relative level `noise` on Ȳ.
+fn synthetic(truth: &Config, zeta: &[f64], noise: f64, rng: &mut Rng) -> Frf {
+    let grey = GreyBox::new(truth, 1.0).unwrap();
+    let mut case = flexlink::stability::robust::configured_plant(truth)
+        .unwrap()
+        .case;
+    with_damping(&mut case.model, zeta);
+    let omegas: Vec<f64> = (1..=500)
+        .map(|k| std::f64::consts::TAU * k as f64)
+        .collect();
+    let g = super::model::response(&case, truth.period(), &omegas).unwrap();
+    drop(grey);
+    let amp = [0.2, 20.0, 20.0, 20.0, 20.0];
+    let mut lines: Vec<Line> = omegas
+        .iter()
+        .zip(&g)
+        .enumerate()
+        .map(|(l, (&w, gl))| {
+            let j = l % 5;
+            let mut u = vec![C64::new(0.0, 0.0); 5];
+            u[j] = amp[j] * rng.phase();
+            if j != 0 {
+                u[0] = 0.01 * amp[0] * rng.phase();
+            }
+            let y: Vec<C64> = (0..5)
+                .map(|i| (0..5).map(|jj| gl[(i, jj)] * u[jj]).sum())
+                .collect();
+            Line {
+                bin: l + 1,
+                omega: w,
+                input: j,
+                u,
+                y,
+                y_var: vec![0.0; 5],
+                h1: vec![C64::new(0.0, 0.0); 5],
+                coherence: vec![1.0; 5],
+            }
+        })
+        .collect();
+    for i in 0..5 {
+        let rms = (lines.iter().map(|l| l.y[i].norm_sqr()).sum::<f64>() / 500.0).sqrt();
+        let var = (noise * rms).powi(2);
+        for l in &mut lines {
+            l.y[i] += rng.cnormal(var);
+            l.y_var[i] = var;
+            l.h1[i] = l.y[i] / l.u[l.input];
+        }
+    }
+    Frf {
+        lines,
+        inputs: 5,
+        outputs: 5,
+        periods: 40,
+        period_seconds: 1.0,
+    }
+}
+
+fn names() -> Vec<String> {
+    ["theta", "v_ps[0]", "v_ps[1]", "v_ps[2]", "v_ps[3]"]
+        .map(String::from)
+        .to_vec()
+}
+
+#[test]
+fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
+    let (truth, zeta) = true_plant();
+    let mut rng = Rng(11);
+    let frf = synthetic(&truth, &zeta, 1e-3, &mut rng);
+    let start = Config::embedded_default().unwrap();
+    let grey = GreyBox::new(&start, frf.lines.last().unwrap().omega).unwrap();
+    let f = fit(&grey, &frf, &names(), &FitOptions::default()).unwrap();
+    println!(
+        "fit: {} iterations, {} evaluations, {:.2} s, χ²/dof {:.3} ({})",
+        f.iterations,
+        f.evaluations,
+        f.seconds,
+        f.chi2_reduced(),
+        f.convergence
+    );
+    for e in &f.estimates {
+        println!(
+            "  {:<28} {:>12.5e} -> {:>12.5e} ± {:.2e}{}",
+            e.param.key(),
+            e.initial,
+            e.value,
+            e.std_error,
+            if e.at_bound { " (at bound)" } else { "" }
+        );
+    }
+    let fitted = design_modes(&grey.config(&f.x), &grey.zeta(&f.x));
+    let expect = design_modes(&truth, &zeta);
+    for (k, (a, b)) in fitted.iter().zip(&expect).enumerate() {
+        println!(
+            "  mode {}: ω_d {:.3} vs {:.3}, ζ {:.5} vs {:.5}",
+            k + 1,
+            a.0,
+            b.0,
+            a.1,
+            b.1
+        );
+        assert!((a.0 / b.0 - 1.0).abs() < 0.01, "mode {} ω_d", k + 1);
+        assert!((a.1 / b.1 - 1.0).abs() < 0.25, "mode {} ζ", k + 1);
+    }
+    // The parameters that the lines see directly come back closely.
+    let get = |key: &str| f.estimates.iter().find(|e| e.param.key() == key).unwrap();
+    assert!((get("beam.flexural_rigidity").value / truth.beam.flexural_rigidity - 1.0).abs() < 0.02);
+    assert!((get("piezo.material.d31").value / truth.piezo.material.d31 - 1.0).abs() < 0.02);
+    assert!((get("tip.mass").value / 0.55 - 1.0).abs() < 0.05);
+    for c in &f.channels {
+        assert!(c.residual < 0.01, "{c:?}");
+    }
+    assert!(Gate::default().judge(&f).is_empty());
+}
+
+#[test]
+fn the_quality_gate_refuses_a_fit_made_from_noise() {
+    // Outputs that are noise alone (no plant behind them), with the
+    // coherence an estimator gives such data.
+    let (truth, zeta) = true_plant();
+    let mut rng = Rng(5);
+    let mut frf = synthetic(&truth, &zeta, 1e-3, &mut rng);
+    let scale: Vec<f64> = (0..5)
+        .map(|i| (frf.lines.iter().map(|l| l.y[i].norm_sqr()).sum::<f64>() / 500.0).sqrt())
+        .collect();
+    for l in &mut frf.lines {
+        for i in 0..5 {
+            l.y[i] = rng.cnormal(scale[i] * scale[i]);
+            l.y_var[i] = scale[i] * scale[i] / 40.0;
+            l.coherence[i] = rng.uniform() / 20.0;
+        }
+    }
+    let start = Config::embedded_default().unwrap();
+    let grey = GreyBox::new(&start, frf.lines.last().unwrap().omega).unwrap();
+    let f = fit(&grey, &frf, &names(), &FitOptions::default()).unwrap();
+    let verdict = Gate::default().judge(&f);
+    println!("{verdict:#?}");
+    assert!(!verdict.is_empty());
+    for c in &f.channels {
+        assert!(c.residual > 0.3, "{c:?}");
+        assert!(verdict.iter().any(|v| v.starts_with(&c.name)), "{}", c.name);
+    }
+}
