@@ -99,6 +99,97 @@ pub struct Config {
     /// The plants every gain set must keep stable (the robustness set).
     #[serde(default)]
     pub robustness: RobustnessConfig,
+    /// What `flexlink identify` fitted, in the config it wrote (ID.toml).
+    /// A record for the reader and the report; the controller does not use
+    /// it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub identified: Option<IdentifiedConfig>,
+}
+
+/// The `[identified]` section `flexlink identify` writes: where the fitted
+/// values came from and how good the fit was. Every number is bounded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifiedConfig {
+    /// The recording the fit read [path].
+    pub recording: String,
+    /// The config the fit started from [path].
+    pub config: String,
+    /// "good" (passed the quality gate) or "poor" (written on request).
+    pub verdict: String,
+    /// Measured periods averaged [-], in [1, 1e6].
+    pub periods: u64,
+    /// Excited lines fitted [-], in [1, 1e7].
+    pub lines: u64,
+    /// χ²/dof of the weighted residuals [-], in [0, 1e12].
+    pub chi2_reduced: f64,
+    /// Wall time of the fit [s], in [0, 1e6].
+    pub fit_seconds: f64,
+    /// Fit quality per output channel.
+    pub channel: Vec<IdentifiedChannel>,
+    /// Each fitted parameter.
+    pub parameter: Vec<IdentifiedParameter>,
+}
+
+/// One output channel of `[identified]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifiedChannel {
+    /// "theta", "v_ps[0]", …
+    pub name: String,
+    /// ‖Ȳ − Ŷ‖/‖Ȳ‖ over the lines [-], in [0, 1e6].
+    pub residual: f64,
+    /// Variance accounted for, 1 − residual² [-], in [-1e12, 1].
+    pub vaf: f64,
+    /// Mean coherence over the lines [-], in [0, 1].
+    pub coherence: f64,
+    /// Coherence weighted by the output's power [-], in [0, 1].
+    pub coherent_power: f64,
+}
+
+/// One fitted parameter of `[identified]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentifiedParameter {
+    /// The config key it was written to, e.g. `beam.flexural_rigidity`.
+    pub key: String,
+    /// The starting value (the original config's), |x| <= 1e12.
+    pub initial: f64,
+    /// The fitted value, |x| <= 1e12.
+    pub value: f64,
+    /// Its standard error (same unit), in [0, 1e12].
+    pub std_error: f64,
+}
+
+/// The largest magnitude of a number in `[identified]`.
+pub const MAX_IDENTIFIED_VALUE: f64 = 1e12;
+
+fn validate_identified(v: &mut Validator, id: &IdentifiedConfig) {
+    let big = MAX_IDENTIFIED_VALUE;
+    if !matches!(id.verdict.as_str(), "good" | "poor") {
+        v.fail("identified.verdict", &id.verdict, "must be \"good\" or \"poor\"");
+    }
+    if !(1..=1_000_000).contains(&id.periods) {
+        v.fail("identified.periods", id.periods, "must be in [1, 1e6]");
+    }
+    if !(1..=10_000_000).contains(&id.lines) {
+        v.fail("identified.lines", id.lines, "must be in [1, 1e7]");
+    }
+    v.range("identified.chi2_reduced", id.chi2_reduced, 0.0, big);
+    v.range("identified.fit_seconds", id.fit_seconds, 0.0, 1e6);
+    for (i, c) in id.channel.iter().enumerate() {
+        let k = |f: &str| format!("identified.channel[{i}].{f}");
+        v.range(&k("residual"), c.residual, 0.0, 1e6);
+        v.range(&k("vaf"), c.vaf, -big, 1.0);
+        v.range(&k("coherence"), c.coherence, 0.0, 1.0);
+        v.range(&k("coherent_power"), c.coherent_power, 0.0, 1.0);
+    }
+    for (i, p) in id.parameter.iter().enumerate() {
+        let k = |f: &str| format!("identified.parameter[{i}].{f}");
+        v.range(&k("initial"), p.initial, -big, big);
+        v.range(&k("value"), p.value, -big, big);
+        v.range(&k("std_error"), p.std_error, 0.0, big);
+    }
 }
 
 /// The bare aluminium beam.
@@ -1594,6 +1685,9 @@ impl Config {
             v.fail("robustness", plants, format!("the set has {plants} plants: at most {MAX_ROBUST_PLANTS} (each is analysed at start-up)"));
         }
         v.range("robustness.min_damping", r.min_damping, 0.0, 0.5);
+        if let Some(id) = &self.identified {
+            validate_identified(&mut v, id);
+        }
         let n = &pl.sensors;
         v.non_negative("plant.sensors.force_noise", n.force_noise);
         v.finite("plant.sensors.force_bias", n.force_bias);

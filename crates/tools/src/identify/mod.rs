@@ -27,6 +27,8 @@
 pub mod fit;
 pub mod frf;
 pub mod model;
+pub mod output;
+pub mod recording;
 
 #[cfg(test)]
 mod tests;

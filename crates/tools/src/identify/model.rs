@@ -18,7 +18,8 @@
 //!
 //! The sensor constant α is fitted through `piezo.material.eps33_rel`: α is
 //! inversely proportional to the sensor plates' capacitance, which ε33
-//! alone sets and nothing else in the model uses, so α·s is ε33/s.
+//! sets and which nothing else in the model uses, so moving ε33 moves α
+//! alone (the fit reports α's own ratio, fitted over configured).
 
 use nalgebra::DMatrix;
 
@@ -167,7 +168,7 @@ impl GreyBox {
     pub fn value(&self, k: usize, x: f64) -> f64 {
         let p = self.params[k];
         match p {
-            // α·s is ε33/s.
+            // α rises as ε33 falls.
             Param::SensorConstant => self.initial(p) / x.exp(),
             _ => self.initial(p) * x.exp(),
         }

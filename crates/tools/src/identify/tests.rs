@@ -2,7 +2,7 @@
 //! gate on noise.
 
 use super::fit::{FitOptions, Gate, fit};
-use super::frf::{C64, Frf, Line};
+use super::frf::{C64, Frf, Layout, Line, estimate};
 use super::model::{GreyBox, with_damping};
 use crate::config::Config;
 use flexlink::model::{StructuralModel, modal};
@@ -171,29 +171,56 @@ fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
 
 #[test]
 fn the_quality_gate_refuses_a_fit_made_from_noise() {
-    // Outputs that are noise alone (no plant behind them), with the
-    // coherence an estimator gives such data.
-    let (truth, zeta) = true_plant();
-    let mut rng = Rng(5);
-    let mut frf = synthetic(&truth, &zeta, 1e-3, &mut rng);
-    let scale: Vec<f64> = (0..5)
-        .map(|i| (frf.lines.iter().map(|l| l.y[i].norm_sqr()).sum::<f64>() / 500.0).sqrt())
-        .collect();
-    for l in &mut frf.lines {
-        for i in 0..5 {
-            l.y[i] = rng.cnormal(scale[i] * scale[i]);
-            l.y_var[i] = scale[i] * scale[i] / 40.0;
-            l.coherence[i] = rng.uniform() / 20.0;
-        }
+    // The experiment's inputs (a zippered multisine, 1 s period at
+    // 10 kHz, lines 1…500 Hz on five inputs), but outputs that are noise
+    // alone, through the real estimator.
+    let p = 10_000;
+    let periods = 6;
+    let mut bins = vec![Vec::new(); 5];
+    for k in 1..=500 {
+        bins[(k - 1) % 5].push(k);
     }
+    let layout = Layout {
+        period_cycles: p,
+        first_measured: 0,
+        periods,
+        bins,
+        sample_period: 1e-4,
+    };
+    let mut rng = Rng(5);
+    let len = p * periods;
+    let amp = [0.2, 20.0, 20.0, 20.0, 20.0];
+    let inputs: Vec<Vec<f64>> = layout
+        .bins
+        .iter()
+        .zip(amp)
+        .map(|(bins, a)| {
+            let ph: Vec<f64> = bins.iter().map(|_| std::f64::consts::TAU * rng.uniform()).collect();
+            let mut one = vec![0.0; p];
+            for (&k, &phi) in bins.iter().zip(&ph) {
+                for (n, v) in one.iter_mut().enumerate() {
+                    *v += (std::f64::consts::TAU * (k * n) as f64 / p as f64 + phi).cos();
+                }
+            }
+            let peak = one.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            (0..len).map(|n| a * one[n % p] / peak).collect()
+        })
+        .collect();
+    let level = [1e-3, 0.05, 0.05, 0.05, 0.05];
+    let outputs: Vec<Vec<f64>> = level
+        .iter()
+        .map(|&s| (0..len).map(|_| s * rng.cnormal(1.0).re).collect())
+        .collect();
+    let ins: Vec<&[f64]> = inputs.iter().map(Vec::as_slice).collect();
+    let outs: Vec<&[f64]> = outputs.iter().map(Vec::as_slice).collect();
+    let frf = estimate(&layout, &ins, &outs).unwrap();
     let start = Config::embedded_default().unwrap();
     let grey = GreyBox::new(&start, frf.lines.last().unwrap().omega).unwrap();
     let f = fit(&grey, &frf, &names(), &FitOptions::default()).unwrap();
     let verdict = Gate::default().judge(&f);
     println!("{verdict:#?}");
-    assert!(!verdict.is_empty());
     for c in &f.channels {
-        assert!(c.residual > 0.3, "{c:?}");
+        assert!(c.coherent_power < 0.5 && c.residual > 0.3, "{c:?}");
         assert!(verdict.iter().any(|v| v.starts_with(&c.name)), "{}", c.name);
     }
 }

@@ -6,14 +6,17 @@
 //! changed), 2 bad input (config, arguments, a refused request: nothing
 //! changed), 3 the outcome of an operator request is unknown (check with
 //! `flexlink get`), 4 `flexlink demo` ran, but at least one of its cases
-//! was refused at start-up (its table or JSON says which, and why), 130
-//! interrupted (Ctrl-C).
+//! was refused at start-up (its table or JSON says which, and why), 5
+//! `flexlink identify`'s fit failed its quality gate (low coherence, a
+//! large residual, too few periods: nothing written), 130 interrupted
+//! (Ctrl-C).
 
 mod analyze;
 mod bench;
 mod check_driver;
 mod demo;
 mod design;
+mod identify;
 mod modes;
 mod ops;
 mod procs;
@@ -40,6 +43,8 @@ enum Command {
     Analyze(analyze::AnalyzeArgs),
     /// Print the open-loop modes of the configured link.
     Modes(modes::ModesArgs),
+    /// Fit the link's physical parameters to an identification recording and write the identified config.
+    Identify(identify::IdentifyArgs),
     /// Synthesise a profile's gains (flexlink: robust rate feedback; paper: G1, G2 by §3.2) and write a gains file.
     Design(design::DesignArgs),
     /// Print the controller's status (mode, rate, latency, faults).
@@ -132,6 +137,7 @@ fn main() -> ExitCode {
         Command::Demo(a) => demo::run(&a),
         Command::Analyze(a) => analyze::run(&a),
         Command::Modes(a) => modes::run(&a),
+        Command::Identify(a) => identify::run(&a),
         Command::Design(a) => design::run(&a),
         Command::Status(a) => ops::status(&a),
         Command::Start(t) => ops::operator(&t, request_kind::START),
