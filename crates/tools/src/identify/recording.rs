@@ -17,6 +17,10 @@ use crate::protocol::mode;
 use crate::telemetry::Recording;
 use flexlink::identify::Plan;
 
+/// `protocol::mode::IDENTIFY` (protocol v4, issue 16); a local name until
+/// the supervisor's mode lands beside the plan.
+const IDENTIFY: u32 = 6;
+
 /// The experiment's series and how it ended.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Experiment {
@@ -126,11 +130,11 @@ pub fn experiment(rec: &Recording, cfg: &Config) -> Result<Experiment, Recording
     let first = rec
         .records
         .iter()
-        .position(|r| r.command.mode == mode::IDENTIFY)
+        .position(|r| r.command.mode == IDENTIFY)
         .ok_or(RecordingError::NoExperiment)?;
     let run: Vec<_> = rec.records[first..]
         .iter()
-        .take_while(|r| r.command.mode == mode::IDENTIFY)
+        .take_while(|r| r.command.mode == IDENTIFY)
         .take(plan.total_cycles() as usize)
         .collect();
     for w in run.windows(2) {
