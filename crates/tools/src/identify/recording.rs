@@ -99,6 +99,11 @@ impl fmt::Display for RecordingError {
 
 impl std::error::Error for RecordingError {}
 
+/// Whether `rec` holds an identification experiment.
+pub fn is_identification(rec: &Recording) -> bool {
+    rec.records.iter().any(|r| r.command.mode == IDENTIFY)
+}
+
 /// The keys where `a` and `b` differ that the plan or its reading depend on.
 fn plan_differences(a: &Config, b: &Config) -> Vec<String> {
     let mut out = Vec::new();

@@ -4,6 +4,7 @@
 use super::fit::{FitOptions, Gate, fit};
 use super::frf::{C64, Frf, Layout, Line, estimate};
 use super::model::{GreyBox, with_damping};
+use super::output::{Provenance, id_toml};
 use crate::config::Config;
 use flexlink::model::{StructuralModel, modal};
 
@@ -167,6 +168,82 @@ fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
         assert!(c.residual < 0.01, "{c:?}");
     }
     assert!(Gate::default().judge(&f).is_empty());
+
+    // ID.toml: the fitted values in place, [identified], the gains beside.
+    let prov = Provenance {
+        recording: "run.mcap".into(),
+        config: "config/default.toml".into(),
+        stem: "ID".into(),
+        good: true,
+    };
+    let id = id_toml(crate::config::DEFAULT_TOML, &grey, &frf, &f, &prov).unwrap();
+    let c = &id.config;
+    assert_eq!(c.beam.flexural_rigidity, get("beam.flexural_rigidity").value);
+    assert_eq!(c.tip.mass, get("tip.mass").value);
+    assert_eq!(c.control.flexlink.gains, "ID-gains-flexlink.toml");
+    assert_eq!(c.control.piezo.gains, "ID-gains.toml");
+    let z = &c.model.modal_damping;
+    for k in 0..4 {
+        assert!((z.of(k) / 0.004 - 1.0).abs() < 0.05, "{z:?}");
+    }
+    let idf = c.identified.as_ref().unwrap();
+    assert_eq!(idf.verdict, "good");
+    assert_eq!(idf.parameter.len(), f.estimates.len());
+    assert_eq!(idf.channel.len(), 5);
+    // σ of E_b·I_b is far below 0.5 %: the robustness axes stay.
+    assert_eq!(c.robustness.flexural_rigidity_scale, vec![1.0]);
+    assert!(id.notes.iter().any(|n| n.contains("kept")), "{:?}", id.notes);
+    identified_keys_are_bounded(&id.text);
+}
+
+/// Every number of `[identified]` at 1e300 or NaN is refused, naming it.
+fn identified_keys_are_bounded(text: &str) {
+    let t: toml::Table = text.parse().unwrap();
+    let id = t["identified"].as_table().unwrap().clone();
+    let mut leaves: Vec<(Vec<String>, String)> = Vec::new();
+    for (k, v) in &id {
+        match v {
+            toml::Value::Float(_) | toml::Value::Integer(_) => {
+                leaves.push((vec![k.clone()], format!("identified.{k}")))
+            }
+            toml::Value::Array(a) => {
+                for (i, e) in a.iter().enumerate() {
+                    for (f, x) in e.as_table().unwrap() {
+                        if x.is_float() {
+                            leaves.push((
+                                vec![k.clone(), i.to_string(), f.clone()],
+                                format!("identified.{k}[{i}].{f}"),
+                            ));
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    assert!(leaves.len() > 20, "{}", leaves.len());
+    for (path, key) in &leaves {
+        for bad in [toml::Value::Float(1e300), toml::Value::Float(f64::NAN)] {
+            let mut t2 = t.clone();
+            let idt = t2.get_mut("identified").unwrap().as_table_mut().unwrap();
+            match path.len() {
+                1 => {
+                    idt.insert(path[0].clone(), bad.clone());
+                }
+                _ => {
+                    let i: usize = path[1].parse().unwrap();
+                    let arr = idt.get_mut(&path[0]).unwrap().as_array_mut().unwrap();
+                    arr[i]
+                        .as_table_mut()
+                        .unwrap()
+                        .insert(path[2].clone(), bad.clone());
+                }
+            }
+            let err = Config::from_toml(&toml::to_string(&t2).unwrap())
+                .expect_err(&format!("{key} = {bad} accepted"));
+            assert!(err.to_string().contains(key.as_str()), "{key}: {err}");
+        }
+    }
 }
 
 #[test]

@@ -22,8 +22,13 @@
 //!   on symmetric-log axes (the root-locus view of Fig. 3); only when
 //!   [`ReportModes`] are given;
 //! * `timing` — histogram of the loop's wake-up latency [µs], log counts.
+//!
+//! On an identification recording ([`write_frf_figures`]): `frf_<input>`
+//! per input, the measured (H1) and the model's response of every output,
+//! magnitude and phase, with the coherence.
 
 pub mod font;
+mod frf_plot;
 mod joint_damping_plot;
 mod legend;
 mod markdown;
@@ -43,6 +48,7 @@ use serde::Serialize;
 
 use crate::metrics::{ImpactMetrics, MetricParams, MetricsError, RunTrace};
 
+pub use frf_plot::{FrfModel, write_frf_figures};
 pub use joint_damping_plot::write_joint_damping;
 pub use markdown::{
     Column, format_case_table, format_design_table, format_ensemble_case_table,

@@ -433,10 +433,18 @@ pub struct ReportArgs {
     /// Output folder.
     #[arg(long, default_value = "out")]
     out: PathBuf,
+    /// On an identification recording: the identified config whose
+    /// response is drawn beside the measured one (default: the
+    /// recording's own config, the model before the fit).
+    #[arg(long)]
+    identified: Option<PathBuf>,
 }
 
 pub fn report(a: &ReportArgs) -> Result<(), Failure> {
     let recs = a.files.iter().map(read).collect::<Result<Vec<_>, _>>()?;
+    if recs.len() == 1 && flexlink_tools::identify::recording::is_identification(&recs[0]) {
+        return identification_report(a, &recs[0]);
+    }
     let (cfg, gains) = analysis::recorded_config(&recs[0]).map_err(Failure::input)?;
     let mut runs = Vec::new();
     for (path, rec) in a.files.iter().zip(&recs) {
@@ -484,5 +492,77 @@ pub fn report(a: &ReportArgs) -> Result<(), Failure> {
         .collect();
     println!("{}", flexlink_tools::report::format_metrics_table(&metrics));
     eprintln!("report written to {}", files.report_md.display());
+    Ok(())
+}
+
+/// `flexlink report` on an identification recording: the measured and the
+/// model's frequency responses with the coherence, one figure per input.
+fn identification_report(a: &ReportArgs, rec: &Recording) -> Result<(), Failure> {
+    use flexlink_tools::identify::{frf, model::GreyBox, recording};
+    let (cfg, _) = analysis::recorded_config(rec).map_err(Failure::input)?;
+    let exp = recording::experiment(rec, &cfg).map_err(Failure::input)?;
+    let ins: Vec<&[f64]> = exp.inputs.iter().map(Vec::as_slice).collect();
+    let outs: Vec<&[f64]> = exp.outputs.iter().map(Vec::as_slice).collect();
+    let est = frf::estimate(&exp.layout, &ins, &outs).map_err(Failure::input)?;
+    let (model_cfg, label) = match &a.identified {
+        Some(p) => (
+            load_config(Some(p))?.config,
+            format!("fitted model ({})", p.display()),
+        ),
+        None => (cfg.clone(), "configured model (before the fit)".to_string()),
+    };
+    let omega_max = est.lines.last().map_or(0.0, |l| l.omega);
+    let grey = GreyBox::new(&model_cfg, omega_max).map_err(Failure::input)?;
+    let omegas: Vec<f64> = est.lines.iter().map(|l| l.omega).collect();
+    let g = grey
+        .response(&vec![0.0; grey.params.len()], &omegas)
+        .map_err(Failure::runtime)?;
+    let predicted: Vec<Vec<frf::C64>> = est
+        .lines
+        .iter()
+        .zip(&g)
+        .map(|(l, gl)| {
+            (0..est.outputs)
+                .map(|i| (0..est.inputs).map(|j| gl[(i, j)] * l.u[j]).sum())
+                .collect()
+        })
+        .collect();
+    let model = flexlink_tools::report::FrfModel {
+        label: &label,
+        predicted: &predicted,
+    };
+    let files = flexlink_tools::report::write_frf_figures(
+        &a.out,
+        &est,
+        &exp.input_names,
+        &exp.output_names,
+        Some(&model),
+    )
+    .map_err(Failure::runtime)?;
+    println!(
+        "identification recording: {} periods, {} lines; {label}",
+        est.periods,
+        est.lines.len()
+    );
+    println!("| channel | residual ‖Ȳ−Ŷ‖/‖Ȳ‖ | mean coherence | coherent power |");
+    println!("|---|---:|---:|---:|");
+    for (i, name) in exp.output_names.iter().enumerate() {
+        let (num, den) = est
+            .lines
+            .iter()
+            .zip(&predicted)
+            .fold((0.0, 0.0), |(n, d), (l, p)| {
+                (n + (l.y[i] - p[i]).norm_sqr(), d + l.y[i].norm_sqr())
+            });
+        println!(
+            "| {name} | {:.4} | {:.3} | {:.3} |",
+            (num / den.max(f64::MIN_POSITIVE)).sqrt(),
+            est.mean_coherence(i),
+            est.coherent_power(i)
+        );
+    }
+    for f in &files {
+        eprintln!("figure written to {}", f.png.display());
+    }
     Ok(())
 }
