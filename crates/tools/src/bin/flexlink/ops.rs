@@ -506,7 +506,9 @@ fn identification_report(a: &ReportArgs, rec: &Recording) -> Result<(), Failure>
     let est = frf::estimate(&exp.layout, &ins, &outs).map_err(Failure::input)?;
     let (model_cfg, label) = match &a.identified {
         Some(p) => (
-            load_config(Some(p))?.config,
+            flexlink::config::Config::from_file(p).map_err(|e| {
+                Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
+            })?,
             format!("fitted model ({})", p.display()),
         ),
         None => (cfg.clone(), "configured model (before the fit)".to_string()),
