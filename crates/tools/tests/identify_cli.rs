@@ -51,7 +51,8 @@ fn truth(cfg: &Config) -> (Config, Vec<f64>) {
     c.beam.flexural_rigidity *= 1.08;
     c.piezo.material.d31 *= 0.9;
     c.tip.mass = 0.55;
-    (c, vec![0.004; c.plant.modes])
+    let n = c.plant.modes;
+    (c, vec![0.004; n])
 }
 
 /// SplitMix64 → a standard normal (Box–Muller).
