@@ -171,7 +171,11 @@ pub const MAX_IDENTIFIED_VALUE: f64 = 1e12;
 fn validate_identified(v: &mut Validator, id: &IdentifiedConfig) {
     let big = MAX_IDENTIFIED_VALUE;
     if !matches!(id.verdict.as_str(), "good" | "poor") {
-        v.fail("identified.verdict", &id.verdict, "must be \"good\" or \"poor\"");
+        v.fail(
+            "identified.verdict",
+            &id.verdict,
+            "must be \"good\" or \"poor\"",
+        );
     }
     if !(1..=1_000_000).contains(&id.periods) {
         v.fail("identified.periods", id.periods, "must be in [1, 1e6]");

@@ -79,6 +79,8 @@ fn the_protocol_and_the_kit_link_nothing_heavy() {
 
 #[test]
 fn the_daemon_and_the_simulator_link_no_offline_tools() {
-    assert_none("flexlink", &["plotters", "slsqp"]);
-    assert_none("plant-sim", &["plotters", "slsqp"]);
+    // The identification fit's FFT and least squares stay off-line too.
+    let offline = ["plotters", "slsqp", "rmpfit", "rustfft"];
+    assert_none("flexlink", &offline);
+    assert_none("plant-sim", &offline);
 }

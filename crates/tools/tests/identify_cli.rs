@@ -176,6 +176,12 @@ fn identify_recovers_a_known_plant_from_a_recording() {
     let dir = tempfile::tempdir().unwrap();
     let text = setup(dir.path());
     let rec = dir.path().join("id.mcap");
+    if let Ok(keep) = std::env::var("FLEXLINK_KEEP_IDENTIFY") {
+        let keep = std::path::PathBuf::from(keep);
+        std::fs::create_dir_all(&keep).unwrap();
+        setup(&keep);
+        record(&keep.join("id.mcap"), &text, false);
+    }
     record(&rec, &text, false);
     let out = dir.path().join("ID.toml");
     let o = identify(dir.path(), &rec, &out);
@@ -184,7 +190,10 @@ fn identify_recovers_a_known_plant_from_a_recording() {
     assert!(o.status.success(), "{stdout}\n{stderr}");
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(report["verdict"], "good", "{stdout}");
-    println!("fit {} s, total {} s", report["fit_seconds"], report["wall_seconds"]);
+    println!(
+        "fit {} s, total {} s",
+        report["fit_seconds"], report["wall_seconds"]
+    );
     // ID.toml loads (its paper gains were copied beside it) and matches
     // the true plant's modes.
     assert!(dir.path().join("ID-gains.toml").exists());

@@ -255,12 +255,16 @@ pub fn fit(
         failure: None,
     };
     let mut x = vec![0.0; np];
-    let status = problem.mpfit(&mut x).map_err(|e| match problem.failure.take() {
-        Some(f) => FitError::Model(f),
-        None => FitError::Minimiser(e.to_string()),
-    })?;
+    let status = problem
+        .mpfit(&mut x)
+        .map_err(|e| match problem.failure.take() {
+            Some(f) => FitError::Model(f),
+            None => FitError::Minimiser(e.to_string()),
+        })?;
     let evaluations = problem.evaluations;
-    let g = grey.response(&x, &problem.omegas).map_err(FitError::Model)?;
+    let g = grey
+        .response(&x, &problem.omegas)
+        .map_err(FitError::Model)?;
     let n_res = problem.number_of_points();
     let dof = n_res.saturating_sub(status.n_free).max(1);
     let sigma2 = status.best_norm / dof as f64;
@@ -355,7 +359,7 @@ impl Gate {
     pub fn judge(&self, fit: &Fit) -> Vec<String> {
         let mut out = Vec::new();
         for c in &fit.channels {
-            if !(c.coherent_power >= self.min_coherence) {
+            if c.coherent_power.is_nan() || c.coherent_power < self.min_coherence {
                 out.push(format!(
                     "{}: coherence too low ({:.3} of the output's power is coherent with the \
                      excitation, at least {:.3} needed; mean coherence {:.3}): the sensor noise \
@@ -363,7 +367,7 @@ impl Gate {
                     c.name, c.coherent_power, self.min_coherence, c.coherence
                 ));
             }
-            if !(c.residual <= self.max_residual) {
+            if c.residual.is_nan() || c.residual > self.max_residual {
                 out.push(format!(
                     "{}: residual too large (‖Ȳ − Ŷ‖/‖Ȳ‖ = {:.3}, at most {:.3} accepted; VAF \
                      {:.1} %): the model does not explain the measured response",

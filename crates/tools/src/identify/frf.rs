@@ -358,7 +358,10 @@ mod tests {
             .bins
             .iter()
             .map(|bins| {
-                let phases: Vec<f64> = bins.iter().map(|_| rng.next() * 3.14159).collect();
+                let phases: Vec<f64> = bins
+                    .iter()
+                    .map(|_| rng.next() * std::f64::consts::PI)
+                    .collect();
                 (0..len)
                     .map(|n| {
                         bins.iter()
@@ -459,8 +462,7 @@ mod tests {
         // White noise of variance σ² puts σ²/P on each bin of a period's
         // spectrum (1/P scaling), σ²/(P·n_p) on the average.
         let expect = sigma * sigma / (lay.period_cycles * lay.periods) as f64;
-        let mean_var =
-            frf.lines.iter().map(|l| l.y_var[1]).sum::<f64>() / frf.lines.len() as f64;
+        let mean_var = frf.lines.iter().map(|l| l.y_var[1]).sum::<f64>() / frf.lines.len() as f64;
         assert!(
             (mean_var / expect - 1.0).abs() < 0.2,
             "{mean_var} vs {expect}"
@@ -474,14 +476,14 @@ mod tests {
     fn too_few_periods_and_bad_bins_are_refused() {
         let mut lay = layout(1, 10);
         let len = lay.first_measured + lay.period_cycles + 10;
-        let u = vec![vec![0.0; len]];
+        let u = [vec![0.0; len]];
         let ins: Vec<&[f64]> = u.iter().map(Vec::as_slice).collect();
         assert_eq!(
             estimate(&lay, &ins, &ins).unwrap_err(),
             FrfError::TooFewPeriods { got: 1, needed: 2 }
         );
         lay.bins[0].push(128);
-        let u = vec![vec![0.0; lay.first_measured + 4 * lay.period_cycles]];
+        let u = [vec![0.0; lay.first_measured + 4 * lay.period_cycles]];
         let ins: Vec<&[f64]> = u.iter().map(Vec::as_slice).collect();
         assert!(matches!(
             estimate(&lay, &ins, &ins).unwrap_err(),

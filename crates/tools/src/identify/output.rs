@@ -36,7 +36,7 @@ use super::model::{GreyBox, Param};
 use crate::config::{Config, IdentifiedChannel, IdentifiedConfig, IdentifiedParameter};
 
 /// The smallest 3σ (relative) for which a robustness axis is widened.
-pub const MIN_WIDENING: f64 = 0.005;
+pub const MIN_WIDENING: f64 = 0.03;
 
 /// Where the fit came from and where ID.toml goes.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,11 +140,7 @@ pub fn widen(axis: &[f64], w: f64) -> Option<Vec<f64>> {
     if w < MIN_WIDENING || (lo <= want_lo && hi >= want_hi) {
         return None;
     }
-    let mut out: Vec<f64> = axis
-        .iter()
-        .copied()
-        .filter(|&x| x > lo && x < hi)
-        .collect();
+    let mut out: Vec<f64> = axis.iter().copied().filter(|&x| x > lo && x < hi).collect();
     out.push(lo.min(want_lo));
     out.push(hi.max(want_hi));
     if !out.iter().any(|&x| (x - 1.0).abs() < 1e-12) {
@@ -250,7 +246,7 @@ pub fn id_toml(
                 "robustness.{name}: {axis:?} kept (3σ = {:.2} % is inside it{})",
                 300.0 * s,
                 if 3.0 * s < MIN_WIDENING {
-                    ", or below 0.5 %"
+                    ", or below 3 %"
                 } else {
                     ""
                 }

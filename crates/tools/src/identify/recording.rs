@@ -150,10 +150,11 @@ pub fn experiment(rec: &Recording, cfg: &Config) -> Result<Experiment, Recording
             });
         }
     }
-    let next_mode = rec
-        .records
-        .get(first + run.len())
-        .map(|r| mode::names(r.command.mode).map_or("unknown", |n| n.lower).to_string());
+    let next_mode = rec.records.get(first + run.len()).map(|r| {
+        mode::names(r.command.mode)
+            .map_or("unknown", |n| n.lower)
+            .to_string()
+    });
     let mut inputs = vec![Vec::with_capacity(run.len()); 1 + m];
     let mut outputs = vec![Vec::with_capacity(run.len()); 1 + m];
     for r in &run {

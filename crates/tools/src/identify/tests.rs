@@ -161,7 +161,9 @@ fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
     }
     // The parameters that the lines see directly come back closely.
     let get = |key: &str| f.estimates.iter().find(|e| e.param.key() == key).unwrap();
-    assert!((get("beam.flexural_rigidity").value / truth.beam.flexural_rigidity - 1.0).abs() < 0.02);
+    assert!(
+        (get("beam.flexural_rigidity").value / truth.beam.flexural_rigidity - 1.0).abs() < 0.02
+    );
     assert!((get("piezo.material.d31").value / truth.piezo.material.d31 - 1.0).abs() < 0.02);
     assert!((get("tip.mass").value / 0.55 - 1.0).abs() < 0.05);
     for c in &f.channels {
@@ -178,7 +180,10 @@ fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
     };
     let id = id_toml(crate::config::DEFAULT_TOML, &grey, &frf, &f, &prov).unwrap();
     let c = &id.config;
-    assert_eq!(c.beam.flexural_rigidity, get("beam.flexural_rigidity").value);
+    assert_eq!(
+        c.beam.flexural_rigidity,
+        get("beam.flexural_rigidity").value
+    );
     assert_eq!(c.tip.mass, get("tip.mass").value);
     assert_eq!(c.control.flexlink.gains, "ID-gains-flexlink.toml");
     assert_eq!(c.control.piezo.gains, "ID-gains.toml");
@@ -192,7 +197,11 @@ fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
     assert_eq!(idf.channel.len(), 5);
     // σ of E_b·I_b is far below 0.5 %: the robustness axes stay.
     assert_eq!(c.robustness.flexural_rigidity_scale, vec![1.0]);
-    assert!(id.notes.iter().any(|n| n.contains("kept")), "{:?}", id.notes);
+    assert!(
+        id.notes.iter().any(|n| n.contains("kept")),
+        "{:?}",
+        id.notes
+    );
     identified_keys_are_bounded(&id.text);
 }
 
@@ -272,7 +281,10 @@ fn the_quality_gate_refuses_a_fit_made_from_noise() {
         .iter()
         .zip(amp)
         .map(|(bins, a)| {
-            let ph: Vec<f64> = bins.iter().map(|_| std::f64::consts::TAU * rng.uniform()).collect();
+            let ph: Vec<f64> = bins
+                .iter()
+                .map(|_| std::f64::consts::TAU * rng.uniform())
+                .collect();
             let mut one = vec![0.0; p];
             for (&k, &phi) in bins.iter().zip(&ph) {
                 for (n, v) in one.iter_mut().enumerate() {

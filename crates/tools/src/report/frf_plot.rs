@@ -73,10 +73,7 @@ impl InputFigure<'_> {
         let measured = RUN_COLORS[0];
         let model_color = RUN_COLORS[1];
         for (i, name) in self.output_names.iter().enumerate() {
-            let h: Vec<(f64, C64)> = lines
-                .iter()
-                .map(|(_, l)| (hz(l.omega), l.h1[i]))
-                .collect();
+            let h: Vec<(f64, C64)> = lines.iter().map(|(_, l)| (hz(l.omega), l.h1[i])).collect();
             let m: Vec<(f64, C64)> = match self.model {
                 Some(md) => lines
                     .iter()
@@ -119,9 +116,12 @@ impl InputFigure<'_> {
                 .label_style((FAMILY, 13.0))
                 .x_desc("f [Hz]")
                 .draw()?;
-            c.draw_series(h.iter().map(|(f, z)| Circle::new((*f, db(z)), 2, measured.filled())))?
-                .label("measured (H1)")
-                .legend(move |(x, y)| Circle::new((x, y), 3, measured.filled()));
+            c.draw_series(
+                h.iter()
+                    .map(|(f, z)| Circle::new((*f, db(z)), 2, measured.filled())),
+            )?
+            .label("measured (H1)")
+            .legend(move |(x, y)| Circle::new((x, y), 3, measured.filled()));
             if !m.is_empty() {
                 c.draw_series(LineSeries::new(
                     m.iter().map(|(f, z)| (*f, db(z))),
@@ -152,18 +152,21 @@ impl InputFigure<'_> {
                 .label_style((FAMILY, 13.0))
                 .x_desc("f [Hz]")
                 .draw()?;
-            c.draw_series(h.iter().map(|(f, z)| Circle::new((*f, deg(z)), 2, measured.filled())))?;
+            c.draw_series(
+                h.iter()
+                    .map(|(f, z)| Circle::new((*f, deg(z)), 2, measured.filled())),
+            )?;
             // The model's phase as a line broken where it wraps.
             let mut seg: Vec<(f64, f64)> = Vec::new();
             for (f, z) in &m {
                 let p = deg(z);
-                if let Some(&(_, last)) = seg.last() {
-                    if (p - last).abs() > 180.0 {
-                        c.draw_series(LineSeries::new(
-                            std::mem::take(&mut seg),
-                            model_color.stroke_width(2),
-                        ))?;
-                    }
+                if let Some(&(_, last)) = seg.last()
+                    && (p - last).abs() > 180.0
+                {
+                    c.draw_series(LineSeries::new(
+                        std::mem::take(&mut seg),
+                        model_color.stroke_width(2),
+                    ))?;
                 }
                 seg.push((*f, p));
             }

@@ -132,8 +132,8 @@ pub fn run(a: &IdentifyArgs) -> Result<(), Failure> {
         .map_err(|e| Failure::input(format!("cannot read {}: {e}", a.config.display())))?;
     let rec = read_recording(&a.file)
         .map_err(|e| Failure::input(format!("{}: {e}", a.file.display())))?;
-    let exp = experiment(&rec, cfg)
-        .map_err(|e| Failure::input(format!("{}: {e}", a.file.display())))?;
+    let exp =
+        experiment(&rec, cfg).map_err(|e| Failure::input(format!("{}: {e}", a.file.display())))?;
     let got = exp.layout.periods_in(exp.inputs[0].len());
     if !exp.complete() {
         eprintln!(
@@ -191,7 +191,8 @@ pub fn run(a: &IdentifyArgs) -> Result<(), Failure> {
             stem,
             good,
         };
-        let id = id_toml(&base_text, &grey, &frf, &f, &prov).map_err(|e| gate_failure(e.to_string()))?;
+        let id =
+            id_toml(&base_text, &grey, &frf, &f, &prov).map_err(|e| gate_failure(e.to_string()))?;
         robustness = id.notes.clone();
         let dir = a.out.parent().unwrap_or(Path::new("."));
         let dir = if dir.as_os_str().is_empty() {
@@ -288,7 +289,9 @@ pub fn run(a: &IdentifyArgs) -> Result<(), Failure> {
             a.out
                 .with_file_name(format!(
                     "{}-gains-flexlink.toml",
-                    a.out.file_stem().map_or("identified".into(), |s| s.to_string_lossy())
+                    a.out
+                        .file_stem()
+                        .map_or("identified".into(), |s| s.to_string_lossy())
                 ))
                 .display()
         );
@@ -305,9 +308,7 @@ fn print_tables(r: &Report, est: &[flexlink_tools::identify::fit::Estimate]) {
         if r.complete { "" } else { " (cut short)" }
     );
     println!();
-    println!(
-        "| parameter | key | initial | fitted | std. error | fitted/initial |"
-    );
+    println!("| parameter | key | initial | fitted | std. error | fitted/initial |");
     println!("|---|---|---:|---:|---:|---:|");
     for (p, e) in r.parameters.iter().zip(est) {
         println!(
