@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use flexlink::model::{ModelOptions, StructuralModel, modal};
 
-use crate::{Failure, load_config};
+use crate::Failure;
 
 /// Which model to analyse.
 #[derive(clap::Args)]
@@ -37,8 +37,16 @@ struct Row {
 }
 
 pub fn run(a: &ModesArgs) -> Result<(), Failure> {
-    let loaded = load_config(a.config.as_ref())?;
-    let cfg = &loaded.config;
+    // The modes need no gains file: read the config alone (an identified
+    // config has no gains until `flexlink design` wrote them).
+    let config = match &a.config {
+        None => flexlink::config::Config::embedded_default()
+            .map_err(|e| Failure::input(format!("invalid embedded configuration:\n{e}")))?,
+        Some(p) => flexlink::config::Config::from_file(p).map_err(|e| {
+            Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
+        })?,
+    };
+    let cfg = &config;
     let (label, modes, with_plates) = if a.plant || a.rotating {
         ("plant model", cfg.plant.modes, true)
     } else if a.bare {
