@@ -27,8 +27,7 @@ use flexlink::telemetry::{CycleRecord, RecordingInfo, RecordingWriter};
 use flexlink_tools::identify::model::with_damping;
 use nalgebra::DVector;
 
-/// `protocol::mode::IDENTIFY`.
-const IDENTIFY: u32 = 6;
+use flexlink::protocol::mode::IDENTIFY;
 
 /// A shorter experiment than the default (the test's time): 8 periods
 /// averaged after 1 + 4.

@@ -17,9 +17,7 @@ use crate::protocol::mode;
 use crate::telemetry::Recording;
 use flexlink::identify::Plan;
 
-/// `protocol::mode::IDENTIFY` (protocol v4, issue 16); a local name until
-/// the supervisor's mode lands beside the plan.
-const IDENTIFY: u32 = 6;
+use crate::protocol::mode::IDENTIFY;
 
 /// The experiment's series and how it ended.
 #[derive(Debug, Clone, PartialEq)]
