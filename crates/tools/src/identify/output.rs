@@ -8,7 +8,11 @@
 //! documents every key. Keys C did not write stay unwritten.
 //!
 //! - Each fitted parameter goes to its key; the structural damping becomes
-//!   a per-mode `model.modal_damping` list over the plant's modes.
+//!   a per-mode `model.modal_damping` list over the plant's modes. A mode
+//!   above the experiment's band was not measured: it gets the least
+//!   damping measured on any mode, not the configured guess
+//!   ([`written_damping`]), and the list's last entry holds for the modes
+//!   beyond it (the robustness set's 16).
 //! - `[robustness]`: an axis with a scale (`tip_mass_scale`,
 //!   `modal_damping_scale`, `flexural_rigidity_scale`) is widened to
 //!   1 ± 3σ (σ the relative standard error, the largest over the modes for
@@ -176,7 +180,7 @@ pub fn id_toml(
             set(&mut t, &e.param.key(), Value::Float(e.value));
         }
     }
-    let zeta = grey.zeta(&fit.x);
+    let zeta = written_damping(grey, &fit.x);
     set(
         &mut t,
         "model.modal_damping",
@@ -337,4 +341,38 @@ mod tests {
         assert_eq!(widen(&[0.5, 1.0, 1.05], 0.2), Some(vec![0.5, 1.0, 1.2]));
         assert_eq!(widen(&[1.0], 2.0), Some(vec![0.01, 1.0, 3.0]));
     }
+}
+
+/// The per-mode damping ID.toml gets: the fitted ζ of every identified
+/// mode, and for each mode the experiment did not reach, the least fitted ζ.
+///
+/// The configured ζ of an unmeasured mode is a datasheet guess, and usually
+/// an optimistic one: on a true plant at 0.2 % whose modes 6–8 kept the
+/// configured 1 %, gains synthesised on ID.toml limit-cycled on those modes
+/// (found by the acceptance run). Less structural damping is the
+/// harder plant for the synthesis (its margin is half a mode's own ζ, and
+/// spillover grows as damping falls), so the least measured value is the
+/// cautious stand-in; a lab that measures the high modes fits them instead.
+pub fn written_damping(grey: &GreyBox, x: &[f64]) -> Vec<f64> {
+    let mut zeta = grey.zeta(x);
+    let fitted: Vec<usize> = grey
+        .params
+        .iter()
+        .filter_map(|p| match p {
+            Param::ModalDamping(i) => Some(*i),
+            _ => None,
+        })
+        .collect();
+    let least = fitted
+        .iter()
+        .map(|&i| zeta[i])
+        .fold(f64::INFINITY, f64::min);
+    if least.is_finite() {
+        for (i, z) in zeta.iter_mut().enumerate() {
+            if !fitted.contains(&i) {
+                *z = least;
+            }
+        }
+    }
+    zeta
 }

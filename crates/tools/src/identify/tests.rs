@@ -313,3 +313,40 @@ fn the_quality_gate_refuses_a_fit_made_from_noise() {
         assert!(verdict.iter().any(|v| v.starts_with(&c.name)), "{}", c.name);
     }
 }
+
+#[test]
+fn an_unmeasured_mode_gets_the_least_measured_damping() {
+    // The default experiment's band (500 Hz) reaches the first five clamped
+    // modes of the 8-mode plant; modes 6–8 keep no configured guess.
+    let cfg = Config::embedded_default().unwrap();
+    let grey = GreyBox::new(&cfg, std::f64::consts::TAU * 500.0).unwrap();
+    let fitted: Vec<usize> = grey
+        .params
+        .iter()
+        .filter_map(|p| match p {
+            super::model::Param::ModalDamping(i) => Some(*i),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        !fitted.is_empty() && fitted.len() < grey.zeta0.len(),
+        "{fitted:?}"
+    );
+    // Start at the configured 1 %, then move one measured mode to 0.2 %.
+    let mut x: Vec<f64> = grey.params.iter().map(|_| 0.0).collect();
+    let k = grey
+        .params
+        .iter()
+        .position(|p| *p == super::model::Param::ModalDamping(fitted[1]))
+        .unwrap();
+    x[k] = 0.2f64.ln();
+    let z = super::output::written_damping(&grey, &x);
+    for (i, zi) in z.iter().enumerate() {
+        let expect = if i == fitted[1] || !fitted.contains(&i) {
+            0.002
+        } else {
+            0.01
+        };
+        assert!((zi - expect).abs() < 1e-12, "mode {i}: {zi} ({z:?})");
+    }
+}
