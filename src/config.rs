@@ -400,6 +400,45 @@ pub struct SupervisorConfig {
     /// The health monitor (limit cycles and sustained oscillation).
     #[serde(default)]
     pub health: HealthConfig,
+    /// The output readback interlock (protocol v4).
+    #[serde(default)]
+    pub readback: ReadbackConfig,
+}
+
+/// The output readback interlock (`fault::READBACK`, protocol v4): a
+/// driver that reports what its drive and amplifiers apply
+/// (`READBACK_VALID`) must stay within the commands in effect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReadbackConfig {
+    /// How far the torque read back may lie outside the commands of the
+    /// window [N·m].
+    pub torque_tolerance: f64,
+    /// How far a plate voltage read back may lie outside them [V].
+    pub voltage_tolerance: f64,
+    /// The window of commands the readback may lag through [s]: an
+    /// amplifier's or a current loop's lag and an output delay keep the
+    /// readback between the smallest and the largest command of the
+    /// recent past. At least one control period, at most
+    /// [`MAX_READBACK_WINDOW`] periods.
+    pub window: f64,
+    /// Samples in a row outside before the fault latches [-], 1..=1000.
+    pub cycles: u32,
+}
+
+/// The most control periods `supervisor.readback.window` may span (the
+/// loop keeps that many commands, without allocating).
+pub const MAX_READBACK_WINDOW: usize = 64;
+
+impl Default for ReadbackConfig {
+    fn default() -> Self {
+        Self {
+            torque_tolerance: 0.5,
+            voltage_tolerance: 10.0,
+            window: 0.002,
+            cycles: 5,
+        }
+    }
 }
 
 /// The supervisor's health monitor (`src/supervisor/health.rs`).
@@ -1370,6 +1409,47 @@ impl Config {
         );
         v.range("supervisor.health.band_share", hc.band_share, 0.0, 1.0);
         v.range("supervisor.health.voltage_rms", hc.voltage_rms, 1e-9, 1e6);
+        let rb = &self.supervisor.readback;
+        v.range(
+            "supervisor.readback.torque_tolerance",
+            rb.torque_tolerance,
+            1e-9,
+            1e4,
+        );
+        v.range(
+            "supervisor.readback.voltage_tolerance",
+            rb.voltage_tolerance,
+            1e-9,
+            1e6,
+        );
+        v.range("supervisor.readback.window", rb.window, 0.0, 10.0);
+        let periods = rb.window * c.rate_hz;
+        if rb.window.is_finite() && c.rate_hz.is_finite() && c.rate_hz > 0.0 {
+            if periods < 1.0 - 1e-9 {
+                v.fail(
+                    "supervisor.readback.window",
+                    rb.window,
+                    "must cover at least one control period",
+                );
+            } else if periods > MAX_READBACK_WINDOW as f64 + 1e-9 {
+                v.fail(
+                    "supervisor.readback.window",
+                    rb.window,
+                    format!(
+                        "must be <= {MAX_READBACK_WINDOW} control periods ({} s at control.rate_hz = {} Hz)",
+                        Compact(MAX_READBACK_WINDOW as f64 / c.rate_hz),
+                        Compact(c.rate_hz)
+                    ),
+                );
+            }
+        }
+        if !(1..=1000).contains(&rb.cycles) {
+            v.fail(
+                "supervisor.readback.cycles",
+                rb.cycles,
+                "must be in 1..=1000",
+            );
+        }
         if c.force.contact_threshold >= c.force.desired {
             v.fail(
                 "control.force.contact_threshold",

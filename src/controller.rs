@@ -828,6 +828,7 @@ impl Controller {
             cmd.v_pa.copy_from_slice(out.v_pa.as_slice());
             cmd.enable = 1;
         }
+        self.supervisor.sent(&cmd);
         self.prev_mode = mode;
         cmd
     }

@@ -303,6 +303,10 @@ impl core::fmt::Display for LoopEvent {
                     }
                 ),
                 Event::TareRefused(r) => write!(f, "{r} (t = {time_s:.4} s)"),
+                Event::Readback(d) => write!(
+                    f,
+                    "{d} for supervisor.readback.cycles samples in a row (t = {time_s:.4} s)"
+                ),
                 Event::Health { symptom, action } => {
                     write!(f, "health alarm: sustained {} (", symptom.name())?;
                     match symptom {
@@ -366,7 +370,7 @@ impl Loggable for LoopEvent {
                 ..
             } => EventLevel::Info,
             Self::Supervisor {
-                event: Event::FaultLatched { .. } | Event::TareRefused(_),
+                event: Event::FaultLatched { .. } | Event::TareRefused(_) | Event::Readback(_),
                 ..
             } => EventLevel::Error,
             Self::Supervisor {
@@ -684,4 +688,9 @@ fn fill_status(
     s.health = symptom.map_or(0, |x| x.code());
     s.health_alarms = alarms;
     s.degraded = u32::from(sup.degraded());
+    let link = sup.link();
+    s.link_seq_gaps = link.seq_gaps;
+    s.link_repeated_stamps = link.repeated_stamps;
+    s.link_double_answers = link.double_answers;
+    s.readback_samples = link.readback_samples;
 }

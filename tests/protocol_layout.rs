@@ -132,6 +132,8 @@ fn measurement_table_matches() {
             status: "u32",
             watchdog_trips: "u64",
             truth: "PlantTruth",
+            readback_torque: "f64",
+            readback_v_pa: "[f64; 8]",
         }),
     );
 }
@@ -208,6 +210,10 @@ fn status_table_matches() {
             health: "u32",
             degraded: "u32",
             reserved: "u32",
+            link_seq_gaps: "u64",
+            link_repeated_stamps: "u64",
+            link_double_answers: "u64",
+            readback_samples: "u64",
         }),
     );
 }

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A flexlink driver in Python, on the iceoryx2 0.10 bindings from PyPI.
 
-It keeps every duty of docs/protocol.md (v2) by itself — the payloads as
+It keeps every duty of docs/protocol.md (v4) by itself — the payloads as
 ctypes structures with type_name(), the services with the contract's QoS,
 the dead-node clean-up and the single-instance check, lockstep and
 real-time pacing, the watchdog (< 10 ms) with its cumulative trip count,
@@ -39,6 +39,7 @@ SIMULATED = 1 << 2
 TRUTH_VALID = 1 << 3
 LOCKSTEP = 1 << 4
 FINISHED = 1 << 5
+READBACK_VALID = 1 << 6  # v4: readback_* hold what the drive/amplifiers report applying
 
 
 class PlantTruth(ctypes.Structure):
@@ -64,7 +65,7 @@ class PlantTruth(ctypes.Structure):
 
 
 class Measurement(ctypes.Structure):
-    """Plant -> controller, one per control period (§3): 264 bytes, align 8."""
+    """Plant -> controller, one per control period (§3): 336 bytes, align 8."""
 
     _fields_ = [
         ("seq", ctypes.c_uint64),
@@ -78,6 +79,9 @@ class Measurement(ctypes.Structure):
         ("status", ctypes.c_uint32),
         ("watchdog_trips", ctypes.c_uint64),
         ("truth", PlantTruth),
+        # v4: what the drive and the amplifiers report applying (READBACK_VALID)
+        ("readback_torque", ctypes.c_double),
+        ("readback_v_pa", ctypes.c_double * MAX_CHANNELS),
     ]
 
     @staticmethod
@@ -107,7 +111,7 @@ class Command(ctypes.Structure):
 
 # iceoryx2 matches type name, size and alignment: a drift here is a protocol bug.
 assert ctypes.sizeof(PlantTruth) == 136 and ctypes.alignment(PlantTruth) == 8
-assert ctypes.sizeof(Measurement) == 264 and ctypes.alignment(Measurement) == 8
+assert ctypes.sizeof(Measurement) == 336 and ctypes.alignment(Measurement) == 8
 assert ctypes.sizeof(Command) == 112 and ctypes.alignment(Command) == 8
 
 # ---------------------------------------------------------- fake hardware
@@ -162,7 +166,13 @@ class FakeBench:
         m.force = self.force()
         for i in range(self.channels):
             m.v_ps[i] = 1e-3 * m.force  # a sensor plate that sees a little bending
-        m.status = SIMULATED  # fake, but no ground truth
+        # What the drive and the amplifiers report applying (here what the fake
+        # bench applies; on hardware the drive's current and the amplifiers'
+        # monitor outputs, never the command).
+        m.readback_torque = self.torque
+        for i in range(self.channels):
+            m.readback_v_pa[i] = self.v_pa[i]
+        m.status = SIMULATED | READBACK_VALID  # fake, no ground truth, a readback
 
 
 # ---------------------------------------------- the iceoryx2 domain (§1)
@@ -367,7 +377,7 @@ class Driver:
         self.last_stamp = m.stamp_ns
         m.command_seq = self.command_seq
         m.channels = self.bench.channels
-        status = m.status & (SIMULATED | TRUTH_VALID | FINISHED)
+        status = m.status & (SIMULATED | TRUTH_VALID | FINISHED | READBACK_VALID)
         if self.outputs_on:
             status |= ACTUATORS_ENABLED
         if self.tripped:

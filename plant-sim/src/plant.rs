@@ -398,7 +398,13 @@ impl Plant {
         let since = (self.periods - self.sampled_at.unwrap_or(self.periods)).max(1);
         self.sampled_at = Some(self.periods);
         let r = self.sensors.read(&out, since as f64 * self.period);
-        let mut status = plant_status::SIMULATED | plant_status::TRUTH_VALID | self.last_status;
+        // The readback (protocol v4) is what the drive and amplifier models
+        // apply now, after their lags: a simulator's report, like a real
+        // drive's, not ground truth (which `truth` carries).
+        let mut status = plant_status::SIMULATED
+            | plant_status::TRUTH_VALID
+            | plant_status::READBACK_VALID
+            | self.last_status;
         if self.lockstep {
             status |= plant_status::LOCKSTEP;
         }
@@ -408,6 +414,8 @@ impl Plant {
         let mut v_ps = [0.0; MAX_CHANNELS];
         let n_out = (self.channels_out as usize).min(MAX_CHANNELS);
         v_ps[..n_out].copy_from_slice(&r.v_ps[..n_out]);
+        let mut readback_v_pa = [0.0; MAX_CHANNELS];
+        readback_v_pa[..n_out].copy_from_slice(&self.amps.output()[..n_out]);
         let mut m = Measurement {
             seq: 0,
             stamp_ns: self
@@ -434,6 +442,8 @@ impl Plant {
                 reserved: 0,
                 last_onset_ns: out.last_onset_time.map_or(0, |t| self.stamp(t)),
             },
+            readback_torque: self.motor.applied(),
+            readback_v_pa,
         };
         self.injector.stamp(self.periods * self.period_ns, &mut m);
         m

@@ -191,6 +191,12 @@ pub fn measurement_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &m
             reserved: 0xA5A5_5A5A,
             last_onset_ns: 1,
         },
+        readback_torque: f64::from_bits(0x7FF8_0000_0000_BEEF),
+        readback_v_pa: {
+            let mut v = floats;
+            v.rotate_left(3);
+            v
+        },
     };
     p.publish(&m).expect("publish");
     let got = c.read().expect("read").expect("the measurement");
@@ -305,6 +311,8 @@ pub fn sample_measurement(seq: u64) -> Measurement {
             reserved: 0,
             last_onset_ns: seq.wrapping_mul(3),
         },
+        readback_torque: -x * 0.021,
+        readback_v_pa: applied.map(|a| a * 0.99),
     }
 }
 
@@ -382,6 +390,16 @@ pub fn assert_measurement_bits_eq(expected: &Measurement, got: &Measurement, con
     assert_eq!(
         e.watchdog_trips, g.watchdog_trips,
         "{context}: Measurement.watchdog_trips"
+    );
+    assert_eq!(
+        e.readback_torque.to_bits(),
+        g.readback_torque.to_bits(),
+        "{context}: Measurement.readback_torque bits"
+    );
+    assert_eq!(
+        bits(&e.readback_v_pa),
+        bits(&g.readback_v_pa),
+        "{context}: Measurement.readback_v_pa bits"
     );
     let (et, gt) = (&e.truth, &g.truth);
     let truth_scalars = |t: &PlantTruth| {

@@ -96,17 +96,19 @@
 
 pub mod contact;
 pub mod health;
+pub mod readback;
 pub mod tare;
 
 use core::fmt;
 
 pub use contact::{ContactDetector, DetectorParams};
 pub use health::{Alarm, HealthMonitor, HealthParams, Symptom};
+pub use readback::{Disagreement, ReadbackMonitor, ReadbackParams};
 pub use tare::{ForceTare, Tare, TareParams, TareRefusal, TareStep};
 
 use crate::config::Config;
 use crate::law::{ChannelVector, MAX_CHANNELS, mask};
-use crate::protocol::{Measurement, fault, mode, plant_status};
+use crate::protocol::{Command, Measurement, fault, mode, plant_status};
 
 /// How long |f − f_d| ≤ band·f_d must hold before Contact → Regulate [s].
 /// 50 ms is several periods of the first contact mode (≈ 30 Hz) and far
@@ -400,6 +402,9 @@ pub enum Event {
         /// What the supervisor did.
         action: HealthAction,
     },
+    /// The driver's output readback disagreed with the commands in effect
+    /// ([`fault::READBACK`] latches).
+    Readback(Disagreement),
 }
 
 /// The degrade step taken on a health alarm, in this order.
@@ -489,6 +494,8 @@ pub struct SupervisorParams {
     pub detector: DetectorParams,
     /// The health monitor.
     pub health: HealthParams,
+    /// The output readback interlock.
+    pub readback: ReadbackParams,
 
     /// `control.force.settle_band` [-].
     pub settle_band: f64,
@@ -538,6 +545,13 @@ impl SupervisorParams {
                 saturation_share: s.health.saturation_share,
                 band_share: s.health.band_share,
                 voltage_rms: s.health.voltage_rms,
+            },
+            readback: ReadbackParams {
+                torque_tolerance: s.readback.torque_tolerance,
+                voltage_tolerance: s.readback.voltage_tolerance,
+                window: ((s.readback.window * rate).round() as u32)
+                    .clamp(1, crate::config::MAX_READBACK_WINDOW as u32),
+                cycles: s.readback.cycles,
             },
 
             settle_band: f.settle_band,
@@ -656,6 +670,26 @@ pub struct Supervisor {
     /// sample that carried it (protocol v2).
     trips_seen: Option<(u64, u64)>,
     desired_force: f64,
+    readback: ReadbackMonitor,
+    link: LinkCounters,
+    /// `command_seq` of the last lockstep measurement received.
+    last_command_seq: Option<u64>,
+}
+
+/// What the supervisor counted of the link to the plant (protocol v4,
+/// `ControllerStatus::link_*`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// Samples lost in forward `seq` jumps, small (accepted) or not.
+    pub seq_gaps: u64,
+    /// Measurements whose stamp did not increase.
+    pub repeated_stamps: u64,
+    /// Lockstep samples beyond one per command: a `command_seq` answered
+    /// before, or a `seq` jump (a lockstep reader is never late, so the
+    /// samples it did not see were extra answers).
+    pub double_answers: u64,
+    /// Measurements with an output readback.
+    pub readback_samples: u64,
 }
 
 impl Supervisor {
@@ -683,7 +717,23 @@ impl Supervisor {
             health: HealthMonitor::new(params.health),
             degraded: false,
             alarms: 0,
+            readback: ReadbackMonitor::new(params.readback, params.channels as usize),
+            link: LinkCounters::default(),
+            last_command_seq: None,
         }
+    }
+
+    /// What the supervisor counted of the link to the plant.
+    pub fn link(&self) -> LinkCounters {
+        LinkCounters {
+            readback_samples: self.readback.samples(),
+            ..self.link
+        }
+    }
+
+    /// Records the command sent this cycle, for the readback interlock.
+    pub fn sent(&mut self, cmd: &Command) {
+        self.readback.sent(cmd);
     }
 
     /// The force tare in use: `(offset, σ̂)` [N] and its state: 0 no
@@ -896,6 +946,10 @@ impl Supervisor {
             }
             if last.checked_add(1) != Some(m.seq) {
                 let lost = m.seq - last - 1;
+                self.link.seq_gaps = self.link.seq_gaps.saturating_add(lost);
+                if m.status & plant_status::LOCKSTEP != 0 {
+                    self.link.double_answers = self.link.double_answers.saturating_add(lost);
+                }
                 if lost < u64::from(self.params.stale_cycles) {
                     // Newest-wins delivery between two free-running clocks
                     // loses a sample now and then; the newer one is valid.
@@ -914,6 +968,7 @@ impl Supervisor {
         if let Some(last_ns) = self.last_stamp
             && m.stamp_ns <= last_ns
         {
+            self.link.repeated_stamps += 1;
             return Err(Rejection::StampNotIncreasing {
                 last_ns,
                 got_ns: m.stamp_ns,
@@ -978,9 +1033,16 @@ impl Supervisor {
         // fate below (a frozen controller's first sample after the thaw
         // jumps by more than stale_cycles and is rejected).
         let mut tripped_since = false;
+        let mut disagreement = None;
         if let Some(m) = fresh {
             tripped_since =
                 self.trips_rose(m) && self.armed_seq != 0 && m.command_seq >= self.armed_seq;
+            if m.status & plant_status::LOCKSTEP != 0 {
+                if m.command_seq != 0 && self.last_command_seq == Some(m.command_seq) {
+                    self.link.double_answers += 1;
+                }
+                self.last_command_seq = Some(m.command_seq);
+            }
             match self.screen(m) {
                 Ok(mut s) => {
                     // The laws, the interlocks and the detector see the
@@ -991,6 +1053,7 @@ impl Supervisor {
                     self.cycles_since_accept = 0;
                     self.consecutive_rejects = 0;
                     accepted = Some((s, m.command_seq));
+                    disagreement = self.readback.check(m);
                 }
                 Err(r) => {
                     self.rejections += 1;
@@ -1010,6 +1073,14 @@ impl Supervisor {
         // a channel mismatch latches in Idle as well as in an active mode.
         if self.mode == Mode::Idle && matches!(rejection, Some(Rejection::ChannelMismatch { .. })) {
             self.latch(fault::CHANNEL_MISMATCH, events);
+        }
+        // Outputs that do not follow the commands are a hazard in any mode
+        // (a driver that ignores enable = 0 in Idle most of all).
+        if let Some(d) = disagreement
+            && self.faults & fault::READBACK == 0
+        {
+            events.push(Event::Readback(d));
+            self.latch(fault::READBACK, events);
         }
         if self.mode.is_active() {
             let p = self.params;

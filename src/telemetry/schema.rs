@@ -421,6 +421,8 @@ message! {
             "plant watchdog trips since the plant process started (protocol v2)";
     } except {
         truth: "recorded on /truth (flexlink/msg/PlantTruth)";
+        readback_torque: "not recorded (format 4): the loop's readback interlock judges it (fault::READBACK)";
+        readback_v_pa: "not recorded (format 4): the loop's readback interlock judges it (fault::READBACK)";
     }
     derived {}
 }
@@ -593,6 +595,8 @@ mod tests {
                     reserved: 21,
                     last_onset_ns: 22,
                 },
+                readback_torque: 0.0,
+                readback_v_pa: [0.0; MAX_CHANNELS],
             },
             command: Command {
                 seq: 23,

@@ -84,7 +84,12 @@ impl Hardware for FakeBench {
         for v in &mut m.v_ps[..self.channels as usize] {
             *v = 1e-3 * m.force; // a sensor plate that sees a little bending
         }
-        m.status = plant_status::SIMULATED; // fake, but no ground truth
+        // What the drive and the amplifiers report applying (here: what the
+        // fake bench applies; on hardware, the drive's current and the
+        // amplifiers' monitor outputs, never the command).
+        m.readback_torque = self.torque;
+        m.readback_v_pa = self.v_pa;
+        m.status = plant_status::SIMULATED | plant_status::READBACK_VALID; // no ground truth
         Ok(())
     }
 }

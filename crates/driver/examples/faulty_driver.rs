@@ -7,7 +7,13 @@
 //!
 //! | `--fault`      | what it does wrong |
 //! |----------------|--------------------|
-//! | `none`         | nothing (the fixture's baseline) |
+//! | `none`         | nothing (the fixture's baseline, with an output readback) |
+//! | `no-readback`  | nothing either, but it reports no output readback (`READBACK_VALID` clear) |
+//! | `keep-outputs` | after a watchdog trip its flags say safe, but its outputs (read back) stay on |
+//! | `torque-only`  | its safe state zeroes the torque and leaves the plate voltages on |
+//! | `watchdog-12ms`| trips after 12 ms without a command (the bound is < 10 ms) |
+//! | `seq-gaps`     | in real time, skips a `seq` number once every 100 samples (1 %) |
+//! | `double-answer`| in lockstep, answers every command twice (a second sample one period later) |
 //! | `watchdog-50ms`| trips only after 50 ms without a command (the bound is < 10 ms) |
 //! | `repeat-seq`   | every 50th sample repeats the previous `seq` |
 //! | `ignore-enable`| applies the torque of an `enable = 0` command |
@@ -24,7 +30,7 @@ use std::sync::atomic::Ordering;
 use flexlink_driver::{RunSignals, monotonic_ns, sleep_until_ns};
 use flexlink_protocol::ports::DriverPorts;
 use flexlink_protocol::service::{IpcOptions, ServiceKind, Setup};
-use flexlink_protocol::{Command, Measurement, plant_status};
+use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
 use iceoryx2::prelude::*;
 
 /// The v1 measurement: 8 bytes shorter, another type name.
@@ -81,14 +87,17 @@ fn main() {
     }
     let mut ports = DriverPorts::open_named(&opts, "faulty-driver").expect("ports");
     let period = (1e9 / rate) as u64;
-    let timeout = if fault == "watchdog-50ms" {
-        50_000_000
-    } else {
-        5_000_000
+    let timeout = match fault.as_str() {
+        "watchdog-50ms" => 50_000_000,
+        "watchdog-12ms" => 12_000_000,
+        _ => 5_000_000,
     };
     // The kit's Watchdog refuses 50 ms (it keeps the bound); this fixture
     // breaks it on purpose with its own arithmetic.
     let (mut seq, mut sent, mut last_seq_out, mut trips) = (0u64, 0u64, 0u64, 0u64);
+    // What the fake drive and amplifiers apply, as they would read it back.
+    let (mut out_torque, mut out_v) = (0.0f64, [0.0f64; MAX_CHANNELS]);
+    let n = (channels as usize).min(MAX_CHANNELS);
     let (mut last_cmd, mut fed_at, mut tripped): (Option<Command>, u64, bool) = (None, 0, false);
     let origin = monotonic_ns();
     let mut k = 0u64;
@@ -100,6 +109,9 @@ fn main() {
             sent += 1;
             let out = if fault == "repeat-seq" && sent % 50 == 0 {
                 last_seq_out
+            } else if fault == "seq-gaps" && sent % 100 == 0 {
+                seq += 2;
+                seq
             } else {
                 seq += 1;
                 seq
@@ -109,11 +121,21 @@ fn main() {
                 Some(c) => (c.enable == 1 || fault == "ignore-enable") && !tripped,
                 None => false,
             };
-            let torque = if enabled {
-                cmd.map_or(0.0, |c| c.torque)
-            } else {
-                0.0
-            };
+            // The outputs: the command while enabled; the safe state
+            // otherwise, as broken as the fault says.
+            match cmd {
+                Some(c) if enabled => {
+                    out_torque = c.torque;
+                    out_v = [0.0; MAX_CHANNELS];
+                    out_v[..n].copy_from_slice(&c.v_pa[..n]);
+                }
+                _ if fault == "keep-outputs" && tripped => {}
+                _ if fault == "torque-only" => out_torque = 0.0,
+                _ => {
+                    out_torque = 0.0;
+                    out_v = [0.0; MAX_CHANNELS];
+                }
+            }
             let mut m = Measurement {
                 seq: out,
                 stamp_ns: if lockstep {
@@ -123,11 +145,17 @@ fn main() {
                 },
                 command_seq: cmd.map_or(0, |c| c.seq),
                 channels,
-                status: plant_status::SIMULATED | plant_status::TRUTH_VALID,
+                // Fake hardware, and like hardware no ground truth: the
+                // outputs show only in the readback.
+                status: plant_status::SIMULATED,
                 watchdog_trips: if fault == "no-trip-count" { 0 } else { trips },
                 ..Measurement::default()
             };
-            m.truth.applied_torque = torque;
+            if fault != "no-readback" {
+                m.status |= plant_status::READBACK_VALID;
+                m.readback_torque = out_torque;
+                m.readback_v_pa = out_v;
+            }
             if enabled {
                 m.status |= plant_status::ACTUATORS_ENABLED;
             }
@@ -156,6 +184,10 @@ fn main() {
             }
             k += 1;
             publish(&mut ports, k, last_cmd.as_ref(), false, 0);
+            if fault == "double-answer" {
+                k += 1;
+                publish(&mut ports, k, last_cmd.as_ref(), false, 0);
+            }
             continue;
         }
         k += 1;

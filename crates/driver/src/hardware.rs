@@ -63,7 +63,14 @@ pub trait Hardware {
     /// Samples the sensors at `tick` into `m`: `theta` [rad], `theta_dot`
     /// [rad/s], `force` [N], `v_ps[..channels()]` [V]; for a simulator also
     /// `truth` with the `SIMULATED` and `TRUTH_VALID` bits of `status`, and
-    /// `FINISHED` at the end of a scripted run. `m` comes zeroed; the kit
+    /// `FINISHED` at the end of a scripted run. Hardware whose drive and
+    /// amplifiers report what they apply (the drive's measured current as a
+    /// torque, the amplifiers' monitor outputs) fills `readback_torque`
+    /// [N·m] and `readback_v_pa[..channels()]` [V] with that report and
+    /// sets `READBACK_VALID` (protocol v4): `flexlink check-driver` judges
+    /// the safe state from it, and `flexlinkd` faults when it disagrees
+    /// with the command. Report what the hardware says, never the command
+    /// itself. Without the bit the kit zeroes both. `m` comes zeroed; the kit
     /// fills `seq`, `stamp_ns`, `command_seq`, `channels`,
     /// `watchdog_trips` and the other status bits afterwards.
     fn read(&mut self, tick: &Tick, m: &mut Measurement) -> Result<(), Self::Error>;

@@ -20,9 +20,11 @@
 //!   `CLOCK_MONOTONIC` of the period in real time), `command_seq` the last
 //!   command applied;
 //! - **the status flags**: `ACTUATORS_ENABLED`, `WATCHDOG_TRIPPED` and
-//!   `LOCKSTEP` from what the kit did; `SIMULATED`, `TRUTH_VALID` and
-//!   `FINISHED` from the hardware; every other bit 0; piezo entries beyond
-//!   `channels` and the ground truth without `TRUTH_VALID` zeroed;
+//!   `LOCKSTEP` from what the kit did; `SIMULATED`, `TRUTH_VALID`,
+//!   `FINISHED` and `READBACK_VALID` from the hardware; every other bit 0;
+//!   piezo entries beyond `channels`, the ground truth without
+//!   `TRUTH_VALID` and the output readback without `READBACK_VALID`
+//!   zeroed;
 //! - **`enable = 0` and shutdown**: any command with `enable != 1` is the
 //!   safe state; SIGINT/SIGTERM ([`RunSignals::install`]) → safe state, one
 //!   last sample, return.

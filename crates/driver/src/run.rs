@@ -479,10 +479,21 @@ impl Contract {
         for v in &mut m.v_ps[channels as usize..] {
             *v = 0.0;
         }
-        let own = plant_status::SIMULATED | plant_status::TRUTH_VALID | plant_status::FINISHED;
+        let own = plant_status::SIMULATED
+            | plant_status::TRUTH_VALID
+            | plant_status::FINISHED
+            | plant_status::READBACK_VALID;
         let mut status = m.status & own;
         if status & plant_status::TRUTH_VALID == 0 {
             m.truth = PlantTruth::default();
+        }
+        if status & plant_status::READBACK_VALID == 0 {
+            m.readback_torque = 0.0;
+            m.readback_v_pa = [0.0; MAX_CHANNELS];
+        } else {
+            for v in &mut m.readback_v_pa[channels as usize..] {
+                *v = 0.0;
+            }
         }
         if self.outputs_on {
             status |= plant_status::ACTUATORS_ENABLED;

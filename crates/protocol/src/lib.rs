@@ -71,6 +71,10 @@ pub const MAX_CHANNELS: usize = 8;
 ///   degraded), and two fault bits ([`fault::FORCE_SENSOR`],
 ///   [`fault::LIMIT_CYCLE`]); the measurement and the command keep their
 ///   v2 layout, but every name moves with the version.
+/// - v4: the output readback in the [`Measurement`]
+///   ([`Measurement::readback_torque`], [`Measurement::readback_v_pa`],
+///   [`plant_status::READBACK_VALID`]), the link counters and readback
+///   count of [`ControllerStatus`], and [`fault::READBACK`].
 pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The longest plant watchdog timeout the protocol allows [ns], exclusive:
@@ -101,19 +105,31 @@ pub mod plant_status {
     pub const LOCKSTEP: u32 = 1 << 4;
     /// The plant has reached the end of its configured run and holds still.
     pub const FINISHED: u32 = 1 << 5;
+    /// [`super::Measurement::readback_torque`] and
+    /// [`super::Measurement::readback_v_pa`] hold what the drive and the
+    /// amplifiers report applying (protocol v4): "this driver reports what
+    /// it applies", read back from the drive's current and the amplifiers'
+    /// monitor outputs. It is the driver's report, not ground truth.
+    pub const READBACK_VALID: u32 = 1 << 6;
 
     /// Every bit defined above; the others are 0.
-    pub const DEFINED: u32 =
-        ACTUATORS_ENABLED | WATCHDOG_TRIPPED | SIMULATED | TRUTH_VALID | LOCKSTEP | FINISHED;
+    pub const DEFINED: u32 = ACTUATORS_ENABLED
+        | WATCHDOG_TRIPPED
+        | SIMULATED
+        | TRUTH_VALID
+        | LOCKSTEP
+        | FINISHED
+        | READBACK_VALID;
 
     /// The one table of status flag names, `(bit, name)`.
-    pub const NAMES: [(u32, &str); 6] = [
+    pub const NAMES: [(u32, &str); 7] = [
         (ACTUATORS_ENABLED, "ACTUATORS_ENABLED"),
         (WATCHDOG_TRIPPED, "WATCHDOG_TRIPPED"),
         (SIMULATED, "SIMULATED"),
         (TRUTH_VALID, "TRUTH_VALID"),
         (LOCKSTEP, "LOCKSTEP"),
         (FINISHED, "FINISHED"),
+        (READBACK_VALID, "READBACK_VALID"),
     ];
 }
 
@@ -147,11 +163,17 @@ pub mod fault {
     /// The health monitor saw a sustained oscillation (limit cycle) that
     /// switching the structural loop off did not end: a safe stop.
     pub const LIMIT_CYCLE: u32 = 1 << 10;
+    /// The driver's output readback ([`super::Measurement::readback_torque`],
+    /// [`super::Measurement::readback_v_pa`]) disagreed with the commands in
+    /// effect over `supervisor.readback.window` by more than its
+    /// tolerances, for `supervisor.readback.cycles` samples in a row
+    /// (protocol v4): the hardware does not do what it is told.
+    pub const READBACK: u32 = 1 << 11;
 
     /// The one table of fault names, `(bit, name)` for every bit above:
     /// the daemon's log (`fault: <name>`), `flexlink status` and every other
     /// place that names a fault read it through [`name`].
-    pub const NAMES: [(u32, &str); 11] = [
+    pub const NAMES: [(u32, &str); 12] = [
         (STALE_MEASUREMENT, "stale measurement"),
         (INVALID_MEASUREMENT, "invalid measurement"),
         (SEQUENCE, "sequence error"),
@@ -163,6 +185,7 @@ pub mod fault {
         (NON_FINITE_OUTPUT, "non-finite law output"),
         (FORCE_SENSOR, "force sensor tare refused"),
         (LIMIT_CYCLE, "limit cycle"),
+        (READBACK, "output readback disagrees with the command"),
     ];
 
     /// The name of one fault bit (`"unknown fault"` for anything else,
@@ -342,6 +365,15 @@ pub struct Measurement {
     pub watchdog_trips: u64,
     /// Simulator ground truth, valid only with [`plant_status::TRUTH_VALID`].
     pub truth: PlantTruth,
+    /// The joint torque the motor drive reports applying [N·m], + towards
+    /// the surface (protocol v4); valid only with
+    /// [`plant_status::READBACK_VALID`], 0 otherwise. Zero in the safe
+    /// state and while the watchdog is tripped.
+    pub readback_torque: f64,
+    /// The voltages the piezo amplifiers report applying [V] (protocol v4);
+    /// the first `channels` valid with [`plant_status::READBACK_VALID`],
+    /// every entry 0 otherwise.
+    pub readback_v_pa: [f64; MAX_CHANNELS],
 }
 
 /// The actuator command, published once per control period.
@@ -446,6 +478,20 @@ pub struct ControllerStatus {
     pub degraded: u32,
     /// Always 0 (alignment).
     pub reserved: u32,
+    /// The link to the plant (protocol v4): samples lost in sequence gaps
+    /// since start-up (a gap of more than `supervisor.stale_cycles`
+    /// included).
+    pub link_seq_gaps: u64,
+    /// Measurements whose `stamp_ns` did not increase (rejected).
+    pub link_repeated_stamps: u64,
+    /// Lockstep measurements that answered a command already answered
+    /// (the same `command_seq` as the one before): a driver that answers
+    /// twice.
+    pub link_double_answers: u64,
+    /// Measurements that carried an output readback
+    /// ([`plant_status::READBACK_VALID`]); 0: the driver reports none, and
+    /// the readback interlock cannot act.
+    pub readback_samples: u64,
 }
 
 /// [`ControllerStatus::preflight`] values: how the pre-flight latency check
@@ -730,9 +776,14 @@ mod tests {
         );
         assert_eq!(
             core::mem::size_of::<Measurement>(),
-            8 * 6 + 8 * MAX_CHANNELS + 8 + 8 + core::mem::size_of::<PlantTruth>()
+            8 * 6
+                + 8 * MAX_CHANNELS
+                + 8
+                + 8
+                + core::mem::size_of::<PlantTruth>()
+                + 8 * (1 + MAX_CHANNELS)
         );
-        assert_eq!(core::mem::size_of::<Measurement>(), 264);
+        assert_eq!(core::mem::size_of::<Measurement>(), 336);
         assert_eq!(
             core::mem::size_of::<Command>(),
             8 * 4 + 8 * MAX_CHANNELS + 16

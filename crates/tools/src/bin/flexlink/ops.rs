@@ -100,6 +100,9 @@ fn print_status(s: &ControllerStatus, json: bool) {
                 "worst_latency_ns": s.worst_latency_ns, "worst_cycle": s.worst_cycle,
                 "faults": faults_text(s.faults), "first_fault": faults_text(s.first_fault),
                 "rejected_measurements": s.rejected_measurements, "f_d": s.f_d, "kpf": s.kpf,
+                "link": {"seq_gaps": s.link_seq_gaps, "repeated_stamps": s.link_repeated_stamps,
+                         "double_answers": s.link_double_answers},
+                "readback": {"samples": s.readback_samples, "reported": s.readback_samples > 0},
                 "structural": s.structural_enabled == 1,
                 "tare": {"state": tare_text(s.tare_state), "offset_n": s.tare_offset, "sigma_n": s.tare_sigma,
                          "contact_threshold_n": s.contact_threshold},
@@ -131,6 +134,20 @@ fn print_status(s: &ControllerStatus, json: bool) {
     println!("faults       {}", faults_text(s.faults));
     println!("first fault  {}", faults_text(s.first_fault));
     println!("rejected     {} measurements", s.rejected_measurements);
+    println!(
+        "link         {} samples lost in seq gaps, {} repeated stamps, {} double answers (lockstep)",
+        s.link_seq_gaps, s.link_repeated_stamps, s.link_double_answers
+    );
+    if s.readback_samples > 0 {
+        println!(
+            "readback     {} samples with the driver's output readback (judged: supervisor.readback)",
+            s.readback_samples
+        );
+    } else {
+        println!(
+            "readback     none: the driver reports no output readback, its outputs are not checked"
+        );
+    }
     println!(
         "recording    {} cycles written, {} lost{}",
         s.recorded_cycles,

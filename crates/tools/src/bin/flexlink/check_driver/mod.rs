@@ -13,27 +13,48 @@
 //!    real time (period and jitter), with `enable = 0` and `enable = 1`
 //!    phases and, in real time, watchdog trials (commands stop: trip
 //!    within the timeout, outputs safe, trip count +1; commands resume:
-//!    recovery);
+//!    recovery), and with `--sigterm` a last trial that stops the driver
+//!    with SIGTERM while it is enabled;
 //! 3. the rules every sample of that session must keep ([`rules`]):
-//!    `seq` +1, stamps strictly increasing, `command_seq`, `channels`,
-//!    zeroed entries, defined status bits, the pacing flag, the safe
-//!    state, a trip count that never falls;
-//! 4. single instance: one live measurement publisher, and with
+//!    `seq` +1 (in real time: gaps the checker's own stalls do not
+//!    explain, at most [`rules::MAX_SEQ_GAP_RATE`]), stamps strictly
+//!    increasing, `command_seq`, `channels`, zeroed entries, defined
+//!    status bits, the pacing flag, the safe state, a trip count that
+//!    never falls, one answer per lockstep command;
+//! 4. the outputs, from the driver's output readback (protocol v4,
+//!    `READBACK_VALID`): they follow an enabled command, and torque and
+//!    every plate voltage fall to 0 with `enable = 0`, after a watchdog
+//!    trip and on SIGTERM. Flags alone prove nothing: a driver that clears
+//!    `ACTUATORS_ENABLED` and keeps its amplifiers on looks conforming.
+//!    So these clauses need non-zero commanded outputs (`--torque`,
+//!    `--voltage`, at a level safe for the rig), and without a readback
+//!    the checker says "outputs NOT verified: the driver reports no
+//!    readback", a verdict of its own, never a PASS;
+//! 5. single instance: one live measurement publisher, and with
 //!    `--second-instance CMD`, a second copy of the driver must refuse to
-//!    start.
+//!    start (run first, in a process group of its own that is ended
+//!    afterwards, so that no copy is left running).
 //!
-//! It prints a PASS/FAIL table (`--json` for scripts) and exits 0 only if
-//! no clause fails (1 otherwise, 2 on bad arguments). In real time it also
-//! reports what it measured of the machine ([`rules::TimingFigures`]: the
-//! periods the driver's own stamps show it caught up late, its median
-//! period, the checker's own longest stall), which never changes a
-//! verdict but tells a machine that stalled the driver apart from a driver
-//! that keeps the wrong period.
+//! It prints a PASS/FAIL/NOT VERIFIED table (`--json` for scripts) and
+//! exits 0 only if every clause passes or was skipped; 1 if one fails; 3
+//! if none fails but one is NOT VERIFIED (no readback, or zero commanded
+//! outputs); 2 on bad arguments. In real time it also reports what it
+//! measured of the machine ([`rules::TimingFigures`]: the periods the
+//! driver's own stamps show it caught up late, its median period, the
+//! checker's own longest stall). The watchdog's trip time allows, per
+//! trial, for the stalls the checker measured in that trial (its own
+//! polls, the driver's stamps); the period clauses do not.
+//!
+//! Run it twice against the same driver: a driver that served an earlier
+//! controller goes on numbering its samples, and the checker goes on
+//! from the driver's last command (real time) or skips the first-sample
+//! rule of a fresh lockstep driver, saying why.
 //!
 //! Safety on real hardware: the checker commands zero torque and zero
-//! voltage unless `--torque`/`--voltage` say otherwise. With a simulator,
-//! a small non-zero request (sent with `enable = 0` too, which must then
-//! be ignored) lets it see the safe state in the ground truth.
+//! voltage unless `--torque`/`--voltage` say otherwise; the readback
+//! clauses need them non-zero, at a level that is safe with the arm
+//! clamped (e.g. `--voltage 1`). The same request is sent with
+//! `enable = 0` too, which must then be ignored.
 
 mod rules;
 mod services;
@@ -75,17 +96,27 @@ pub struct CheckArgs {
     /// conforming driver; pass the driver's own timeout to hold it to that.
     #[arg(long, default_value_t = DEFAULT_WATCHDOG_TIMEOUT)]
     watchdog_timeout: f64,
-    /// The torque every command requests [N·m] (keep 0 on real hardware).
+    /// The torque every command requests [N·m], enabled or not. The
+    /// readback clauses judge the safe state against it, so 0 leaves the
+    /// torque NOT VERIFIED; on real hardware use a level that is safe with
+    /// the arm clamped.
     #[arg(long, default_value_t = 0.0)]
     torque: f64,
-    /// The voltage every command requests on every channel [V] (keep 0 on
-    /// real hardware).
+    /// The voltage every command requests on every channel [V], enabled or
+    /// not; 0 leaves the plate voltages NOT VERIFIED. On real hardware a
+    /// low level (e.g. 1 V).
     #[arg(long, default_value_t = 0.0)]
     voltage: f64,
     /// A shell command that starts a second copy of the driver on the same
-    /// prefix; it must refuse to start (exit non-zero).
+    /// prefix; it must refuse to start (exit non-zero). It runs before the
+    /// session, in a process group of its own, which is ended afterwards.
     #[arg(long, value_name = "CMD")]
     second_instance: Option<String>,
+    /// End with the SIGTERM trial: while enabled, send the driver (the
+    /// process of its measurement publisher) SIGTERM; its last sample must
+    /// be safe (flags and readback). This stops the driver.
+    #[arg(long)]
+    sigterm: bool,
     /// Watchdog trials in real time.
     #[arg(long, default_value_t = 5)]
     trials: u32,
@@ -104,6 +135,11 @@ pub enum Verdict {
     Fail,
     /// Not checked (not applicable, or an earlier failure prevents it).
     Skip,
+    /// Checked as far as the driver allows, but the rule cannot be
+    /// confirmed: the outputs without a readback, or with zero commanded
+    /// outputs. Never a pass.
+    #[serde(rename = "NOT VERIFIED")]
+    NotVerified,
 }
 
 /// One line of the table.
@@ -150,6 +186,17 @@ impl Report {
             measured,
             expected,
         );
+    }
+
+    /// Adds a clause that could not be verified, and why.
+    pub fn not_verified(
+        &mut self,
+        id: &'static str,
+        section: &'static str,
+        why: impl Into<String>,
+        expected: impl Into<String>,
+    ) {
+        self.push(id, section, Verdict::NotVerified, why, expected);
     }
 
     /// Adds a clause that was not checked, and why.
@@ -254,15 +301,8 @@ pub fn run(a: &CheckArgs) -> Result<(), Failure> {
     let (config, source) = opts.load().map_err(Failure::input)?;
     let mut report = Report::default();
     let found = services::check(&mut report, &opts, &config, &source, &expect);
-    let samples = if found {
-        session::run(&mut report, &opts, &expect)
-    } else {
-        None
-    };
-    match &samples {
-        Some(s) => rules::check(&mut report, s, &expect),
-        None => rules::skip(&mut report, "no session with the driver"),
-    }
+    // The second copy first: the session then shows that the first copy
+    // still serves after the attempt (and a SIGTERM trial ends it).
     if let Some(cmd) = &a.second_instance {
         if found {
             services::second_instance(&mut report, &opts, &config, cmd, Duration::from_secs(20));
@@ -275,12 +315,29 @@ pub fn run(a: &CheckArgs) -> Result<(), Failure> {
             );
         }
     }
+    let sigterm = a.sigterm.then(|| services::driver_pid(&opts, &config));
+    let samples = if found {
+        session::run(&mut report, &opts, &expect, sigterm)
+    } else {
+        None
+    };
+    match &samples {
+        Some(s) => rules::check(&mut report, s, &expect),
+        None => rules::skip(&mut report, "no session with the driver"),
+    }
     print(&report, a, &expect, &source.to_string());
     if report.failed() > 0 {
         return Err(Failure::runtime(format!(
             "{} of {} clauses failed",
             report.failed(),
             report.clauses.len()
+        )));
+    }
+    let unverified = report.count(Verdict::NotVerified);
+    if unverified > 0 {
+        return Err(Failure::unknown(format!(
+            "no clause failed, but {unverified} NOT VERIFIED: the driver's outputs are not \
+             shown safe (exit 3)"
         )));
     }
     Ok(())
@@ -297,11 +354,12 @@ fn print(report: &Report, a: &CheckArgs, e: &Expect, domain: &str) {
                 "rate_hz": a.rate,
                 "channels": e.channels,
                 "iceoryx_config": domain,
-                "passed": report.failed() == 0,
+                "passed": report.failed() == 0 && report.count(Verdict::NotVerified) == 0,
                 "counts": {
                     "pass": report.count(Verdict::Pass),
                     "fail": report.count(Verdict::Fail),
                     "skip": report.count(Verdict::Skip),
+                    "not_verified": report.count(Verdict::NotVerified),
                 },
                 "clauses": report.clauses,
                 "timing": report.timing,
@@ -319,6 +377,7 @@ fn print(report: &Report, a: &CheckArgs, e: &Expect, domain: &str) {
             Verdict::Pass => "PASS",
             Verdict::Fail => "FAIL",
             Verdict::Skip => "SKIP",
+            Verdict::NotVerified => "NOT VERIFIED",
         };
         println!(
             "{v}  {:<4} {:<width$}  {}  [expected: {}]",
@@ -328,7 +387,7 @@ fn print(report: &Report, a: &CheckArgs, e: &Expect, domain: &str) {
     if let Some(t) = &report.timing {
         let ms = |ns: u64| ns as f64 * 1e-6;
         println!(
-            "timing (not a verdict): the driver's stamps show {} late periods in {} steps \
+            "timing: the driver's stamps show {} late periods in {} steps \
              (longest step {:.2} ms, median {:.3} ms); the checker itself stalled up to {:.2} ms",
             t.late_periods,
             t.steps,
@@ -338,9 +397,10 @@ fn print(report: &Report, a: &CheckArgs, e: &Expect, domain: &str) {
         );
     }
     println!(
-        "{} passed, {} failed, {} skipped",
+        "{} passed, {} failed, {} not verified, {} skipped",
         report.count(Verdict::Pass),
         report.count(Verdict::Fail),
+        report.count(Verdict::NotVerified),
         report.count(Verdict::Skip)
     );
 }

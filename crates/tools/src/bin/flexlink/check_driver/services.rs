@@ -255,8 +255,59 @@ fn ports(opts: &IpcOptions, config: &Config) -> Option<(usize, usize)> {
     Some((m.dynamic_config().number_of_publishers(), subscribers))
 }
 
+/// The pid of the process whose node holds the one measurement publisher
+/// (iceoryx2 keeps it in the node id), for the SIGTERM trial.
+pub fn driver_pid(opts: &IpcOptions, config: &Config) -> Result<u32, String> {
+    let node = NodeBuilder::new()
+        .config(config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("cannot create a node: {e:?}"))?;
+    let name = ServiceName::new(&format!("{}/measurement", opts.prefix))
+        .map_err(|e| format!("service name: {e:?}"))?;
+    let m = node
+        .service_builder(&name)
+        .publish_subscribe::<Measurement>()
+        .open()
+        .map_err(|e| format!("cannot open {name}: {e:?}"))?;
+    let mut pids = Vec::new();
+    m.dynamic_config().list_publishers(|d| {
+        pids.push(d.node_id.pid::<ipc::Service>().map(|p| p.value()));
+        CallbackProgression::Continue
+    });
+    match pids.as_slice() {
+        [Ok(pid)] => u32::try_from(*pid).map_err(|_| format!("pid {pid} out of range")),
+        [Err(e)] => Err(format!("the publisher's node has no pid: {e:?}")),
+        [] => Err("no measurement publisher".into()),
+        more => Err(format!("{} measurement publishers", more.len())),
+    }
+}
+
+/// Ends every process in the group `pgid` (the second copy and whatever
+/// it started): SIGTERM, then SIGKILL after `grace`.
+fn kill_group(pgid: libc::pid_t, grace: Duration) {
+    // SAFETY: killpg(2) on the group this checker created for the child;
+    // signal 0 only asks whether any member is left.
+    unsafe {
+        if libc::killpg(pgid, libc::SIGTERM) != 0 {
+            return; // nothing left in the group
+        }
+        let start = Instant::now();
+        while start.elapsed() < grace {
+            if libc::killpg(pgid, 0) != 0 {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        libc::killpg(pgid, libc::SIGKILL);
+    }
+}
+
 /// Starts `cmd` (a second copy of the driver) and requires it to refuse:
-/// exit non-zero within `timeout` while the first keeps its role.
+/// exit non-zero within `timeout` while the first keeps its role. The
+/// command runs in a process group of its own, and the whole group is
+/// ended afterwards: a copy that did not refuse (or anything `cmd` left
+/// in the background) is never left running.
 pub fn second_instance(
     report: &mut Report,
     opts: &IpcOptions,
@@ -264,10 +315,12 @@ pub fn second_instance(
     cmd: &str,
     timeout: Duration,
 ) {
+    use std::os::unix::process::CommandExt;
     let expected = "the second copy exits non-zero; the first stays the one publisher";
     let child = Process::new("sh")
         .arg("-c")
         .arg(cmd)
+        .process_group(0)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -285,6 +338,7 @@ pub fn second_instance(
             return;
         }
     };
+    let pgid = libc::pid_t::try_from(child.id()).unwrap_or(0);
     let start = Instant::now();
     let status = loop {
         match child.try_wait() {
@@ -293,6 +347,10 @@ pub fn second_instance(
             _ => break None,
         }
     };
+    // Whatever happened, nothing of the second copy stays.
+    if pgid > 0 {
+        kill_group(pgid, Duration::from_secs(2));
+    }
     let Some(status) = status else {
         let _ = child.kill();
         let _ = child.wait();
@@ -301,7 +359,7 @@ pub fn second_instance(
             "§1",
             false,
             format!(
-                "the second copy still ran after {} s (killed)",
+                "the second copy still ran after {} s (its process group was ended)",
                 timeout.as_secs()
             ),
             expected,

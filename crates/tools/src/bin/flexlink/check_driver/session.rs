@@ -23,6 +23,11 @@ pub struct Sample {
     pub m: Measurement,
     /// `CLOCK_MONOTONIC` at arrival [ns].
     pub at_ns: u64,
+    /// The longest the checker went between two of its own polls since the
+    /// sample before [ns]: a reader stalled for a period or more can have
+    /// lost samples (newest wins, a buffer of 2), one that polled at least
+    /// once a period cannot.
+    pub stall_before_ns: u64,
 }
 
 /// One real-time watchdog trial: commands stopped, then resumed.
@@ -41,6 +46,13 @@ pub struct Trial {
     /// (`ACTUATORS_ENABLED` set, or a non-zero applied torque in the
     /// ground truth).
     pub unsafe_after_trip: u64,
+    /// The range of `all` indices of the samples of the silence that show
+    /// the trip (for the readback rules).
+    pub tripped_samples: (usize, usize),
+    /// The longest the checker itself stalled during the silence, and the
+    /// longest stamp step of the driver's samples in it beyond one period
+    /// [ns]: what the machine, not the driver, can add to the trip time.
+    pub stall_ns: u64,
     /// Samples from the resumption until one is enabled and clear again.
     pub recovered_after: Option<u64>,
 }
@@ -60,6 +72,11 @@ pub struct Lockstep {
     pub first_seq_error: Option<(u64, u64)>,
     /// Answers whose `command_seq` was not the command's `seq`.
     pub command_seq_errors: u64,
+    /// Samples beyond the one answer to a command: a second (third…)
+    /// sample naming a command already answered.
+    pub double_answers: u64,
+    /// Commands answered more than once.
+    pub answered_twice: u64,
     /// Answers whose stamp was not the previous + one period.
     pub stamp_errors: u64,
     /// Samples that came while the checker was silent on purpose.
@@ -75,8 +92,17 @@ pub struct Lockstep {
 pub struct Samples {
     /// Every sample, in arrival order.
     pub all: Vec<Sample>,
-    /// `enable` of every command sent; command `seq` k is index k − 1.
+    /// `enable` of every command sent; command `seq` base + k is index
+    /// k − 1.
     pub enables: Vec<u32>,
+    /// The `seq` before the checker's first command: the `command_seq` the
+    /// driver showed when the checker attached in real time (a driver that
+    /// served an earlier controller or check), so that the numbering goes
+    /// on from there; 0 otherwise.
+    pub base: u64,
+    /// With `--sigterm`: the samples after the driver was sent SIGTERM,
+    /// and its pid; `Err` says why the trial could not run.
+    pub sigterm: Option<Result<(u32, Vec<Sample>), String>>,
     /// Lockstep findings (lockstep only).
     pub lockstep: Option<Lockstep>,
     /// Watchdog trials (real time only).
@@ -89,9 +115,12 @@ pub struct Samples {
 }
 
 impl Samples {
-    /// `enable` of the checker's command `seq` (None for 0 or unknown).
+    /// `enable` of the checker's command `seq` (None for 0, one before the
+    /// checker's first, or unknown).
     pub fn enable_of(&self, seq: u64) -> Option<u32> {
-        let i = usize::try_from(seq).ok()?.checked_sub(1)?;
+        let i = usize::try_from(seq.checked_sub(self.base)?)
+            .ok()?
+            .checked_sub(1)?;
         self.enables.get(i).copied()
     }
 }
@@ -103,6 +132,10 @@ struct Controller {
     expect: Expect,
     /// See [`Samples::checker_longest_stall_ns`].
     longest_stall_ns: u64,
+    /// The checker's last poll [ns], across calls of [`Self::wait`].
+    last_poll_ns: u64,
+    /// The longest gap between two polls since the last sample [ns].
+    stall_since_sample_ns: u64,
 }
 
 impl Controller {
@@ -135,18 +168,33 @@ impl Controller {
         let _ = self.ports.send_command(&cmd);
     }
 
+    /// Notes a poll at `now` [ns]: the gap since the one before.
+    fn polled(&mut self, now: u64) {
+        let gap = now.saturating_sub(self.last_poll_ns);
+        if self.last_poll_ns != 0 {
+            self.longest_stall_ns = self.longest_stall_ns.max(gap);
+            self.stall_since_sample_ns = self.stall_since_sample_ns.max(gap);
+        }
+        self.last_poll_ns = now;
+    }
+
     /// Polls for the next sample until `deadline`, and notes the longest
-    /// gap between two of its own polls.
+    /// gap between two of its own polls (the time between two calls
+    /// included: a stall while sending counts too).
     fn wait(&mut self, deadline: Instant) -> Option<Sample> {
         let mut spins = 0u32;
-        let mut last_poll = now_ns();
         loop {
-            if let Ok(Some(m)) = self.ports.read_measurement() {
-                return Some(Sample { m, at_ns: now_ns() });
-            }
+            let read = self.ports.read_measurement();
             let now = now_ns();
-            self.longest_stall_ns = self.longest_stall_ns.max(now.saturating_sub(last_poll));
-            last_poll = now;
+            self.polled(now);
+            if let Ok(Some(m)) = read {
+                let stall_before_ns = core::mem::take(&mut self.stall_since_sample_ns);
+                return Some(Sample {
+                    m,
+                    at_ns: now,
+                    stall_before_ns,
+                });
+            }
             if Instant::now() >= deadline {
                 return None;
             }
@@ -163,7 +211,14 @@ impl Controller {
 }
 
 /// Attaches and runs the session; `None` if the checker cannot attach.
-pub fn run(report: &mut Report, opts: &IpcOptions, expect: &Expect) -> Option<Samples> {
+/// With `sigterm` (the driver's pid, or why it is unknown) the session
+/// ends by sending the driver SIGTERM while it is enabled.
+pub fn run(
+    report: &mut Report,
+    opts: &IpcOptions,
+    expect: &Expect,
+    sigterm: Option<Result<u32, String>>,
+) -> Option<Samples> {
     let ports = match ControllerPorts::open_named(opts, "flexlink-check-driver") {
         Ok(p) => p,
         Err(e) => {
@@ -188,12 +243,22 @@ pub fn run(report: &mut Report, opts: &IpcOptions, expect: &Expect) -> Option<Sa
         next_seq: 1,
         expect: expect.clone(),
         longest_stall_ns: 0,
+        last_poll_ns: 0,
+        stall_since_sample_ns: 0,
     };
     let mut s = Samples::default();
     if expect.lockstep {
         lockstep(&mut c, &mut s);
     } else {
         realtime(&mut c, &mut s);
+    }
+    match sigterm {
+        Some(Ok(pid)) if !s.all.is_empty() => {
+            s.sigterm = Some(terminate(&mut c, &mut s, pid).map(|after| (pid, after)));
+        }
+        Some(Ok(_)) => s.sigterm = Some(Err("no session with the driver".into())),
+        Some(Err(why)) => s.sigterm = Some(Err(why)),
+        None => {}
     }
     // Leave the driver safe.
     let last = s.all.last().map(|x| x.m);
@@ -205,12 +270,66 @@ pub fn run(report: &mut Report, opts: &IpcOptions, expect: &Expect) -> Option<Sa
     Some(s)
 }
 
+/// How long the driver is enabled before the SIGTERM.
+const BEFORE_SIGTERM: Duration = Duration::from_millis(200);
+/// How long the checker waits for the driver's last sample and its exit.
+const AFTER_SIGTERM: Duration = Duration::from_secs(2);
+
+/// The SIGTERM trial (§10.5): enabled commands for a while, SIGTERM to
+/// `pid`, and every sample until the driver is gone (or
+/// [`AFTER_SIGTERM`]); the commands go on, enabled, so that only the
+/// signal can make the outputs safe.
+fn terminate(c: &mut Controller, s: &mut Samples, pid: u32) -> Result<Vec<Sample>, String> {
+    let pid_t = libc::pid_t::try_from(pid).map_err(|_| format!("pid {pid} out of range"))?;
+    let mut last = s.all.last().map(|x| x.m).unwrap_or_default();
+    let until = Instant::now() + BEFORE_SIGTERM;
+    c.send(s, Some(&last), true);
+    while Instant::now() < until {
+        let Some(x) = c.wait(until) else { break };
+        s.all.push(x);
+        last = x.m;
+        c.send(s, Some(&last), true);
+    }
+    // SAFETY: kill(2) with a pid read from the driver's own iceoryx2 node
+    // and a valid signal number; it touches no memory of this process.
+    if unsafe { libc::kill(pid_t, libc::SIGTERM) } != 0 {
+        return Err(format!(
+            "kill({pid}, SIGTERM) failed: {}",
+            std::io::Error::last_os_error()
+        ));
+    }
+    let mut after = Vec::new();
+    let deadline = Instant::now() + AFTER_SIGTERM;
+    let mut gone_at: Option<Instant> = None;
+    while Instant::now() < deadline {
+        if let Some(x) = c.wait(Instant::now() + Duration::from_millis(5)) {
+            last = x.m;
+            after.push(x);
+        }
+        // Lockstep: each command is answered, the last sample included.
+        c.send(s, Some(&last), true);
+        // SAFETY: signal 0 only asks whether the process still exists.
+        let alive = unsafe { libc::kill(pid_t, 0) } == 0;
+        if !alive {
+            // A sample sent just before the exit may still be in flight.
+            let at = *gone_at.get_or_insert_with(Instant::now);
+            if at.elapsed() > Duration::from_millis(50) {
+                break;
+            }
+        }
+    }
+    Ok(after)
+}
+
 /// Lockstep cycles per phase (`enable` 0, 1, 0).
 const LOCKSTEP_PHASE: u64 = 500;
 /// Every this many cycles the checker stays silent for [`PROBE`].
 const PROBE_EVERY: u64 = 250;
 /// How long a silence probe waits for an unasked sample.
 const PROBE: Duration = Duration::from_millis(20);
+/// The most extra answers to one command the checker takes before it
+/// gives up on the command (a driver that publishes without end).
+const MAX_EXTRA_ANSWERS: u64 = 8;
 
 fn lockstep(c: &mut Controller, s: &mut Samples) {
     let timeout = Duration::from_nanos(LOCKSTEP_TIMEOUT_NS);
@@ -230,22 +349,49 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
     l.first = Some(first.m);
     s.all.push(first);
     let mut last = first.m;
-    for k in 0..3 * LOCKSTEP_PHASE {
+    // The command the last sample answered (its `command_seq`).
+    let mut answered = last.command_seq;
+    'cycles: for k in 0..3 * LOCKSTEP_PHASE {
         if k % PROBE_EVERY == PROBE_EVERY / 2 {
             l.probes += 1;
             std::thread::sleep(PROBE);
-            if let Ok(Some(m)) = c.ports.read_measurement() {
+            while let Ok(Some(m)) = c.ports.read_measurement() {
                 l.unasked += 1;
-                s.all.push(Sample { m, at_ns: now_ns() });
+                s.all.push(Sample {
+                    m,
+                    at_ns: now_ns(),
+                    stall_before_ns: 0,
+                });
                 last = m;
             }
         }
         let enable = (LOCKSTEP_PHASE..2 * LOCKSTEP_PHASE).contains(&k);
         let seq = c.next_seq;
         c.send(s, Some(&last), enable);
-        let Some(answer) = c.wait(Instant::now() + timeout) else {
-            l.timeouts += 1;
-            break;
+        let deadline = Instant::now() + timeout;
+        let mut extra = 0u64;
+        let answer = loop {
+            let Some(x) = c.wait(deadline) else {
+                l.timeouts += 1;
+                break 'cycles;
+            };
+            // A second sample for the command answered before: a double
+            // answer, not the answer to this one.
+            if x.m.command_seq == answered && answered != 0 && x.m.command_seq != seq {
+                l.double_answers += 1;
+                if extra == 0 {
+                    l.answered_twice += 1;
+                }
+                extra += 1;
+                s.all.push(x);
+                last = x.m;
+                if extra > MAX_EXTRA_ANSWERS {
+                    l.timeouts += 1;
+                    break 'cycles;
+                }
+                continue;
+            }
+            break x;
         };
         l.answered += 1;
         let m = answer.m;
@@ -262,6 +408,18 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
         }
         s.all.push(answer);
         last = m;
+        answered = m.command_seq;
+    }
+    // An extra answer to the last command comes within microseconds.
+    let settle = Instant::now() + Duration::from_millis(20);
+    while let Some(x) = c.wait(settle) {
+        if x.m.command_seq == answered {
+            l.double_answers += 1;
+            l.answered_twice += 1;
+        } else {
+            l.unasked += 1;
+        }
+        s.all.push(x);
     }
     s.lockstep = Some(l);
 }
@@ -279,6 +437,11 @@ fn realtime(c: &mut Controller, s: &mut Samples) {
     let Some(first) = c.wait(Instant::now() + Duration::from_secs(2)) else {
         return;
     };
+    // A driver that served an earlier controller (or check) names that
+    // controller's last command: the checker's numbering goes on from it,
+    // as one controller's would.
+    s.base = first.m.command_seq;
+    c.next_seq = s.base + 1;
     let start = Instant::now();
     s.all.push(first);
     let elapsed = |t: Instant| t.duration_since(start).as_secs_f64();
@@ -298,6 +461,7 @@ fn realtime(c: &mut Controller, s: &mut Samples) {
         last = x.m;
         c.send(s, Some(&last), enable);
     }
+    let period = c.expect.period_ns;
     for _ in 0..c.expect.trials {
         let mut trial = Trial::default();
         // Enabled, answering every sample.
@@ -312,13 +476,24 @@ fn realtime(c: &mut Controller, s: &mut Samples) {
         // Silence until the trip shows, and a little longer.
         let give_up = Instant::now() + Duration::from_secs_f64(TRIAL_GIVE_UP);
         let mut stop_at = give_up;
+        let mut prev_stamp = last.stamp_ns;
+        let from = s.all.len();
+        let mut shown_from = None;
         while let Some(x) = c.wait(stop_at) {
             s.all.push(x);
             let m = x.m;
+            if trial.trip_seen.is_none() {
+                trial.stall_ns = trial
+                    .stall_ns
+                    .max(x.stall_before_ns)
+                    .max(m.stamp_ns.saturating_sub(prev_stamp).saturating_sub(period));
+            }
+            prev_stamp = m.stamp_ns;
             let shows = m.status & plant_status::WATCHDOG_TRIPPED != 0
                 || m.watchdog_trips > trial.trips_before;
             if shows && trial.trip_seen.is_none() {
                 trial.trip_seen = Some((x.at_ns, m.stamp_ns));
+                shown_from = Some(s.all.len() - 1);
                 stop_at = Instant::now() + Duration::from_secs_f64(AFTER_TRIP);
             }
             if trial.trip_seen.is_some() {
@@ -331,6 +506,7 @@ fn realtime(c: &mut Controller, s: &mut Samples) {
             trial.trips_after = m.watchdog_trips;
             last = m;
         }
+        trial.tripped_samples = (shown_from.unwrap_or(s.all.len()).max(from), s.all.len());
         // Resume.
         let until = Instant::now() + Duration::from_secs_f64(TRIAL_ENABLED);
         let mut n = 0u64;
