@@ -321,3 +321,138 @@ fn housekeeping_cpus_keep_the_non_rt_threads_off_the_rt_cpu() {
         assert_eq!(on(name), hk.to_string(), "{name}: {threads:?}");
     }
 }
+
+/// A lockstep plant on its own thread whose output readback (protocol v4)
+/// is `readback(command)`, answering every command `answers` times (a
+/// second answer one period later, naming the same command).
+fn readback_plant(
+    prefix: String,
+    stop: Arc<AtomicBool>,
+    readback: fn(&flexlink::protocol::Command) -> (f64, f64),
+    answers: u64,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let mut ep = IpcPlantEndpoint::open(&IpcOptions::new(prefix)).expect("plant endpoint");
+        while !ep.controller_connected() {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let sample = |seq: u64, cmd: Option<&flexlink::protocol::Command>| {
+            let mut m = at_rest(seq, cmd.map_or(0, |c| c.seq));
+            m.status |= plant_status::READBACK_VALID;
+            if let Some(c) = cmd {
+                let (t, v) = readback(c);
+                m.readback_torque = t;
+                m.readback_v_pa[..4].fill(v);
+            }
+            m
+        };
+        let mut seq = 1;
+        ep.publish(&sample(seq, None)).unwrap();
+        while !stop.load(Ordering::Relaxed) {
+            match ep.read_command().unwrap() {
+                Some(cmd) => {
+                    for _ in 0..answers {
+                        seq += 1;
+                        ep.publish(&sample(seq, Some(&cmd))).unwrap();
+                    }
+                }
+                None => std::thread::yield_now(),
+            }
+        }
+    })
+}
+
+/// Runs the daemon in lockstep against `readback_plant` until `cycles`
+/// cycles ran (or it faulted and stopped advancing), and returns the last
+/// status and the run's report.
+fn run_against(
+    tag: &str,
+    readback: fn(&flexlink::protocol::Command) -> (f64, f64),
+    answers: u64,
+    autostart: bool,
+    cycles: u64,
+) -> (flexlink::protocol::ControllerStatus, flexlink::runtime::LoopReport) {
+    let p = prefix(tag);
+    let opts = DaemonOptions {
+        prefix: Some(p.clone()),
+        lockstep: true,
+        ..Default::default()
+    };
+    let mut loaded = daemon::load_config(&opts).expect("default config");
+    loaded.config.supervisor.autostart = autostart;
+    // The stand-in plant never moves (see above).
+    loaded.config.supervisor.health.saturation_share = 1.0;
+    let shared = Arc::new(LoopShared::default());
+    let plant_stop = Arc::new(AtomicBool::new(false));
+    let plant = readback_plant(p.clone(), plant_stop.clone(), readback, answers);
+    let watcher = {
+        let shared = shared.clone();
+        std::thread::spawn(move || {
+            let _stop = StopOnDrop(shared.clone());
+            let ipc = IpcOptions::new(p);
+            let start = Instant::now();
+            let mut status = loop {
+                if let Ok(s) = StatusSubscriber::open(&ipc) {
+                    break s;
+                }
+                assert!(start.elapsed() < Duration::from_secs(60), "no status service");
+                std::thread::sleep(Duration::from_millis(10));
+            };
+            let mut last = None;
+            while start.elapsed() < Duration::from_secs(60) {
+                if let Ok(s) = status.wait(Duration::from_millis(200)) {
+                    let done = s.cycles >= cycles || s.mode == mode::FAULT;
+                    last = Some(s);
+                    if done {
+                        break;
+                    }
+                }
+            }
+            last.expect("a status sample")
+        })
+    };
+    let done = daemon::run(&opts, loaded, shared.clone());
+    shared.stop.store(true, Ordering::SeqCst);
+    plant_stop.store(true, Ordering::SeqCst);
+    plant.join().unwrap();
+    let status = watcher.join().unwrap();
+    (status, done.expect("daemon::run").report)
+}
+
+#[test]
+fn daemon_latches_a_readback_that_disagrees_and_counts_double_answers() {
+    use flexlink::protocol::fault;
+    // A driver that keeps 1 N·m on while the controller, idle, commands
+    // the safe state: the named fault latches, in Idle too.
+    let (status, report) = run_against("daemon-rb-keep", |_| (1.0, 0.0), 1, false, 2_000);
+    assert_eq!(report.faults, fault::READBACK, "{report:?}");
+    assert_eq!(status.first_fault, fault::READBACK, "{status:?}");
+    assert_eq!(
+        fault::name(fault::READBACK),
+        "output readback disagrees with the command"
+    );
+    assert!(status.readback_samples > 0, "{status:?}");
+    // One that reads back exactly what it is told (enabled: the command;
+    // otherwise 0), through an approach: no fault, every sample counted.
+    let faithful = |c: &flexlink::protocol::Command| {
+        if c.enable == 1 {
+            (c.torque, c.v_pa[0])
+        } else {
+            (0.0, 0.0)
+        }
+    };
+    let (status, report) = run_against("daemon-rb-ok", faithful, 1, true, 2_000);
+    assert_eq!(report.faults, 0, "{report:?}");
+    assert!(status.readback_samples >= 1_000, "{status:?}");
+    assert_eq!(
+        (status.link_double_answers, status.link_repeated_stamps),
+        (0, 0),
+        "{status:?}"
+    );
+    // Two answers to every command: counted (and reported in the status).
+    let (status, _) = run_against("daemon-rb-twice", faithful, 2, false, 1_000);
+    assert!(status.link_double_answers >= 500, "{status:?}");
+}

@@ -193,6 +193,9 @@ fn main() {
         k += 1;
         sleep_until_ns(origin + k * period);
         let now = monotonic_ns();
+        // Late: one sample for every period that has passed, as the kit
+        // does (its stamp shows the gap), not a burst of them.
+        k = k.max((now - origin) / period);
         if let Some(c) = ports.read_command().ok().flatten()
             && last_cmd.is_none_or(|l| l.seq != c.seq)
         {

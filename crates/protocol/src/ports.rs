@@ -118,6 +118,19 @@ impl ControllerPorts {
         drain(&self.measurements, ServiceKind::Measurement)
     }
 
+    /// The oldest measurement not yet read (no draining): a reader that
+    /// must see every sample (`flexlink check-driver`) loses one only when
+    /// more arrive between two calls than the subscriber buffer holds.
+    pub fn read_next_measurement(&mut self) -> Result<Option<Measurement>, IoError> {
+        match self.measurements.receive() {
+            Ok(sample) => Ok(sample.map(|s| *s.payload())),
+            Err(source) => Err(IoError::Receive {
+                service: ServiceKind::Measurement,
+                source,
+            }),
+        }
+    }
+
     /// Publishes one command.
     pub fn send_command(&mut self, cmd: &Command) -> Result<(), IoError> {
         send(&self.commands, ServiceKind::Command, cmd)

@@ -1,8 +1,11 @@
 //! `flexlink check-driver` against real drivers: it passes against
 //! flexlink-plant (lockstep and real time), the kit's fake-hardware example
-//! and the Python example driver, and it fails on the right clauses
-//! against deliberately broken drivers (the kit's `faulty_driver` fixture,
-//! and flexlink-plant with the wrong options).
+//! and the Python example driver (twice in a row against the same driver,
+//! and with the SIGTERM trial), and it fails on the right clauses against
+//! deliberately broken drivers (the kit's `faulty_driver` fixture: one
+//! clause broken each, the output readback's included, and flexlink-plant
+//! with the wrong options); a correct driver without a readback is NOT
+//! VERIFIED (exit 3), never a pass.
 //!
 //! The logic is judged in lockstep, where nothing depends on the machine.
 //! Real-time runs are at 1 kHz with a 9 ms watchdog, and a shared 2-core
@@ -33,11 +36,30 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// fixture may fail them besides its own clause on a loaded machine.
 const TIMING: [&str; 3] = ["period.mean", "period.jitter", "watchdog.trip"];
 
+/// The readback levels every check sends (N·m, V): non-zero, so that the
+/// readback clauses can tell a safe output from an applied one.
+const LEVELS: [&str; 4] = ["--torque", "0.1", "--voltage", "1"];
+
 struct Verdicts {
     code: i32,
     failed: BTreeSet<String>,
     passed: BTreeSet<String>,
+    not_verified: BTreeSet<String>,
     json: serde_json::Value,
+}
+
+impl Verdicts {
+    /// The `measured` text of clause `id`.
+    fn measured(&self, id: &str) -> String {
+        self.json["clauses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["id"] == id)
+            .and_then(|c| c["measured"].as_str())
+            .unwrap_or_else(|| panic!("no clause {id}: {:#}", self.json))
+            .to_string()
+    }
 }
 
 fn check(prefix: &str, extra: &[&str]) -> Verdicts {
@@ -69,6 +91,7 @@ fn check(prefix: &str, extra: &[&str]) -> Verdicts {
         code: out.status.code().unwrap_or(-1),
         failed: ids("FAIL"),
         passed: ids("PASS"),
+        not_verified: ids("NOT VERIFIED"),
         json,
     }
 }
@@ -90,9 +113,11 @@ enum Judged {
 /// - `period.jitter`: the driver's stamps show it was late in at least 1 %
 ///   of its periods (the median deviation of the arrivals cannot exceed
 ///   half a period otherwise);
-/// - `watchdog.trip`: the trip's median lateness beyond the bound is no
+/// - `watchdog.trip`: the longest trip's lateness beyond the bound is no
 ///   longer than the longest stall measured (a stamp step of the driver,
-///   or a gap between the checker's own polls).
+///   or a gap between the checker's own polls). The checker allows each
+///   trial the stalls it measured in it; this is the same allowance over
+///   the whole run.
 fn judge_realtime(v: &Verdicts, what: &str) -> Judged {
     let logic: Vec<&String> = v
         .failed
@@ -123,7 +148,7 @@ fn judge_realtime(v: &Verdicts, what: &str) -> Judged {
                 (late * 100 >= steps).then(|| format!("late in {late} of {steps} periods"))
             }
             "watchdog.trip" => {
-                let excess = num("trip_median_ns").saturating_sub(num("trip_limit_ns"));
+                let excess = num("trip_max_ns").saturating_sub(num("trip_limit_ns"));
                 let stall = num("longest_gap_ns").max(num("checker_longest_stall_ns"));
                 (excess <= stall).then(|| {
                     format!(
@@ -174,8 +199,8 @@ fn realtime_passes(what: &str, check: impl Fn() -> Verdicts) -> (Verdicts, BTree
 
 fn assert_passes(v: &Verdicts, what: &str) {
     assert_eq!(
-        (v.code, &v.failed),
-        (0, &BTreeSet::new()),
+        (v.code, &v.failed, &v.not_verified),
+        (0, &BTreeSet::new(), &BTreeSet::new()),
         "{what}: {:#}",
         v.json
     );
@@ -211,14 +236,16 @@ fn lockstep_plant(cfg: &Path, p: &str, extra: &[&str]) -> Kid {
 
 /// A real-time check at 1 kHz with the CI watchdog; the trial count
 /// follows.
-const RT: [&str; 8] = [
+const RT: [&str; 10] = [
     "--realtime",
     "--rate",
     "1000",
     "--watchdog-timeout",
     "0.009",
     "--torque",
-    "0.01",
+    "0.1",
+    "--voltage",
+    "1",
     "--trials",
 ];
 
@@ -242,7 +269,7 @@ fn passes_against_flexlink_plant_in_lockstep_and_real_time() {
             "--rate",
             "1000",
             "--torque",
-            "0.01",
+            "0.1",
             "--voltage",
             "1",
             "--second-instance",
@@ -258,15 +285,26 @@ fn passes_against_flexlink_plant_in_lockstep_and_real_time() {
         "lockstep.unasked",
         "enable.zero_is_safe",
         "single_instance.second",
+        "readback.present",
+        "readback.follows",
+        "readback.enable_zero.torque",
+        "readback.enable_zero.voltage",
+        "lockstep.double_answer",
     ] {
         assert!(v.passed.contains(id), "{id} not checked: {:#}", v.json);
     }
+    // The simulator has ground truth: it is named.
+    assert!(
+        v.measured("enable.zero_is_safe").contains("(ground truth)"),
+        "{:#}",
+        v.json
+    );
     // Real time.
     let p = prefix("chk-plant-rt");
     let _plant = realtime_plant(&cfg, &p);
     wait_for_driver(&p, Duration::from_secs(60));
     let (v, explained) = realtime_passes("flexlink-plant, real time", || {
-        check(&p, &[&RT[..], &["3", "--voltage", "1"]].concat())
+        check(&p, &[&RT[..], &["3"]].concat())
     });
     let t = &v.json["timing"];
     assert_eq!(t["period_ns"], 1_000_000, "{t}");
@@ -276,6 +314,9 @@ fn passes_against_flexlink_plant_in_lockstep_and_real_time() {
         "watchdog.count",
         "watchdog.recovery",
         "period.mean",
+        "seq.gaps",
+        "readback.watchdog.torque",
+        "readback.watchdog.voltage",
     ] {
         assert!(
             v.passed.contains(id) || explained.contains(id),
@@ -292,6 +333,7 @@ fn verdicts(failed: &[&str], timing: serde_json::Value) -> Verdicts {
         code: i32::from(!failed.is_empty()),
         failed: failed.iter().map(|s| s.to_string()).collect(),
         passed: BTreeSet::new(),
+        not_verified: BTreeSet::new(),
         json: serde_json::json!({ "timing": timing }),
     }
 }
@@ -303,7 +345,7 @@ fn a_timing_failure_counts_as_the_machine_s_only_when_a_measured_stall_explains_
             "period_ns": 1_000_000u64, "steps": 2_479u64, "late_periods": late,
             "longest_gap_ns": stall, "median_step_ns": median,
             "checker_longest_stall_ns": 0u64, "trip_median_ns": trip,
-            "trip_limit_ns": 12_000_000u64,
+            "trip_max_ns": trip, "trip_limit_ns": 12_000_000u64,
         })
     };
     let explained =
@@ -355,17 +397,62 @@ fn a_logic_failure_in_real_time_is_never_the_machine_s() {
 }
 
 #[test]
-fn passes_against_the_fake_hardware_example() {
+fn passes_against_the_fake_hardware_example_twice_and_on_sigterm() {
     let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let p = prefix("chk-fake");
-    let _driver = Kid::spawn(
+    let mut driver = Kid::spawn(
         Command::new(driver_example("fake_hardware"))
             .args(["--prefix", &p, "--lockstep", "--rate", "1000"])
             .stderr(Stdio::null()),
     );
     wait_for_driver(&p, Duration::from_secs(60));
-    let v = check(&p, &["--lockstep", "--rate", "1000", "--torque", "0.01"]);
+    let ls = [&["--lockstep", "--rate", "1000"][..], &LEVELS].concat();
+    let v = check(&p, &ls);
     assert_passes(&v, "fake_hardware example");
+    assert!(v.passed.contains("lockstep.first"), "{:#}", v.json);
+    // Without ground truth, none is named.
+    assert!(
+        !v.json.to_string().contains("ground truth)"),
+        "{:#}",
+        v.json
+    );
+    // The same driver again: it passes, and says why the first-sample
+    // rule is not checked.
+    let v = check(&p, &ls);
+    assert_passes(&v, "fake_hardware example, second run");
+    assert!(
+        v.measured("lockstep.first").contains("already published"),
+        "{:#}",
+        v.json
+    );
+    // A third, ending with SIGTERM: a last, safe sample, and the driver
+    // exits.
+    let v = check(&p, &[&ls[..], &["--sigterm"]].concat());
+    assert_passes(&v, "fake_hardware example, SIGTERM");
+    assert!(v.passed.contains("readback.sigterm"), "{:#}", v.json);
+    let status = driver.wait(Duration::from_secs(10));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the driver did not stop on SIGTERM: {status:?}"
+    );
+    // Real time, twice against the same driver (the second numbers its
+    // commands on from the driver's last one).
+    let p = prefix("chk-fake-rt");
+    let _driver = Kid::spawn(
+        Command::new(driver_example("fake_hardware"))
+            .args(["--prefix", &p, "--realtime", "--rate", "1000"])
+            .args(["--watchdog-timeout", "0.009"])
+            .stderr(Stdio::null()),
+    );
+    wait_for_driver(&p, Duration::from_secs(60));
+    for run in ["first", "second"] {
+        let (v, _) = realtime_passes(&format!("fake_hardware, real time, {run} run"), || {
+            check(&p, &[&RT[..], &["2"]].concat())
+        });
+        for id in ["readback.watchdog.torque", "readback.watchdog.voltage"] {
+            assert!(v.passed.contains(id), "{id}: {:#}", v.json);
+        }
+    }
 }
 
 #[test]
@@ -397,7 +484,9 @@ fn passes_against_the_python_driver() {
             "--rate",
             "1000",
             "--torque",
-            "0.01",
+            "0.1",
+            "--voltage",
+            "1",
             "--second-instance",
             &second,
         ],
@@ -432,12 +521,24 @@ fn broken(fault: &str, lockstep: bool, expected: &[&str], may: &[&str]) {
     );
     wait_for_driver(&p, Duration::from_secs(60));
     let v = if lockstep {
-        check(&p, &["--lockstep", "--rate", "1000", "--torque", "0.01"])
+        check(&p, &[&["--lockstep", "--rate", "1000"][..], &LEVELS].concat())
     } else {
         check(&p, &[&RT[..], &["3"]].concat())
     };
     assert_eq!(v.code, 1, "{fault}: exit code: {:#}", v.json);
     assert_failures(fault, &v, expected, may);
+}
+
+/// Starts `faulty_driver --fault <fault>` on a fresh prefix.
+fn faulty(fault: &str, pacing: &str) -> (Kid, String) {
+    let p = prefix(&format!("chk-{fault}"));
+    let kid = Kid::spawn(
+        Command::new(driver_example("faulty_driver"))
+            .args(["--prefix", &p, "--fault", fault, pacing, "--rate", "1000"])
+            .stderr(Stdio::null()),
+    );
+    wait_for_driver(&p, Duration::from_secs(60));
+    (kid, p)
 }
 
 fn assert_failures(what: &str, v: &Verdicts, expected: &[&str], may: &[&str]) {
@@ -482,7 +583,7 @@ fn fails_on_the_right_clauses_against_broken_drivers() {
             "lockstep.stamp",
             "seq.increment",
         ],
-        &["lockstep.first"],
+        &["lockstep.first", "lockstep.double_answer"],
     );
     broken(
         "wrong-type",
@@ -490,6 +591,133 @@ fn fails_on_the_right_clauses_against_broken_drivers() {
         &["type.measurement", "service.command"],
         &[],
     );
+}
+
+/// The acceptance table of issue 19: one clause broken each, judged from
+/// what a driver can show on hardware (its readback, its numbering, its
+/// answers), never from ground truth.
+#[test]
+fn fails_on_the_readback_and_link_clauses_against_broken_drivers() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Keeps its outputs on after the watchdog: its flags say safe, its
+    // readback does not.
+    broken(
+        "keep-outputs",
+        false,
+        &["readback.watchdog.torque", "readback.watchdog.voltage"],
+        &[],
+    );
+    // Zeroes the torque only: the voltage clauses fail, the torque's pass.
+    let (d, p) = faulty("torque-only", "--realtime");
+    let v = check(&p, &[&RT[..], &["3"]].concat());
+    assert_eq!(v.code, 1, "{:#}", v.json);
+    assert_failures(
+        "torque-only",
+        &v,
+        &["readback.watchdog.voltage", "readback.enable_zero.voltage"],
+        &[],
+    );
+    for id in ["readback.watchdog.torque", "readback.enable_zero.torque"] {
+        assert!(v.passed.contains(id), "{id}: {:#}", v.json);
+    }
+    drop(d);
+    // Skips a seq number in 1 % of its samples.
+    broken("seq-gaps", false, &["seq.gaps"], &[]);
+    // Answers every lockstep command twice: its own clause.
+    broken("double-answer", true, &["lockstep.double_answer"], &[]);
+    // A correct driver without a readback: NOT VERIFIED, exit 3, never a
+    // pass, in the exact words.
+    let (d, p) = faulty("no-readback", "--lockstep");
+    let v = check(
+        &p,
+        &[&["--lockstep", "--rate", "1000"][..], &LEVELS].concat(),
+    );
+    assert_eq!(
+        (v.code, &v.failed),
+        (3, &BTreeSet::new()),
+        "no readback: {:#}",
+        v.json
+    );
+    assert_eq!(v.json["passed"], false);
+    assert!(v.not_verified.contains("readback.present"), "{:#}", v.json);
+    assert_eq!(
+        v.measured("readback.present"),
+        "outputs NOT verified: the driver reports no readback"
+    );
+    drop(d);
+    // Zero commanded outputs (check-driver's defaults): the readback
+    // clauses cannot tell safe from applied, NOT VERIFIED too.
+    let (_d, p) = faulty("none", "--lockstep");
+    let v = check(&p, &["--lockstep", "--rate", "1000"]);
+    assert_eq!(v.code, 3, "{:#}", v.json);
+    for id in ["readback.enable_zero.torque", "readback.enable_zero.voltage"] {
+        assert!(v.not_verified.contains(id), "{id}: {:#}", v.json);
+    }
+}
+
+/// A 12 ms watchdog fails with check-driver's defaults (the bound is
+/// < 10 ms and the maximum over the trials is judged). The checker allows
+/// each trial the stalls it measured; a run whose every late trip a stall
+/// excused is repeated, at most three times.
+#[test]
+fn a_12_ms_watchdog_fails_with_the_defaults() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (_d, p) = faulty("watchdog-12ms", "--realtime");
+    let mut runs = Vec::new();
+    for _ in 0..3 {
+        let v = check(&p, &["--realtime", "--rate", "1000"]);
+        if v.failed.contains("watchdog.trip") {
+            assert_eq!(v.code, 1, "{:#}", v.json);
+            assert!(
+                v.measured("watchdog.trip")
+                    .contains("late beyond the measured stalls"),
+                "{:#}",
+                v.json
+            );
+            return;
+        }
+        runs.push(v.json);
+    }
+    panic!("a 12 ms watchdog passed three times: {runs:#?}");
+}
+
+/// The second-instance trial ends the process group it started: a command
+/// that leaves a process in the background leaves nothing running.
+#[test]
+fn the_second_instance_trial_leaves_nothing_running() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let p = prefix("chk-second");
+    let _driver = Kid::spawn(
+        Command::new(driver_example("fake_hardware"))
+            .args(["--prefix", &p, "--lockstep", "--rate", "1000"])
+            .stderr(Stdio::null()),
+    );
+    wait_for_driver(&p, Duration::from_secs(60));
+    // A "second copy" that refuses but leaves a child behind.
+    let marker = format!("{}.137", 300 + std::process::id() % 600);
+    let second = format!("sleep {marker} & echo refused >&2; exit 1");
+    let v = check(
+        &p,
+        &[
+            &["--lockstep", "--rate", "1000", "--second-instance", &second][..],
+            &LEVELS,
+        ]
+        .concat(),
+    );
+    assert!(v.passed.contains("single_instance.second"), "{:#}", v.json);
+    let cmdline = format!("sleep\0{marker}\0");
+    let left: Vec<i32> = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| c == cmdline.as_bytes())
+        })
+        .collect();
+    for &pid in &left {
+        // SAFETY: kill(2) on the leftover this test itself started.
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+    }
+    assert!(left.is_empty(), "left running: {left:?}");
 }
 
 #[test]

@@ -49,9 +49,10 @@ pub struct Trial {
     /// The range of `all` indices of the samples of the silence that show
     /// the trip (for the readback rules).
     pub tripped_samples: (usize, usize),
-    /// The longest the checker itself stalled during the silence, and the
-    /// longest stamp step of the driver's samples in it beyond one period
-    /// [ns]: what the machine, not the driver, can add to the trip time.
+    /// The stalls that can have delayed seeing the trip [ns]: the longest
+    /// stamp step beyond one period of the driver's samples up to it, or
+    /// the checker's own longest gap between polls right before it
+    /// received the sample that showed it, whichever is longer.
     pub stall_ns: u64,
     /// Samples from the resumption until one is enabled and clear again.
     pub recovered_after: Option<u64>,
@@ -184,7 +185,7 @@ impl Controller {
     fn wait(&mut self, deadline: Instant) -> Option<Sample> {
         let mut spins = 0u32;
         loop {
-            let read = self.ports.read_measurement();
+            let read = self.ports.read_next_measurement();
             let now = now_ns();
             self.polled(now);
             if let Ok(Some(m)) = read {
@@ -351,12 +352,24 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
     let mut last = first.m;
     // The command the last sample answered (its `command_seq`).
     let mut answered = last.command_seq;
+    // The last command counted in `answered_twice`.
+    let mut twice_for = 0u64;
     'cycles: for k in 0..3 * LOCKSTEP_PHASE {
         if k % PROBE_EVERY == PROBE_EVERY / 2 {
             l.probes += 1;
             std::thread::sleep(PROBE);
-            while let Ok(Some(m)) = c.ports.read_measurement() {
-                l.unasked += 1;
+            while let Ok(Some(m)) = c.ports.read_next_measurement() {
+                // A second answer to the command answered last came late;
+                // anything else is unasked.
+                if m.command_seq == answered && answered != 0 {
+                    l.double_answers += 1;
+                    if twice_for != answered {
+                        twice_for = answered;
+                        l.answered_twice += 1;
+                    }
+                } else {
+                    l.unasked += 1;
+                }
                 s.all.push(Sample {
                     m,
                     at_ns: now_ns(),
@@ -379,7 +392,8 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
             // answer, not the answer to this one.
             if x.m.command_seq == answered && answered != 0 && x.m.command_seq != seq {
                 l.double_answers += 1;
-                if extra == 0 {
+                if twice_for != answered {
+                    twice_for = answered;
                     l.answered_twice += 1;
                 }
                 extra += 1;
@@ -413,9 +427,12 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
     // An extra answer to the last command comes within microseconds.
     let settle = Instant::now() + Duration::from_millis(20);
     while let Some(x) = c.wait(settle) {
-        if x.m.command_seq == answered {
+        if x.m.command_seq == answered && answered != 0 {
             l.double_answers += 1;
-            l.answered_twice += 1;
+            if twice_for != answered {
+                twice_for = answered;
+                l.answered_twice += 1;
+            }
         } else {
             l.unasked += 1;
         }
@@ -477,21 +494,25 @@ fn realtime(c: &mut Controller, s: &mut Samples) {
         let give_up = Instant::now() + Duration::from_secs_f64(TRIAL_GIVE_UP);
         let mut stop_at = give_up;
         let mut prev_stamp = last.stamp_ns;
+        let mut driver_late = 0u64;
         let from = s.all.len();
         let mut shown_from = None;
         while let Some(x) = c.wait(stop_at) {
             s.all.push(x);
             let m = x.m;
             if trial.trip_seen.is_none() {
-                trial.stall_ns = trial
-                    .stall_ns
-                    .max(x.stall_before_ns)
-                    .max(m.stamp_ns.saturating_sub(prev_stamp).saturating_sub(period));
+                // The driver's own stalls up to the trip (its stamps).
+                driver_late =
+                    driver_late.max(m.stamp_ns.saturating_sub(prev_stamp).saturating_sub(period));
             }
             prev_stamp = m.stamp_ns;
             let shows = m.status & plant_status::WATCHDOG_TRIPPED != 0
                 || m.watchdog_trips > trial.trips_before;
             if shows && trial.trip_seen.is_none() {
+                // What delayed seeing the trip beyond the driver's duty:
+                // its own stalls, and the checker's, right before it
+                // received the sample that showed it.
+                trial.stall_ns = driver_late.max(x.stall_before_ns);
                 trial.trip_seen = Some((x.at_ns, m.stamp_ns));
                 shown_from = Some(s.all.len() - 1);
                 stop_at = Instant::now() + Duration::from_secs_f64(AFTER_TRIP);
