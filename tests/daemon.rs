@@ -374,7 +374,10 @@ fn run_against(
     answers: u64,
     autostart: bool,
     cycles: u64,
-) -> (flexlink::protocol::ControllerStatus, flexlink::runtime::LoopReport) {
+) -> (
+    flexlink::protocol::ControllerStatus,
+    flexlink::runtime::LoopReport,
+) {
     let p = prefix(tag);
     let opts = DaemonOptions {
         prefix: Some(p.clone()),
@@ -398,7 +401,10 @@ fn run_against(
                 if let Ok(s) = StatusSubscriber::open(&ipc) {
                     break s;
                 }
-                assert!(start.elapsed() < Duration::from_secs(60), "no status service");
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "no status service"
+                );
                 std::thread::sleep(Duration::from_millis(10));
             };
             let mut last = None;

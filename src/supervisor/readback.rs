@@ -137,21 +137,25 @@ impl ReadbackMonitor {
         self.count += 1;
     }
 
-    /// The range of output `k` (0 the torque, 1 + i channel i) over the
-    /// commands with `seq` in (last − window, last]; `None` if the ring
-    /// holds none of them.
-    fn range(&self, last: u64, k: usize) -> Option<(f64, f64)> {
+    /// The range of every output (0 the torque, 1 + i channel i) over the
+    /// commands with `seq` in (last − window, last], in one pass over the
+    /// ring; `None` if the ring holds none of them.
+    fn ranges(&self, last: u64) -> Option<[(f64, f64); 1 + MAX_CHANNELS]> {
         let first = last.saturating_sub(u64::from(self.params.window.max(1)) - 1);
         let kept = self.count.min(MAX_READBACK_WINDOW);
-        let mut r: Option<(f64, f64)> = None;
+        let mut r = [(f64::INFINITY, f64::NEG_INFINITY); 1 + MAX_CHANNELS];
+        let mut found = false;
         for s in &self.ring[..kept] {
             if s.seq < first || s.seq > last || s.seq == 0 {
                 continue;
             }
-            let x = if k == 0 { s.torque } else { s.v_pa[k - 1] };
-            r = Some(r.map_or((x, x), |(lo, hi)| (lo.min(x), hi.max(x))));
+            found = true;
+            for (k, range) in r.iter_mut().enumerate().take(1 + self.channels) {
+                let x = if k == 0 { s.torque } else { s.v_pa[k - 1] };
+                *range = (range.0.min(x), range.1.max(x));
+            }
         }
-        r
+        found.then_some(r)
     }
 
     /// Judges the readback of `m` (an accepted measurement); returns the
@@ -162,16 +166,13 @@ impl ReadbackMonitor {
         }
         self.samples += 1;
         let tripped = m.status & plant_status::WATCHDOG_TRIPPED != 0;
+        let ranges = if tripped || m.command_seq == 0 {
+            [(0.0, 0.0); 1 + MAX_CHANNELS]
+        } else {
+            self.ranges(m.command_seq)?
+        };
         let mut worst: Option<Disagreement> = None;
-        for k in 0..=self.channels {
-            let range = if tripped || m.command_seq == 0 {
-                (0.0, 0.0)
-            } else {
-                match self.range(m.command_seq, k) {
-                    Some(r) => r,
-                    None => return None,
-                }
-            };
+        for (k, &range) in ranges.iter().enumerate().take(1 + self.channels) {
             let (readback, tolerance, output) = if k == 0 {
                 (
                     m.readback_torque,

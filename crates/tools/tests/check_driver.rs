@@ -521,7 +521,10 @@ fn broken(fault: &str, lockstep: bool, expected: &[&str], may: &[&str]) {
     );
     wait_for_driver(&p, Duration::from_secs(60));
     let v = if lockstep {
-        check(&p, &[&["--lockstep", "--rate", "1000"][..], &LEVELS].concat())
+        check(
+            &p,
+            &[&["--lockstep", "--rate", "1000"][..], &LEVELS].concat(),
+        )
     } else {
         check(&p, &[&RT[..], &["3"]].concat())
     };
@@ -570,7 +573,17 @@ fn fails_on_the_right_clauses_against_broken_drivers() {
     broken("watchdog-50ms", false, &["watchdog.trip"], &[]);
     broken("repeat-seq", false, &["seq.increment"], &[]);
     broken("no-trip-count", false, &["watchdog.count"], &[]);
-    broken("ignore-enable", true, &["enable.zero_is_safe"], &[]);
+    // Its flags and its readback both show the outputs on.
+    broken(
+        "ignore-enable",
+        true,
+        &[
+            "enable.zero_is_safe",
+            "readback.enable_zero.torque",
+            "readback.enable_zero.voltage",
+        ],
+        &[],
+    );
     broken("extra-bit", true, &["status.defined"], &[]);
     // A free-running driver may or may not have published before the
     // checker attached: lockstep.first fails only in the second case.
@@ -650,7 +663,10 @@ fn fails_on_the_readback_and_link_clauses_against_broken_drivers() {
     let (_d, p) = faulty("none", "--lockstep");
     let v = check(&p, &["--lockstep", "--rate", "1000"]);
     assert_eq!(v.code, 3, "{:#}", v.json);
-    for id in ["readback.enable_zero.torque", "readback.enable_zero.voltage"] {
+    for id in [
+        "readback.enable_zero.torque",
+        "readback.enable_zero.voltage",
+    ] {
         assert!(v.not_verified.contains(id), "{id}: {:#}", v.json);
     }
 }
@@ -768,12 +784,16 @@ fn fails_on_channels_pacing_and_domain_mismatches() {
     let v = check(
         &p,
         &[
-            "--lockstep",
-            "--rate",
-            "1000",
-            "--iceoryx-config",
-            other.to_str().unwrap(),
-        ],
+            &[
+                "--lockstep",
+                "--rate",
+                "1000",
+                "--iceoryx-config",
+                other.to_str().unwrap(),
+            ][..],
+            &LEVELS,
+        ]
+        .concat(),
     );
     assert_passes(&v, "the driver's own domain");
 }

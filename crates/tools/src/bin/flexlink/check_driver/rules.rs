@@ -875,7 +875,7 @@ fn realtime_rules(report: &mut Report, s: &Samples, e: &Expect) {
     report.check(
         "seq.gaps",
         "§4",
-        increasing && rate <= MAX_SEQ_GAP_RATE,
+        rate <= MAX_SEQ_GAP_RATE,
         format!(
             "{lost} samples lost in gaps over {published} published; {lost_late} while the checker \
              itself was stalled a period or more, {driver_lost} not ({:.3} %)",

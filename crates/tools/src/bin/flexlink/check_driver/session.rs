@@ -328,6 +328,9 @@ const LOCKSTEP_PHASE: u64 = 500;
 const PROBE_EVERY: u64 = 250;
 /// How long a silence probe waits for an unasked sample.
 const PROBE: Duration = Duration::from_millis(20);
+/// How long the checker waits for a second answer to a lockstep command
+/// before a silence probe.
+const EXTRA_ANSWER_WAIT: Duration = Duration::from_millis(2);
 /// The most extra answers to one command the checker takes before it
 /// gives up on the command (a driver that publishes without end).
 const MAX_EXTRA_ANSWERS: u64 = 8;
@@ -357,11 +360,11 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
     'cycles: for k in 0..3 * LOCKSTEP_PHASE {
         if k % PROBE_EVERY == PROBE_EVERY / 2 {
             l.probes += 1;
-            std::thread::sleep(PROBE);
-            while let Ok(Some(m)) = c.ports.read_next_measurement() {
-                // A second answer to the command answered last came late;
-                // anything else is unasked.
-                if m.command_seq == answered && answered != 0 {
+            // A second answer to the last command comes within
+            // microseconds: take it as such first…
+            let settle = Instant::now() + EXTRA_ANSWER_WAIT;
+            while let Some(x) = c.wait(settle) {
+                if x.m.command_seq == answered && answered != 0 {
                     l.double_answers += 1;
                     if twice_for != answered {
                         twice_for = answered;
@@ -370,6 +373,13 @@ fn lockstep(c: &mut Controller, s: &mut Samples) {
                 } else {
                     l.unasked += 1;
                 }
+                last = x.m;
+                s.all.push(x);
+            }
+            // …then anything during the silence is unasked.
+            std::thread::sleep(PROBE);
+            while let Ok(Some(m)) = c.ports.read_next_measurement() {
+                l.unasked += 1;
                 s.all.push(Sample {
                     m,
                     at_ns: now_ns(),
