@@ -132,6 +132,8 @@ fn measurement_table_matches() {
             status: "u32",
             watchdog_trips: "u64",
             truth: "PlantTruth",
+            readback_torque: "f64",
+            readback_v_pa: "[f64; 8]",
         }),
     );
 }
@@ -210,6 +212,10 @@ fn status_table_matches() {
             reserved: "u32",
             identify_cycle: "u64",
             identify_total: "u64",
+            link_seq_gaps: "u64",
+            link_repeated_stamps: "u64",
+            link_double_answers: "u64",
+            readback_samples: "u64",
         }),
     );
 }
