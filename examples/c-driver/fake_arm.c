@@ -36,7 +36,9 @@ static int32_t read_sensors(void *user, const FlexlinkTick *tick, FlexlinkMeasur
     }
     m->theta = a->theta, m->theta_dot = a->theta_dot, m->force = force(a);
     for (int i = 0; i < 4; i++) m->v_ps[i] = 1e-3 * m->force;
-    m->status = FLEXLINK_STATUS_SIMULATED; /* fake, no ground truth */
+    m->readback_torque = a->torque; /* what it applies, read back */
+    memcpy(m->readback_v_pa, a->v_pa, sizeof a->v_pa);
+    m->status = FLEXLINK_STATUS_SIMULATED | FLEXLINK_STATUS_READBACK_VALID; /* no truth */
     return 0;
 }
 

@@ -36,6 +36,10 @@
 //   degraded), and two fault bits ([`fault::FORCE_SENSOR`],
 //   [`fault::LIMIT_CYCLE`]); the measurement and the command keep their
 //   v2 layout, but every name moves with the version.
+// - v4: the output readback in the [`Measurement`]
+//   ([`Measurement::readback_torque`], [`Measurement::readback_v_pa`],
+//   [`plant_status::READBACK_VALID`]), the link counters and readback
+//   count of [`ControllerStatus`], and [`fault::READBACK`].
 #define FLEXLINK_PROTOCOL_VERSION 4
 
 // [`flexlink_driver_run`]: the run ended normally (a signal, or
@@ -72,6 +76,10 @@
 // `Measurement::status`: a scripted run has ended (a simulator sets it;
 // the kit then stops).
 #define FLEXLINK_STATUS_FINISHED (1 << 5)
+
+// `Measurement::status`: `readback_torque` and `readback_v_pa` hold what
+// the drive and the amplifiers report applying (protocol v4).
+#define FLEXLINK_STATUS_READBACK_VALID (1 << 6)
 
 // Where the driver serves, how it is paced, and the real-time set-up of
 // its loop thread. Start from [`flexlink_driver_default_options`].
@@ -184,6 +192,15 @@ typedef struct FlexlinkMeasurement {
   uint64_t watchdog_trips;
   // Simulator ground truth, valid only with [`plant_status::TRUTH_VALID`].
   struct FlexlinkPlantTruth truth;
+  // The joint torque the motor drive reports applying [N·m], + towards
+  // the surface (protocol v4); valid only with
+  // [`plant_status::READBACK_VALID`], 0 otherwise. Zero in the safe
+  // state and while the watchdog is tripped.
+  double readback_torque;
+  // The voltages the piezo amplifiers report applying [V] (protocol v4);
+  // the first `channels` valid with [`plant_status::READBACK_VALID`],
+  // every entry 0 otherwise.
+  double readback_v_pa[FLEXLINK_MAX_CHANNELS];
 } FlexlinkMeasurement;
 
 // `read`: sample the sensors at `tick` into `m` (it comes zeroed): `theta`

@@ -77,6 +77,9 @@ pub const FLEXLINK_STATUS_LOCKSTEP: u32 = 1 << 4;
 /// `Measurement::status`: a scripted run has ended (a simulator sets it;
 /// the kit then stops).
 pub const FLEXLINK_STATUS_FINISHED: u32 = 1 << 5;
+/// `Measurement::status`: `readback_torque` and `readback_v_pa` hold what
+/// the drive and the amplifiers report applying (protocol v4).
+pub const FLEXLINK_STATUS_READBACK_VALID: u32 = 1 << 6;
 
 // The C names carry the protocol's values; a change there fails the build.
 const _: () = {
@@ -86,6 +89,7 @@ const _: () = {
     assert!(FLEXLINK_STATUS_TRUTH_VALID == plant_status::TRUTH_VALID);
     assert!(FLEXLINK_STATUS_LOCKSTEP == plant_status::LOCKSTEP);
     assert!(FLEXLINK_STATUS_FINISHED == plant_status::FINISHED);
+    assert!(FLEXLINK_STATUS_READBACK_VALID == plant_status::READBACK_VALID);
 };
 
 /// When a sample is taken, as the kit tells the `read` callback (the kit's

@@ -98,7 +98,15 @@ fn check_driver_passes_the_c_example() {
     let out = Kid::spawn(
         Command::new(cli())
             .args(["check-driver", "--json", "--prefix", &p])
-            .args(["--lockstep", "--rate", "1000", "--torque", "0.01"])
+            .args([
+                "--lockstep",
+                "--rate",
+                "1000",
+                "--torque",
+                "0.1",
+                "--voltage",
+                "1",
+            ])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped()),
     )

@@ -92,7 +92,14 @@ impl Hardware for Rig {
         m.theta = self.theta;
         m.theta_dot = self.theta_dot;
         m.force = self.force();
-        m.status = plant_status::SIMULATED;
+        // YOUR HARDWARE: if the drive and the amplifiers report what they
+        // apply (drive current, monitor outputs), put it here and set
+        // READBACK_VALID: `flexlink check-driver` can then verify the safe
+        // state, and flexlinkd latches READBACK when it disagrees with the
+        // command. Without it the checker says "outputs NOT verified".
+        m.readback_torque = self.torque;
+        m.readback_v_pa = self.v_pa;
+        m.status = plant_status::SIMULATED | plant_status::READBACK_VALID;
         Ok(())
     }
 }
