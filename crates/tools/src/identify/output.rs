@@ -327,22 +327,6 @@ pub fn id_toml(
     })
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn an_axis_is_widened_only_past_its_range() {
-        assert_eq!(widen(&[0.8, 1.0, 1.2], 0.1), None);
-        assert_eq!(widen(&[0.8, 1.0, 1.2], 0.3), Some(vec![0.7, 1.0, 1.3]));
-        assert_eq!(widen(&[1.0], 0.06), Some(vec![0.94, 1.0, 1.06]));
-        assert_eq!(widen(&[1.0], 0.001), None);
-        // One side only: the other extreme stays.
-        assert_eq!(widen(&[0.5, 1.0, 1.05], 0.2), Some(vec![0.5, 1.0, 1.2]));
-        assert_eq!(widen(&[1.0], 2.0), Some(vec![0.01, 1.0, 3.0]));
-    }
-}
-
 /// The per-mode damping ID.toml gets: the fitted ζ of every identified
 /// mode, and for each mode the experiment did not reach, the least fitted ζ.
 ///
@@ -375,4 +359,20 @@ pub fn written_damping(grey: &GreyBox, x: &[f64]) -> Vec<f64> {
         }
     }
     zeta
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_axis_is_widened_only_past_its_range() {
+        assert_eq!(widen(&[0.8, 1.0, 1.2], 0.1), None);
+        assert_eq!(widen(&[0.8, 1.0, 1.2], 0.3), Some(vec![0.7, 1.0, 1.3]));
+        assert_eq!(widen(&[1.0], 0.06), Some(vec![0.94, 1.0, 1.06]));
+        assert_eq!(widen(&[1.0], 0.001), None);
+        // One side only: the other extreme stays.
+        assert_eq!(widen(&[0.5, 1.0, 1.05], 0.2), Some(vec![0.5, 1.0, 1.2]));
+        assert_eq!(widen(&[1.0], 2.0), Some(vec![0.01, 1.0, 3.0]));
+    }
 }
