@@ -52,8 +52,9 @@
 //!
 //! # Size and throughput
 //!
-//! A [`CycleRecord`] is 456 bytes in memory, so a ring holding one second
-//! at 10 kHz takes 4.6 MB. In the file, one cycle costs 644 bytes before
+//! A [`CycleRecord`] is 528 bytes in memory (the measurement with its v4
+//! readback, which is not recorded), so a ring holding one second at 10 kHz
+//! takes 5.3 MB. In the file, one cycle costs 644 bytes before
 //! compression (four CDR messages and their MCAP record headers; `/mode`
 //! only on change) and, measured on the default 3 s run (lockstep, 10 kHz),
 //! 192 bytes after it with structural control and 125 without
@@ -305,6 +306,6 @@ mod tests {
 
     #[test]
     fn record_size_is_as_documented() {
-        assert_eq!(CycleRecord::SIZE, 456);
+        assert_eq!(CycleRecord::SIZE, 528);
     }
 }
