@@ -82,12 +82,14 @@ fn drive(profile: Profile) {
         // This rigid stand-in (no link, no tip mass) is not the plant the
         // flexlink law was synthesised on: its torque row (joint and force
         // rate) drives the stiffer contact unstable and the torque
-        // interlock latches. A softer contact keeps every mode reachable;
+        // interlock latches. A softer contact keeps every mode reachable
+        // (with the gains re-synthesised for the corrected α, 3e4 no longer
+        // reaches Regulate; 5e3…2e4 all do);
         // this test is about allocations, the loop on the real model is
         // checked in tests/e2e_demo.rs.
         ke: match profile {
             Profile::Paper => 1.0e6,
-            Profile::Flexlink => 3.0e4,
+            Profile::Flexlink => 1.0e4,
         },
         theta: 0.0,
         theta_dot: 0.0,

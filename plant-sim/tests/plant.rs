@@ -185,7 +185,8 @@ fn flags_truth_and_finish() {
         ..PlantOptions::default()
     });
     let m = p.initial_measurement();
-    let base = plant_status::SIMULATED | plant_status::TRUTH_VALID;
+    // The simulator reports what its drive and amplifiers apply (v4).
+    let base = plant_status::SIMULATED | plant_status::TRUTH_VALID | plant_status::READBACK_VALID;
     assert_eq!(m.status, base);
     assert_eq!(m.channels, 4);
     assert_eq!(m.truth.surface_y, 0.05);
