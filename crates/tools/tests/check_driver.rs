@@ -585,18 +585,23 @@ fn fails_on_the_right_clauses_against_broken_drivers() {
         &[],
     );
     broken("extra-bit", true, &["status.defined"], &[]);
-    // A free-running driver may or may not have published before the
-    // checker attached: lockstep.first fails only in the second case.
+    // A free-running driver publishes while the checker is silent: that is
+    // the clause it breaks whatever the timing. How its other samples read
+    // depends on when they fall between the checker's commands: as answers
+    // with wrong seq or stamps, or (each naming the last command) as double
+    // answers; and it may or may not have published before the checker
+    // attached (lockstep.first). Seen both ways on a loaded machine.
     broken(
         "free-run",
         true,
+        &["lockstep.unasked"],
         &[
-            "lockstep.unasked",
+            "lockstep.first",
+            "lockstep.double_answer",
             "lockstep.answer",
             "lockstep.stamp",
             "seq.increment",
         ],
-        &["lockstep.first", "lockstep.double_answer"],
     );
     broken(
         "wrong-type",
