@@ -71,13 +71,19 @@ pub struct Disagreement {
 
 impl core::fmt::Display for Disagreement {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let (name, unit) = match self.output {
-            Output::Torque => ("torque".to_string(), "N·m"),
-            Output::Voltage(i) => (format!("v_pa[{i}]"), "V"),
+        let unit = match self.output {
+            Output::Torque => {
+                f.write_str("output readback torque")?;
+                "N·m"
+            }
+            Output::Voltage(i) => {
+                write!(f, "output readback v_pa[{i}]")?;
+                "V"
+            }
         };
         write!(
             f,
-            "output readback {name} = {:.4} {unit}: expected within {:.4} {unit} of the commands \
+            " = {:.4} {unit}: expected within {:.4} {unit} of the commands \
              in effect, [{:.4}, {:.4}] {unit}",
             self.readback, self.tolerance, self.range.0, self.range.1
         )
