@@ -250,11 +250,11 @@ fn answer(f: &InFlight, r: &OperatorReply) -> ControlResponse {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
     use crate::controller::{Controller, ControllerParams};
     use crate::protocol::{mode, param};
     use crate::runtime::decide;
-    use crate::stability::force_margin::KpfLimits;
+    use flexlink_model::config::Config;
+    use flexlink_model::stability::force_margin::KpfLimits;
 
     const MS: u64 = 1_000_000;
 

@@ -25,12 +25,12 @@
 //! them and parks nothing; the next [`Controller::step`] applies every
 //! parked change at its start, so a cycle never runs with half an update. K_pf and f_d
 //! are checked against a table of the largest stable K_pf per f_d
-//! ([`KpfLimits`], computed off-line by [`crate::stability::force_margin`]):
+//! ([`KpfLimits`], computed off-line by [`flexlink_model::stability::force_margin`]):
 //! raising f_d stiffens the linearised contact and can make a K_pf unstable
 //! that was fine before.
 //!
 //! # Identify
-//! In the identification experiment ([`crate::identify`]) the joint PD of
+//! In the identification experiment ([`flexlink_model::identify`]) the joint PD of
 //! the approach law (`control.approach.kp`, `kd`) holds the hub at the
 //! angle it had on entry, the plan's torque is added to the PD's, the
 //! plan's voltages go to the plates open loop (no structural law), and
@@ -44,24 +44,25 @@
 
 use core::fmt;
 
-use crate::config::{
-    Compact, Compact4, Config, ConfigErrors, FlexlinkGains, Gains, Profile, validate_gains,
-};
 use crate::law::approach::{ApproachLaw, TipSpeedRamp};
-use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::law::force_law::ForceLaw;
 use crate::law::piezo_damping::PiezoDamping;
-use crate::law::rate_feedback::{
-    DiscreteSs, LawInput, RateFeedback, RateFeedbackDesign, RateFeedbackError, Y_FORCE, Y_THETA,
-    Y_THETA_DOT, Y_VPS,
-};
+use crate::law::rate_feedback::RateFeedback;
 use crate::law::saturation::Limits;
 use crate::law::{ChannelVector, GainMatrix, MAX_CHANNELS, padded_gain};
 use crate::protocol::{Command, Measurement, param};
-use crate::stability::force_margin::KpfLimits;
 use crate::supervisor::{
     Degrade, Event, Events, Mode, Operator, OperatorRefusal, Supervisor, SupervisorParams,
 };
+use flexlink_model::config::{
+    Compact, Compact4, Config, ConfigErrors, FlexlinkGains, Gains, Profile, validate_gains,
+};
+use flexlink_model::discrete::differentiator::{Coefficients, DifferentiatorError, Discretisation};
+use flexlink_model::discrete::rate_feedback::{
+    DiscreteSs, LawInput, RateFeedbackDesign, RateFeedbackError, Y_FORCE, Y_THETA, Y_THETA_DOT,
+    Y_VPS,
+};
+use flexlink_model::stability::force_margin::KpfLimits;
 
 /// Why [`ControllerParams`] could not be built.
 #[derive(Debug, Clone, PartialEq)]
@@ -166,7 +167,7 @@ pub struct ControllerParams {
     pub kpf_limits: KpfLimits,
     /// The identification experiment (`[identify]`); `None`: `identify`
     /// is refused.
-    pub identify: Option<crate::identify::Plan>,
+    pub identify: Option<flexlink_model::identify::Plan>,
 }
 
 impl ControllerParams {
@@ -185,13 +186,15 @@ impl ControllerParams {
         config.validate()?;
         let m = config.channels();
         validate_gains(gains, m)?;
-        let pad = |g: &crate::config::SquareGain, key: &str| {
+        let pad = |g: &flexlink_model::config::SquareGain, key: &str| {
             padded_gain(g.matrix()).ok_or_else(|| {
-                ParamsError::Config(ConfigErrors(vec![crate::config::ConfigError::Invalid {
-                    key: key.into(),
-                    value: format!("{g:?}"),
-                    rule: format!("must be {m}x{m} and finite"),
-                }]))
+                ParamsError::Config(ConfigErrors(vec![
+                    flexlink_model::config::ConfigError::Invalid {
+                        key: key.into(),
+                        value: format!("{g:?}"),
+                        rule: format!("must be {m}x{m} and finite"),
+                    },
+                ]))
             })
         };
         let c = &config.control;
@@ -201,7 +204,7 @@ impl ControllerParams {
             (Profile::Paper, _) => None,
             (Profile::Flexlink, None) => return Err(ParamsError::MissingFlexlinkGains),
             (Profile::Flexlink, Some(g)) => {
-                crate::config::validate_flexlink_gains(g, m)?;
+                flexlink_model::config::validate_flexlink_gains(g, m)?;
                 let law = RateFeedbackDesign::from_gains(g).map_err(ParamsError::RateFeedback)?;
                 Some(law.discretise(period).map_err(ParamsError::RateFeedback)?)
             }
@@ -242,9 +245,13 @@ impl ControllerParams {
             supervisor: SupervisorParams::from_config(config),
             kpf_limits: KpfLimits::none(),
             identify: Some(
-                crate::identify::Plan::new(&config.identify, c.rate_hz, m).map_err(|e| {
-                    ParamsError::Config(ConfigErrors(vec![crate::config::ConfigError::from(e)]))
-                })?,
+                flexlink_model::identify::Plan::new(&config.identify, c.rate_hz, m).map_err(
+                    |e| {
+                        ParamsError::Config(ConfigErrors(vec![
+                            flexlink_model::config::ConfigError::from(e),
+                        ]))
+                    },
+                )?,
             ),
         })
     }
@@ -480,7 +487,7 @@ pub struct Controller {
     /// The angle the identification holds the hub at [rad].
     hold_theta: f64,
     /// This cycle's excitation (a field, so `step` needs no stack copy).
-    excitation: crate::identify::Excitation,
+    excitation: flexlink_model::identify::Excitation,
     events: Events,
     pending: Events,
     counters: Counters,
@@ -501,7 +508,7 @@ impl Controller {
                 identify_total: params
                     .identify
                     .as_ref()
-                    .map_or(0, crate::identify::Plan::total_cycles),
+                    .map_or(0, flexlink_model::identify::Plan::total_cycles),
                 ..params.supervisor
             }),
             force: params.force,
@@ -512,7 +519,7 @@ impl Controller {
             approach_origin: None,
             prime_piezo: true,
             hold_theta: 0.0,
-            excitation: crate::identify::Excitation::default(),
+            excitation: flexlink_model::identify::Excitation::default(),
             events: Events::new(),
             pending: Events::new(),
             counters: Counters::default(),
@@ -901,9 +908,9 @@ fn law_input(s: &crate::supervisor::Sample, channels: usize) -> LawInput {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{SquareGain, parse_toml};
     use crate::protocol::{fault, mode, plant_status, request_kind};
     use crate::supervisor::Cause;
+    use flexlink_model::config::{SquareGain, parse_toml};
 
     const T: f64 = 1e-4;
 
@@ -962,7 +969,7 @@ mod tests {
     fn params_from_default_config() {
         let mut cfg = Config::embedded_default().unwrap();
         cfg.control.profile = Profile::Paper;
-        let g: Gains = parse_toml(crate::config::DEFAULT_GAINS_TOML).unwrap();
+        let g: Gains = parse_toml(flexlink_model::config::DEFAULT_GAINS_TOML).unwrap();
         let p = ControllerParams::from_config(&cfg, &g, None, false).unwrap();
         assert_eq!(p.lever, 0.5);
         assert_eq!(p.period, 1e-4);
@@ -1533,7 +1540,7 @@ mod tests {
         assert_safe(&c.step(Some(&meas(k, 0.1, 0.0, 0.0, V)), 0.0));
         c.operator(request_kind::IDENTIFY).unwrap();
         let mut n_identify = 0u64;
-        let mut exc = crate::identify::Excitation::default();
+        let mut exc = flexlink_model::identify::Excitation::default();
         let mut ramped = false;
         while n_identify <= total + 5 {
             k += 1;

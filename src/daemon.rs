@@ -28,13 +28,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use crate::bridge::OperatorBridge;
-use crate::config::Compact4;
-use crate::config::PreflightMode;
-use crate::config::{Config, Loaded, Profile, VerifiedRanges};
 use crate::controller::{Controller, ControllerParams};
 use crate::io::ipc::{ControlCall, ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
-use crate::law::differentiator::Coefficients;
-use crate::model::StructuralModel;
 use crate::protocol::{ControllerStatus, preflight};
 use crate::rt::alloc;
 use crate::rt::clock::now_ns;
@@ -45,11 +40,16 @@ use crate::rt::{RtSetupError, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
-use crate::stability::closed_loop::{ControllerMatrices, paper_controller};
-use crate::stability::force_margin::{ForceLoopParams, KpfError, check_kpf, kpf_limits};
-use crate::stability::robust::{configured_report, robustness_report, sampled_kpf_limits};
-use crate::stability::verified::outside;
 use crate::telemetry::{Recorder, RecordingInfo};
+use flexlink_model::config::Compact4;
+use flexlink_model::config::PreflightMode;
+use flexlink_model::config::{Config, Loaded, Profile, VerifiedRanges};
+use flexlink_model::discrete::differentiator::Coefficients;
+use flexlink_model::model::StructuralModel;
+use flexlink_model::stability::closed_loop::{ControllerMatrices, paper_controller};
+use flexlink_model::stability::force_margin::{ForceLoopParams, KpfError, check_kpf, kpf_limits};
+use flexlink_model::stability::robust::{configured_report, robustness_report, sampled_kpf_limits};
+use flexlink_model::stability::verified::outside;
 
 /// What `flexlinkd` was asked to do (its command line).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -623,7 +623,7 @@ pub fn run(
 
     let mut ipc = IpcOptions::from(&cfg.ipc);
     ipc.iceoryx_config = opts.iceoryx_config.clone();
-    let setup = crate::rt::setup::from_config(&cfg.rt, opts.require_rt);
+    let setup = cfg.rt.setup(opts.require_rt);
     if opts.strict_rt {
         alloc::set_strict(true);
     }

@@ -16,17 +16,13 @@
 #![deny(missing_docs)]
 
 pub mod bridge;
-pub mod config;
 pub mod controller;
 pub mod daemon;
-pub mod identify;
 pub mod io;
 pub mod law;
 pub mod logging;
-pub mod model;
 pub mod rt;
 pub mod runtime;
-pub mod stability;
 pub mod supervisor;
 pub mod telemetry;
 

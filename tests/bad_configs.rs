@@ -33,7 +33,7 @@ fn table_at<'a>(t: &'a mut toml::Table, parts: &[&str]) -> &'a mut toml::Table {
 /// Writes the default config with `edits` applied (and the default gains,
 /// or `gains` if given) into `dir`.
 fn write_config(dir: &Path, edits: &[Edit], gains: Option<&str>) -> PathBuf {
-    let mut t: toml::Table = flexlink::config::DEFAULT_TOML.parse().unwrap();
+    let mut t: toml::Table = flexlink_model::config::DEFAULT_TOML.parse().unwrap();
     for e in edits {
         let (path, value) = match e {
             Edit::Set(p, v) => (*p, Some(*v)),
@@ -56,12 +56,12 @@ fn write_config(dir: &Path, edits: &[Edit], gains: Option<&str>) -> PathBuf {
     std::fs::write(&p, toml::to_string(&t).unwrap()).unwrap();
     std::fs::write(
         dir.join("gains.toml"),
-        gains.unwrap_or(flexlink::config::DEFAULT_GAINS_TOML),
+        gains.unwrap_or(flexlink_model::config::DEFAULT_GAINS_TOML),
     )
     .unwrap();
     std::fs::write(
         dir.join("gains-flexlink.toml"),
-        flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+        flexlink_model::config::DEFAULT_FLEXLINK_GAINS_TOML,
     )
     .unwrap();
     p
@@ -239,7 +239,7 @@ fn default_keys() -> Vec<(Vec<String>, String)> {
             }
         }
     }
-    let t: toml::Table = flexlink::config::DEFAULT_TOML.parse().unwrap();
+    let t: toml::Table = flexlink_model::config::DEFAULT_TOML.parse().unwrap();
     let mut out = Vec::new();
     walk(&t, &mut Vec::new(), &mut out);
     out
@@ -252,13 +252,13 @@ proptest! {
     fn random_tables_never_panic(t in prop::collection::btree_map("[a-z_.]{1,12}", value(), 0..8)) {
         let table: toml::Table = t.into_iter().collect();
         if let Ok(text) = toml::to_string(&table) {
-            let _ = flexlink::config::Config::from_toml(&text);
+            let _ = flexlink_model::config::Config::from_toml(&text);
         }
     }
 
     #[test]
     fn random_text_never_panics(text in "\\PC{0,200}") {
-        let _ = flexlink::config::Config::from_toml(&text);
+        let _ = flexlink_model::config::Config::from_toml(&text);
     }
 
     #[test]
@@ -266,7 +266,7 @@ proptest! {
         picks in prop::collection::vec((any::<prop::sample::Index>(), prop::option::of(value())), 1..5)
     ) {
         let keys = default_keys();
-        let mut t: toml::Table = flexlink::config::DEFAULT_TOML.parse().unwrap();
+        let mut t: toml::Table = flexlink_model::config::DEFAULT_TOML.parse().unwrap();
         for (idx, new) in picks {
             let (path, key) = idx.get(&keys);
             // An earlier pick may have replaced a parent table: skip then.
@@ -287,17 +287,17 @@ proptest! {
             }
         }
         if let Ok(text) = toml::to_string(&t) {
-            let _ = flexlink::config::Config::from_toml(&text);
+            let _ = flexlink_model::config::Config::from_toml(&text);
         }
     }
 
     #[test]
     fn mutated_default_text_never_panics(cut in 0usize..4000, insert in "\\PC{0,8}") {
-        let d = flexlink::config::DEFAULT_TOML;
+        let d = flexlink_model::config::DEFAULT_TOML;
         let mut at = cut.min(d.len());
         while !d.is_char_boundary(at) { at -= 1; }
         let text = format!("{}{}{}", &d[..at], insert, &d[at..]);
-        let _ = flexlink::config::Config::from_toml(&text);
+        let _ = flexlink_model::config::Config::from_toml(&text);
     }
 }
 

@@ -34,8 +34,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use common::{Kid, prefix};
-use flexlink::config::{DEFAULT_FLEXLINK_GAINS_TOML, DEFAULT_GAINS_TOML, DEFAULT_TOML};
 use flexlink::daemon::{self, DaemonError, DaemonOptions};
+use flexlink_model::config::{DEFAULT_FLEXLINK_GAINS_TOML, DEFAULT_GAINS_TOML, DEFAULT_TOML};
 
 // ------------------------------------------------------------- random
 

@@ -6,12 +6,12 @@
 //! operator requests, refusals and a fault, against a small rigid-link
 //! plant with Hertz contact. Zero allocations are allowed.
 
-use flexlink::config::{Config, Gains, Profile, SquareGain};
 use flexlink::controller::{Controller, ControllerParams, ParamUpdate};
 use flexlink::protocol::{MAX_CHANNELS, Measurement, request_kind};
 use flexlink::rt::alloc::{enter_rt_section, leave_rt_section, thread_rt_counts};
-use flexlink::stability::force_margin::KpfLimits;
 use flexlink::supervisor::{Event, Mode};
+use flexlink_model::config::{Config, Gains, Profile, SquareGain};
+use flexlink_model::stability::force_margin::KpfLimits;
 
 // The project's counting allocator (`rt::alloc`), as flexlinkd installs
 // it: this thread's calls inside its RT section are counted.
@@ -188,8 +188,9 @@ fn drive(profile: Profile) {
 fn identify_excitation_never_allocates() {
     let cfg = Config::load(None).unwrap().config;
     let plan =
-        flexlink::identify::Plan::new(&cfg.identify, cfg.control.rate_hz, cfg.channels()).unwrap();
-    let mut out = flexlink::identify::Excitation::default();
+        flexlink_model::identify::Plan::new(&cfg.identify, cfg.control.rate_hz, cfg.channels())
+            .unwrap();
+    let mut out = flexlink_model::identify::Excitation::default();
     let mut sum = 0.0;
     let (allocations_before, _) = thread_rt_counts();
     enter_rt_section();

@@ -91,6 +91,22 @@ fn the_daemon_and_the_simulator_link_no_offline_tools() {
     let offline = ["plotters", "slsqp", "rmpfit", "rustfft"];
     assert_none("flexlink", &offline);
     assert_none("plant-sim", &offline);
+    assert_none("flexlink-model", &offline);
+}
+
+/// The model crate sits under both processes and links neither, and the
+/// simulator shares the model and the config with the controller, never
+/// the controller's code.
+#[test]
+fn the_model_crate_is_below_the_controller_and_the_simulator() {
+    assert_none(
+        "flexlink-model",
+        &["flexlink", "plant-sim", "flexlink-tools", "flexlink-driver"],
+    );
+    assert!(tree("flexlink").iter().any(|c| c == "flexlink-model"));
+    let sim = tree("plant-sim");
+    assert!(sim.iter().any(|c| c == "flexlink-model"), "{sim:?}");
+    assert_none("plant-sim", &["flexlink", "flexlink-tools"]);
 }
 
 /// A C driver links the C library, which is the kit behind a C ABI and adds

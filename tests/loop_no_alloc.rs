@@ -16,7 +16,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use flexlink::bridge::OperatorBridge;
-use flexlink::config::Config;
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
 use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
@@ -31,6 +30,7 @@ use flexlink::rt::events::event_queue;
 use flexlink::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
+use flexlink_model::config::Config;
 
 #[global_allocator]
 static ALLOC: CountingAlloc = CountingAlloc::new();

@@ -75,8 +75,8 @@ fn python_mcap_reads_the_recording() {
     let path = std::env::temp_dir().join(format!("flexlink-py-{}.mcap", std::process::id()));
     let n = 300u64;
     let info = RecordingInfo {
-        config_toml: flexlink::config::DEFAULT_TOML.into(),
-        gains_toml: flexlink::config::DEFAULT_GAINS_TOML.into(),
+        config_toml: flexlink_model::config::DEFAULT_TOML.into(),
+        gains_toml: flexlink_model::config::DEFAULT_GAINS_TOML.into(),
         ..Default::default()
     };
     let (mut rec, mut sink) = Recorder::start(&path, &info, n as usize).unwrap();

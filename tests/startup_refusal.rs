@@ -6,14 +6,14 @@
 mod common;
 
 use common::*;
-use flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML;
 use flexlink::daemon::{self as fdaemon, DaemonError, DaemonOptions};
 use flexlink::runtime::LoopShared;
+use flexlink_model::config::DEFAULT_FLEXLINK_GAINS_TOML;
 use std::sync::Arc;
 
 /// The flexlink gains with every rate gain scaled by `k`.
 fn scaled_flexlink_gains(k: f64) -> String {
-    let mut g: flexlink::config::FlexlinkGains =
+    let mut g: flexlink_model::config::FlexlinkGains =
         toml::from_str(DEFAULT_FLEXLINK_GAINS_TOML).unwrap();
     for row in &mut g.rate_gain {
         for x in row.iter_mut() {
@@ -80,7 +80,7 @@ fn the_paper_gains_are_refused_on_the_robustness_set_unless_told() {
 
 #[test]
 fn the_shipped_gains_pass_every_plant_of_the_set() {
-    let cfg = flexlink::config::Config::load(None).unwrap();
+    let cfg = flexlink_model::config::Config::load(None).unwrap();
     let params = flexlink::controller::ControllerParams::from_config(
         &cfg.config,
         &cfg.gains,
@@ -90,7 +90,7 @@ fn the_shipped_gains_pass_every_plant_of_the_set() {
     .unwrap();
     let ctl = fdaemon::loop_controller(&params, true);
     fdaemon::check_robustness(&cfg.config, &ctl, None).expect("shipped gains refused");
-    let report = flexlink::stability::robust::robustness_report(&cfg.config, &ctl).unwrap();
+    let report = flexlink_model::stability::robust::robustness_report(&cfg.config, &ctl).unwrap();
     assert_eq!(report.plants.len(), 163);
     assert!(report.unstable().next().is_none());
     assert!(
@@ -104,7 +104,7 @@ fn the_shipped_gains_pass_every_plant_of_the_set() {
     let paper = flexlink::controller::ControllerParams::from_config(
         &{
             let mut c = cfg.config.clone();
-            c.control.profile = flexlink::config::Profile::Paper;
+            c.control.profile = flexlink_model::config::Profile::Paper;
             c
         },
         &cfg.gains,
@@ -114,18 +114,18 @@ fn the_shipped_gains_pass_every_plant_of_the_set() {
     .unwrap();
     let paper_ctl = fdaemon::loop_controller(&paper, true);
     for edit in [
-        (|c: &mut flexlink::config::Config| c.plant.output_delay = 20e-6) as fn(&mut _),
+        (|c: &mut flexlink_model::config::Config| c.plant.output_delay = 20e-6) as fn(&mut _),
         |c| c.plant.exact_sensor = true,
     ] {
         let mut c = cfg.config.clone();
         edit(&mut c);
-        let r = flexlink::stability::robust::robustness_report(&c, &paper_ctl).unwrap();
+        let r = flexlink_model::stability::robust::robustness_report(&c, &paper_ctl).unwrap();
         assert!(
             r.plants[0].regimes.iter().any(|v| v.radius >= 1.0),
             "{:?}",
             r.plants[0]
         );
-        let r = flexlink::stability::robust::robustness_report(&c, &ctl).unwrap();
+        let r = flexlink_model::stability::robust::robustness_report(&c, &ctl).unwrap();
         assert!(
             r.plants[0].regimes.iter().all(|v| v.radius < 1.0),
             "{:?}",

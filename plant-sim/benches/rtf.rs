@@ -11,7 +11,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use flexlink::config::Config;
+use flexlink_model::config::Config;
 use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
 use plant_sim::{Plant, PlantOptions, Watch};
 

@@ -21,7 +21,7 @@
 //! a digital drive refuses a value it cannot represent, and 0 is the safe
 //! one.
 
-use flexlink::model::StructuralModel;
+use flexlink_model::model::StructuralModel;
 use flexlink_protocol::MAX_CHANNELS;
 use nalgebra::DMatrix;
 use rand::rngs::SmallRng;
@@ -415,7 +415,7 @@ pub struct Sensors {
 
 impl Sensors {
     /// Sensors from `[plant.sensors]` for `channels` piezo channels.
-    pub fn new(cfg: &flexlink::config::SensorNoiseConfig, channels: usize) -> Self {
+    pub fn new(cfg: &flexlink_model::config::SensorNoiseConfig, channels: usize) -> Self {
         Self {
             force: ForceSensor::new(
                 cfg.force_noise,

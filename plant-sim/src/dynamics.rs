@@ -12,7 +12,7 @@
 //! ```
 //!
 //! M, B, K, J_e, B_τ and B_p are the constant small-motion matrices of
-//! [`flexlink::model::RotatingModel`]. **No term is added** to the paper's
+//! [`flexlink_model::model::RotatingModel`]. **No term is added** to the paper's
 //! model: no centrifugal stiffening, no Coriolis coupling, no gravity (the
 //! arm moves in a horizontal plane), no foreshortening of the tip. The only
 //! nonlinearity is the contact law.
@@ -84,7 +84,7 @@
 
 use core::fmt;
 
-use flexlink::model::RotatingModel;
+use flexlink_model::model::RotatingModel;
 use flexlink_protocol::MAX_CHANNELS;
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 

@@ -23,8 +23,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use flexlink::config::Config;
 use flexlink_driver::{Driver, DriverConfig, DriverError};
+use flexlink_model::config::Config;
 use flexlink_protocol::MAX_CHANNELS;
 use flexlink_protocol::service::{IoError, IpcOptions};
 use plant_sim::inject::Injection;
@@ -111,7 +111,7 @@ fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
 }
 
 fn main() -> ExitCode {
-    flexlink::logging::init("info");
+    flexlink_driver::logging::init("info");
     let args = Args::parse();
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -124,7 +124,7 @@ fn load_config(args: &Args) -> Result<Config, Failure> {
     let bad = |e: &dyn std::fmt::Display| (2, format!("invalid configuration:\n{e}"));
     let mut cfg = match &args.config {
         None => Config::embedded_default().map_err(|e| bad(&e))?,
-        // Read at most flexlink::config::MAX_CONFIG_BYTES, so an endless
+        // Read at most flexlink_model::config::MAX_CONFIG_BYTES, so an endless
         // file (`/dev/zero`) is refused instead of read until memory runs out.
         Some(path) => Config::from_file(path).map_err(|e| bad(&e))?,
     };
@@ -228,13 +228,13 @@ fn run(args: &Args) -> Result<(), Failure> {
     // one flexlinkd runs). Refusals are warnings: the simulator still
     // runs, only later.
     let rt = if pacing == Pacing::Realtime {
-        flexlink::rt::RtSetup {
+        flexlink_protocol::rt::setup::RtSetup {
             priority: (cfg.rt.priority - 1).max(1),
             cpu: None,
-            ..flexlink::rt::setup::from_config(&cfg.rt, false)
+            ..cfg.rt.setup(false)
         }
     } else {
-        flexlink::rt::RtSetup::default()
+        flexlink_protocol::rt::setup::RtSetup::default()
     };
     let mut driver = Driver::open_with_signals(
         DriverConfig { ipc, timing, rt },

@@ -24,8 +24,8 @@
 
 use core::fmt;
 
-use flexlink::config::{Compact, Config};
-use flexlink::model::{ModelError, StructuralModel};
+use flexlink_model::config::{Compact, Config};
+use flexlink_model::model::{ModelError, StructuralModel};
 use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, plant_status};
 
 use crate::devices::{Amplifiers, MotorDrive, SensorModel, Sensors, sensor_matrix};

@@ -114,7 +114,7 @@ fn next_measurement(io: &mut IpcPlantIo) -> Measurement {
 fn bad_input_exits_2_naming_the_problem() {
     let dir = std::env::temp_dir();
     let path = dir.join(format!("flexlink-plant-bad-{}.toml", std::process::id()));
-    let text = flexlink::config::DEFAULT_TOML.replace("substeps = 10", "substeps = 0");
+    let text = flexlink_model::config::DEFAULT_TOML.replace("substeps = 10", "substeps = 0");
     std::fs::write(&path, text).unwrap();
     let (code, err) = run_to_exit(&["--config", path.to_str().unwrap()]);
     let _ = std::fs::remove_file(&path);

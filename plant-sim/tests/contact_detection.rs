@@ -12,11 +12,11 @@
 //!   approach law;
 //! - a cell too noisy for a usable threshold is refused by name.
 
-use flexlink::config::Config;
 use flexlink::protocol::{Measurement, fault};
 use flexlink::supervisor::{
     Cause, ContactDetector, Event, Events, Mode, Supervisor, SupervisorParams,
 };
+use flexlink_model::config::Config;
 use plant_sim::devices::{ForceSensor, Gaussian};
 
 const T: f64 = 1e-4;

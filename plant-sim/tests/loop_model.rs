@@ -1,4 +1,4 @@
-//! The discrete-loop model of `flexlink::stability::closed_loop` against
+//! The discrete-loop model of `flexlink_model::stability::closed_loop` against
 //! the plant simulator: the decay rate of a lightly damped closed-loop mode
 //! predicted by the model's pole matches the decay measured in a
 //! time-domain run of the nonlinear simulator with the real controller in
@@ -7,11 +7,11 @@
 //! The run is in free motion (the surface far away), where the simulator's
 //! only nonlinearity is absent, so the two must agree up to the fit.
 
-use flexlink::config::{Config, Profile};
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::daemon::loop_controller;
-use flexlink::stability::closed_loop::Regime;
-use flexlink::stability::robust::{JointParams, configured_plant, regime_poles};
+use flexlink_model::config::{Config, Profile};
+use flexlink_model::stability::closed_loop::Regime;
+use flexlink_model::stability::robust::{JointParams, configured_plant, regime_poles};
 use plant_sim::{Plant, PlantOptions, Watch};
 
 /// Runs `profile` with an initial deflection of modal coordinate `mode`

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use flexlink::model::modal;
+use flexlink_model::model::modal;
 use nalgebra::DVector;
 use plant_sim::dynamics::{self, Drive, Link};
 use plant_sim::{Plant, PlantOptions, Watch};
@@ -12,7 +12,7 @@ use plant_sim::{Plant, PlantOptions, Watch};
 /// A deflected start: the static shape under a tip load that bends the tip
 /// by `tip` m (q_b = K_b⁻¹ψ(L)F), the joint at θ0 turning at θ̇0.
 fn deflected(
-    model: &flexlink::model::StructuralModel,
+    model: &flexlink_model::model::StructuralModel,
     tip: f64,
     theta0: f64,
     rate0: f64,

@@ -9,7 +9,7 @@
 //! feed-forward term alone would hold f_d against a rigid link at rest; the
 //! proportional term corrects the error. It is *why* the law is kept so
 //! simple that K_pf must stay small through a flexible link: see
-//! [`crate::stability::force_margin`].
+//! [`flexlink_model::stability::force_margin`].
 //!
 //! Signs: f_e is the measured contact force, + in compression; τ is + towards
 //! the surface. With the tip out of contact (f_e = 0, a contact loss) the law

@@ -31,7 +31,7 @@
 //! Only per-cycle laws live here, and nothing here knows the structural
 //! model: the off-line stability analyses that close these laws around the
 //! model (the K_pf margin, the sampled piezo loop) are in
-//! [`crate::stability`].
+//! [`flexlink_model::stability`].
 
 pub mod approach;
 pub mod differentiator;

@@ -14,8 +14,9 @@
 //! (see [`crate::protocol`]); the minus signs make the voltage oppose the
 //! measured strain and its rate.
 
-use super::differentiator::{Coefficients, Differentiator};
+use super::differentiator::Differentiator;
 use super::{ChannelVector, GainMatrix};
+use flexlink_model::discrete::differentiator::Coefficients;
 
 /// Eq. 10 with its per-channel differentiator.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,9 +77,9 @@ impl PiezoDamping {
 
 #[cfg(test)]
 mod tests {
-    use super::super::differentiator::Discretisation;
     use super::super::gain_matrix;
     use super::*;
+    use flexlink_model::discrete::differentiator::Discretisation;
 
     fn law() -> PiezoDamping {
         let g1 = gain_matrix(&[vec![2.0, 0.5], vec![0.5, 1.0]]).unwrap();

@@ -10,7 +10,7 @@
 //!   affinity for the calling thread, with a per-step report so that a
 //!   container without privileges degrades with warnings instead of failing
 //!   (the code is the protocol crate's `flexlink_protocol::rt`, which the
-//!   driver kit runs too; [`setup::from_config`] maps `[rt]` onto it).
+//!   driver kit runs too; `RtConfig::setup` of the model crate maps `[rt]` onto it).
 //! - [`clock`]: a periodic clock sleeping to absolute `CLOCK_MONOTONIC`
 //!   deadlines; overruns skip whole periods and keep the phase.
 //! - [`stats`]: preallocated latency and phase histograms, percentiles for

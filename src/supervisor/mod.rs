@@ -103,7 +103,7 @@
 //! ```
 //! Identify is an *active* mode: every interlock above stays armed. The
 //! hub is held by the joint PD at the angle it had on entry and the plan's
-//! excitation ([`crate::identify`]) is added; structural control is off.
+//! excitation ([`flexlink_model::identify`]) is added; structural control is off.
 //! `identify` is refused like `start` (wrong mode, a latched fault, no
 //! fresh measurement), without a plan, and while the tip touches: a last
 //! tared force above `identify.force_guard`. On entry the force sensor is
@@ -130,9 +130,9 @@ pub use health::{Alarm, HealthMonitor, HealthParams, Symptom};
 pub use readback::{Disagreement, ReadbackMonitor, ReadbackParams};
 pub use tare::{ForceTare, Tare, TareParams, TareRefusal, TareStep};
 
-use crate::config::Config;
 use crate::law::{ChannelVector, MAX_CHANNELS, mask};
 use crate::protocol::{Command, Measurement, fault, mode, plant_status};
+use flexlink_model::config::Config;
 
 /// How long |f − f_d| ≤ band·f_d must hold before Contact → Regulate [s].
 /// 50 ms is several periods of the first contact mode (≈ 30 Hz) and far
@@ -597,7 +597,7 @@ impl SupervisorParams {
                 torque_tolerance: s.readback.torque_tolerance,
                 voltage_tolerance: s.readback.voltage_tolerance,
                 window: ((s.readback.window * rate).round() as u32)
-                    .clamp(1, crate::config::MAX_READBACK_WINDOW as u32),
+                    .clamp(1, flexlink_model::config::MAX_READBACK_WINDOW as u32),
                 cycles: s.readback.cycles,
             },
 
@@ -606,7 +606,7 @@ impl SupervisorParams {
             settle_dwell: SETTLE_DWELL_S,
             autostart: s.autostart,
             autostart_identify: false,
-            identify_total: crate::identify::total_cycles(
+            identify_total: flexlink_model::identify::total_cycles(
                 &config.identify,
                 rate,
                 config.channels(),
@@ -706,7 +706,7 @@ impl fmt::Display for OperatorRefusal {
                 "identify refused: the tip touches (tared force {:.3} N, identify.force_guard {} N); \
                  move it free of the surface",
                 force,
-                crate::config::Compact(*guard)
+                flexlink_model::config::Compact(*guard)
             ),
         }
     }

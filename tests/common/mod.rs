@@ -335,7 +335,7 @@ impl Drop for Kid {
 /// Writes the default config with TOML edits applied (`key.path = value`
 /// lines replace the default's) into `dir`, with the default gains beside it.
 pub fn config_with(dir: &std::path::Path, edits: &[(&str, &str)]) -> PathBuf {
-    let mut t: toml::Table = flexlink::config::DEFAULT_TOML
+    let mut t: toml::Table = flexlink_model::config::DEFAULT_TOML
         .parse()
         .expect("default toml");
     for (path, value) in edits {
@@ -356,11 +356,14 @@ pub fn config_with(dir: &std::path::Path, edits: &[(&str, &str)]) -> PathBuf {
     }
     let p = dir.join("config.toml");
     std::fs::write(&p, toml::to_string(&t).expect("toml")).expect("write config");
-    std::fs::write(dir.join("gains.toml"), flexlink::config::DEFAULT_GAINS_TOML)
-        .expect("write gains");
+    std::fs::write(
+        dir.join("gains.toml"),
+        flexlink_model::config::DEFAULT_GAINS_TOML,
+    )
+    .expect("write gains");
     std::fs::write(
         dir.join("gains-flexlink.toml"),
-        flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+        flexlink_model::config::DEFAULT_FLEXLINK_GAINS_TOML,
     )
     .expect("write flexlink gains");
     p

@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use flexlink::config::Config;
+use flexlink_model::config::Config;
 use flexlink_tools::design;
 
 const REPETITIONS: usize = 7;

@@ -5,12 +5,12 @@
 //! from the one [`impact_metrics`] function, so the numbers the demo prints
 //! are the numbers the report shows.
 
-use crate::config::{Config, Gains};
 use crate::metrics::{ImpactMetrics, MetricParams, MetricsError, RunTrace, impact_metrics};
-use crate::model::{ModelError, StructuralModel, modal};
 use crate::protocol::{MAX_CHANNELS, plant_status};
 use crate::report::{DesignRow, DesignSummary, ReportModes, ReportRun};
 use crate::telemetry::Recording;
+use flexlink_model::config::{Config, Gains};
+use flexlink_model::model::{ModelError, StructuralModel, modal};
 
 /// The label of a run in tables and figures, from its controller profile
 /// ("paper" or "flexlink") and whether its structural laws ran: the demo's
@@ -60,9 +60,9 @@ impl std::error::Error for AnalysisError {}
 
 /// The configuration and gains a recording was made with.
 pub fn recorded_config(rec: &Recording) -> Result<(Config, Gains), AnalysisError> {
-    let cfg: Config = crate::config::parse_toml(&rec.config_toml)
+    let cfg: Config = flexlink_model::config::parse_toml(&rec.config_toml)
         .map_err(|e| AnalysisError::Config(e.to_string()))?;
-    let gains: Gains = crate::config::parse_toml(&rec.gains_toml)
+    let gains: Gains = flexlink_model::config::parse_toml(&rec.gains_toml)
         .map_err(|e| AnalysisError::Config(e.to_string()))?;
     Ok((cfg, gains))
 }

@@ -30,9 +30,9 @@
 use nalgebra::{Complex, Matrix4};
 use serde::Serialize;
 
-use flexlink::config::Config;
-use flexlink::model::{ModelError, StructuralModel};
-use flexlink::stability::closed_loop::linearised_contact_stiffness;
+use flexlink_model::config::Config;
+use flexlink_model::model::{ModelError, StructuralModel};
+use flexlink_model::stability::closed_loop::linearised_contact_stiffness;
 
 /// The two-mass model of Fig. 2 (SI: kg, N/m).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -22,6 +22,6 @@ pub mod metrics;
 pub mod report;
 pub mod telemetry;
 
-// The controller library's modules under the paths the moved modules have
-// always used (`crate::config::…`, `crate::model::…`, `crate::protocol::…`).
-use flexlink::{config, model, protocol};
+// The wire contract under the path the tools' modules use
+// (`crate::protocol::…`).
+use flexlink::protocol;

@@ -84,8 +84,8 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Config;
 use crate::protocol::MAX_CHANNELS;
+use flexlink_model::config::Config;
 
 /// Relative tolerance below the voltage limit that still counts as saturated.
 pub const SATURATION_TOLERANCE: f64 = 1e-9;

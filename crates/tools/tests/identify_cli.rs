@@ -1,7 +1,7 @@
 //! `flexlink identify` end to end on a recording of a known plant.
 //!
 //! The recording is made here, in process: the identification plan of the
-//! config (`flexlink::identify::Plan`) drives the exact sampled model of a
+//! config (`flexlink_model::identify::Plan`) drives the exact sampled model of a
 //! plant that differs from the config (the "known plant": E_b·I_b
 //! +8 %, structural damping 0.4 %, d31 −10 %, a 0.55 kg tip), with the hub
 //! held by a PD on the measured θ, θ̇ as the daemon's hold does, and sensor
@@ -18,12 +18,12 @@
 use std::path::Path;
 use std::process::Command;
 
-use flexlink::config::{Config, DEFAULT_GAINS_TOML, DEFAULT_TOML};
-use flexlink::identify::{Excitation, Plan};
-use flexlink::model::{StructuralModel, modal};
-use flexlink::stability::closed_loop::Regime;
-use flexlink::stability::robust::configured_plant;
 use flexlink::telemetry::{CycleRecord, RecordingInfo, RecordingWriter};
+use flexlink_model::config::{Config, DEFAULT_GAINS_TOML, DEFAULT_TOML};
+use flexlink_model::identify::{Excitation, Plan};
+use flexlink_model::model::{StructuralModel, modal};
+use flexlink_model::stability::closed_loop::Regime;
+use flexlink_model::stability::robust::configured_plant;
 use flexlink_tools::identify::model::with_damping;
 use nalgebra::DVector;
 
@@ -164,7 +164,7 @@ fn setup(dir: &Path) -> String {
     std::fs::write(dir.join("gains.toml"), DEFAULT_GAINS_TOML).unwrap();
     std::fs::write(
         dir.join("gains-flexlink.toml"),
-        flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+        flexlink_model::config::DEFAULT_FLEXLINK_GAINS_TOML,
     )
     .unwrap();
     text
@@ -207,7 +207,7 @@ fn identify_recovers_a_known_plant_from_a_recording() {
     let cfg = Config::from_toml(&text).unwrap();
     let (true_cfg, zeta) = truth(&cfg);
     let mut true_cfg = true_cfg;
-    true_cfg.model.modal_damping = flexlink::config::ModalDamping::PerMode(zeta);
+    true_cfg.model.modal_damping = flexlink_model::config::ModalDamping::PerMode(zeta);
     for (k, (a, b)) in modes(&id).iter().zip(modes(&true_cfg)).enumerate() {
         println!(
             "mode {}: ω_d {:.3} vs {:.3}, ζ {:.5} vs {:.5}",

@@ -15,9 +15,9 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::*;
-use flexlink::config::Config;
-use flexlink::identify::Plan;
 use flexlink::protocol::{fault, mode, plant_status};
+use flexlink_model::config::Config;
+use flexlink_model::identify::Plan;
 use flexlink_tools::telemetry::{Recording, read_recording};
 
 /// The real-time runs take turns, so that they never compete for the two
@@ -115,7 +115,7 @@ fn lockstep_identification_on_the_default_plant_records_every_cycle_far_from_the
             .all(|c| c.command.faults == 0 && c.command.enable == 1)
     );
     // The plates carry exactly the plan (open loop), peak = amplitude.
-    let mut e = flexlink::identify::Excitation::default();
+    let mut e = flexlink_model::identify::Excitation::default();
     for (n, c) in x.iter().enumerate() {
         plan.excitation(n as u64, &mut e);
         assert_eq!(&c.command.v_pa[..4], &e.v_pa[..4], "cycle {n}");

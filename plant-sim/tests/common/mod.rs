@@ -1,8 +1,8 @@
 //! Helpers shared by the plant-sim integration tests.
 #![allow(dead_code)]
 
-use flexlink::config::Config;
-use flexlink::model::StructuralModel;
+use flexlink_model::config::Config;
+use flexlink_model::model::StructuralModel;
 use flexlink_protocol::{Command, MAX_CHANNELS, Measurement};
 use nalgebra::DMatrix;
 use plant_sim::LinkParams;

@@ -41,9 +41,3 @@ pub use crate::protocol::service::{
     IpcOptions, MAX_CONTROL_CLIENTS, MAX_SUBSCRIBERS, SAMPLE_BUFFER, STATUS_HISTORY,
     STATUS_MAX_SUBSCRIBERS, cleanup_dead_nodes,
 };
-
-impl From<&crate::config::IpcConfig> for IpcOptions {
-    fn from(c: &crate::config::IpcConfig) -> Self {
-        Self::new(c.prefix.clone())
-    }
-}

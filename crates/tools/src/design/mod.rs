@@ -42,8 +42,8 @@ pub use report::{
 };
 pub use solve::StartKind;
 
-use crate::config::Config;
-use crate::model::{ModelError, StructuralModel};
+use flexlink_model::config::Config;
+use flexlink_model::model::{ModelError, StructuralModel};
 use objective::{Problem, Workspace};
 use solve::Targets;
 
@@ -289,11 +289,12 @@ pub fn synthesize_with_threads(cfg: &Config, threads: usize) -> Result<DesignRes
 
     // Eq. 12 is continuous; the real loop is sampled, held, filtered and
     // amplified. Check the same gains on the plant model as the daemon and
-    // the amplifiers actually run them (see `flexlink::stability::sampled`).
-    let sampled_loop = flexlink::stability::sampled::SampledLoop::from_config(cfg);
+    // the amplifiers actually run them (see `flexlink_model::stability::sampled`).
+    let sampled_loop = flexlink_model::stability::sampled::SampledLoop::from_config(cfg);
     let plant_model = StructuralModel::plant(cfg)?;
-    let sampled = flexlink::stability::sampled::sampled_loop(&plant_model, &g1, &g2, &sampled_loop)
-        .map_err(|e| DesignError::Sampled(e.to_string()))?;
+    let sampled =
+        flexlink_model::stability::sampled::sampled_loop(&plant_model, &g1, &g2, &sampled_loop)
+            .map_err(|e| DesignError::Sampled(e.to_string()))?;
     let sampled_decay = sampled.decay_rate(sampled_loop.rate_hz);
     if sampled_decay.is_nan() || sampled_decay <= 0.0 {
         violations.push(Violation {

@@ -47,7 +47,7 @@ use nalgebra::{Complex, DMatrix};
 use super::DesignError;
 use super::matching::{self, Assigned};
 use super::param;
-use crate::model::StructuralModel;
+use flexlink_model::model::StructuralModel;
 
 type C64 = Complex<f64>;
 
@@ -134,12 +134,12 @@ impl Problem {
                 }
             }
         }
-        if n == 0 || n > crate::config::MAX_MODES || m > crate::protocol::MAX_CHANNELS {
+        if n == 0 || n > flexlink_model::config::MAX_MODES || m > crate::protocol::MAX_CHANNELS {
             return Err(DesignError::Shape {
                 what: "model".into(),
                 expected: format!(
                     "1..={} modes and at most {} channels",
-                    crate::config::MAX_MODES,
+                    flexlink_model::config::MAX_MODES,
                     crate::protocol::MAX_CHANNELS
                 ),
                 got: format!("{n} modes, {m} channels"),
@@ -749,7 +749,7 @@ fn null_vector(
         }
     }
     // Upper-triangular U with U[n−1][n−1] ≈ 0: y_{n−1} = 1, back-substitute.
-    let mut y = [C64::new(0.0, 0.0); crate::config::MAX_MODES];
+    let mut y = [C64::new(0.0, 0.0); flexlink_model::config::MAX_MODES];
     y[n - 1] = C64::new(1.0, 0.0);
     for i in (0..n - 1).rev() {
         let mut acc = C64::new(0.0, 0.0);
@@ -847,8 +847,8 @@ fn volts(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
-    use crate::model::modal;
+    use flexlink_model::config::Config;
+    use flexlink_model::model::modal;
     use nalgebra::DVector;
 
     fn one_mode(omega: f64, zeta: f64, b: f64, alpha: f64) -> StructuralModel {

@@ -1,5 +1,5 @@
 //! The flexlink profile's synthesis: the rate-feedback law
-//! ([`flexlink::law::rate_feedback`]) whose exact sampled loop keeps the
+//! ([`flexlink_model::discrete::rate_feedback`]) whose exact sampled loop keeps the
 //! largest worst-case damping over a set of plants, free, in flight and in
 //! contact.
 //!
@@ -15,7 +15,7 @@
 //! ```
 //!
 //! Every quantity is a pole of the exact discrete closed loop of
-//! [`flexlink::stability::closed_loop`] — sampling, hold, the output delay,
+//! [`flexlink_model::stability::closed_loop`] — sampling, hold, the output delay,
 //! the amplifier lag, every filter of the law — so the sampled-data
 //! behaviour is a constraint of the optimisation, not a check after it.
 //! The band ([`RobustSpec::band`], by default 5–600 rad/s) holds the
@@ -65,12 +65,12 @@ use faer::Mat;
 use faer::linalg::solvers::DenseSolveCore;
 use nalgebra::{Complex, DMatrix};
 
-use flexlink::config::Config;
-use flexlink::law::rate_feedback::{RateFeedbackDesign, RollOff};
-use flexlink::stability::closed_loop::{
+use flexlink_model::config::Config;
+use flexlink_model::discrete::rate_feedback::{RateFeedbackDesign, RollOff};
+use flexlink_model::stability::closed_loop::{
     ControllerMatrices, Regime, SampledPlant, balance, transition_matrix,
 };
-use flexlink::stability::robust::{
+use flexlink_model::stability::robust::{
     JointParams, PlantVariant, RobustPlant, RobustnessReport, robustness_report, robustness_set,
 };
 
@@ -152,19 +152,19 @@ pub struct RobustDesign {
     /// The full robustness report of the result.
     pub report: RobustnessReport,
     /// The absolute plant ranges of that set, recorded in the gains file.
-    pub verified: flexlink::config::VerifiedRanges,
+    pub verified: flexlink_model::config::VerifiedRanges,
     /// The RMS commands the configured sensor noise makes on the configured
     /// plant, per regime (approach, contact).
     pub noise: NoiseReport,
 }
 
-/// The noise analysis of a design (`flexlink::stability::noise`).
+/// The noise analysis of a design (`flexlink_model::stability::noise`).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct NoiseReport {
     /// σ per sensor channel: θ [rad], θ̇ [rad/s], f [N], v_ps [V].
     pub sensor_sigma: [f64; 4],
     /// Approach and contact.
-    pub regimes: Vec<(String, flexlink::stability::noise::NoiseRms)>,
+    pub regimes: Vec<(String, flexlink_model::stability::noise::NoiseRms)>,
     /// `design.robust.max_noise_torque_rms` [N·m].
     pub max_torque_rms: f64,
     /// `design.robust.max_noise_voltage_rms` [V].
@@ -182,9 +182,9 @@ impl NoiseReport {
 
 /// The noise analysis of `ctl` on the configured plant of `cfg`.
 pub fn noise_report(cfg: &Config, ctl: &ControllerMatrices) -> Result<NoiseReport, DesignError> {
-    use flexlink::stability::noise::{SensorNoise, output_rms};
+    use flexlink_model::stability::noise::{SensorNoise, output_rms};
     let noise = SensorNoise::from_config(cfg);
-    let plant = flexlink::stability::robust::configured_plant(cfg)
+    let plant = flexlink_model::stability::robust::configured_plant(cfg)
         .map_err(|e| DesignError::Sampled(e.to_string()))?;
     let joint = JointParams::from_config(cfg);
     let [approach, contact, _] = joint.regimes(plant.contact_stiffness);
@@ -983,7 +983,7 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         evaluations,
         cases: cases.iter().map(|c| c.label.clone()).collect(),
         report,
-        verified: flexlink::stability::verified::verified_ranges(cfg),
+        verified: flexlink_model::stability::verified::verified_ranges(cfg),
         noise,
     })
 }

@@ -8,8 +8,8 @@ use std::sync::OnceLock;
 use nalgebra::DMatrix;
 
 use super::*;
-use crate::config::{self, Config, Gains};
-use crate::model::modal;
+use flexlink_model::config::{self, Config, Gains};
+use flexlink_model::model::modal;
 
 fn default_cfg() -> Config {
     Config::embedded_default().unwrap()

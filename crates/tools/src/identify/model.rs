@@ -6,10 +6,10 @@
 //! s = e^x (x is what the optimiser moves, so a positive quantity stays
 //! positive and a factor of 2 up or down is the same step). From it the
 //! plant is built by the same code every analysis uses:
-//! [`flexlink::stability::robust::configured_plant`] (the FE model of the
+//! [`flexlink_model::stability::robust::configured_plant`] (the FE model of the
 //! stepped beam in `plant.modes` modes, the sensor of `plant.exact_sensor`,
 //! `plant.amplifier_bandwidth_hz`, `plant.output_delay`), sampled by
-//! [`flexlink::stability::closed_loop::PlantCase::sample`] in free motion
+//! [`flexlink_model::stability::closed_loop::PlantCase::sample`] in free motion
 //! (zero-order hold, the amplifier lag, the delay split of the period).
 //! Its transfer from the commanded u = [τ, v_pa] of cycle n to the
 //! measured y = [θ, v_ps] of the same cycle's record is
@@ -24,10 +24,10 @@
 use nalgebra::DMatrix;
 
 use super::frf::C64;
-use crate::config::Config;
-use flexlink::model::StructuralModel;
-use flexlink::stability::closed_loop::{PlantCase, Regime};
-use flexlink::stability::robust::configured_plant;
+use flexlink_model::config::Config;
+use flexlink_model::model::StructuralModel;
+use flexlink_model::stability::closed_loop::{PlantCase, Regime};
+use flexlink_model::stability::robust::configured_plant;
 
 /// A physical parameter the fit may move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

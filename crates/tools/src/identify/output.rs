@@ -37,7 +37,7 @@ use toml::{Table, Value};
 use super::fit::{Estimate, Fit};
 use super::frf::Frf;
 use super::model::{GreyBox, Param};
-use crate::config::{Config, IdentifiedChannel, IdentifiedConfig, IdentifiedParameter};
+use flexlink_model::config::{Config, IdentifiedChannel, IdentifiedConfig, IdentifiedParameter};
 
 /// The smallest 3σ (relative) for which a robustness axis is widened.
 pub const MIN_WIDENING: f64 = 0.03;
@@ -259,11 +259,11 @@ pub fn id_toml(
     }
     let lens: Vec<(String, usize)> = widened.iter().map(|(n, v)| (n.clone(), v.len())).collect();
     let plants = size(&lens);
-    if plants > flexlink::config::MAX_ROBUST_PLANTS {
+    if plants > flexlink_model::config::MAX_ROBUST_PLANTS {
         notes.push(format!(
             "the widened set would have {plants} plants (at most {}): [robustness] left as it \
              was; widen it by hand, with fewer points on the other axes",
-            flexlink::config::MAX_ROBUST_PLANTS
+            flexlink_model::config::MAX_ROBUST_PLANTS
         ));
     } else {
         for (name, v) in widened {

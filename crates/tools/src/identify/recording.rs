@@ -12,10 +12,10 @@
 use core::fmt;
 
 use super::frf::Layout;
-use crate::config::Config;
 use crate::protocol::mode;
 use crate::telemetry::Recording;
-use flexlink::identify::Plan;
+use flexlink_model::config::Config;
+use flexlink_model::identify::Plan;
 
 use crate::protocol::mode::IDENTIFY;
 

@@ -5,8 +5,8 @@ use super::fit::{FitOptions, Gate, fit};
 use super::frf::{C64, Frf, Layout, Line, estimate};
 use super::model::{GreyBox, with_damping};
 use super::output::{Provenance, id_toml};
-use crate::config::Config;
-use flexlink::model::{StructuralModel, modal};
+use flexlink_model::config::Config;
+use flexlink_model::model::{StructuralModel, modal};
 
 /// A deterministic uniform(0, 1) sequence (SplitMix64).
 struct Rng(u64);
@@ -59,7 +59,7 @@ fn design_modes(cfg: &Config, zeta: &[f64]) -> Vec<(f64, f64)> {
 /// damping `zeta`, with complex noise of relative level `noise` on Ȳ.
 fn synthetic(truth: &Config, zeta: &[f64], noise: f64, rng: &mut Rng) -> Frf {
     let grey = GreyBox::new(truth, 1.0).unwrap();
-    let mut case = flexlink::stability::robust::configured_plant(truth)
+    let mut case = flexlink_model::stability::robust::configured_plant(truth)
         .unwrap()
         .case;
     with_damping(&mut case.model, zeta);
@@ -178,7 +178,7 @@ fn the_fit_recovers_a_known_plant_from_synthetic_spectra() {
         stem: "ID".into(),
         good: true,
     };
-    let id = id_toml(crate::config::DEFAULT_TOML, &grey, &frf, &f, &prov).unwrap();
+    let id = id_toml(flexlink_model::config::DEFAULT_TOML, &grey, &frf, &f, &prov).unwrap();
     let c = &id.config;
     assert_eq!(
         c.beam.flexural_rigidity,

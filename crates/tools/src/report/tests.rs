@@ -317,7 +317,7 @@ fn a_two_run_report_writes_every_file() {
         report_run("without structural control", synthetic(false, 3.0, 2)),
     ];
     assert!(runs[0].metrics.impacts < runs[1].metrics.impacts);
-    let config = crate::config::DEFAULT_TOML;
+    let config = flexlink_model::config::DEFAULT_TOML;
     let timing = "period 100 µs: overruns 0\nread p99 2.1 µs, compute p99 4.0 µs, write p99 1.9 µs";
     let files = write_report(
         &dir.0,

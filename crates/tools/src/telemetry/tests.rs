@@ -97,8 +97,8 @@ fn info() -> RecordingInfo {
     let mut extra = std::collections::BTreeMap::new();
     extra.insert("run".to_string(), "unit-test".to_string());
     RecordingInfo {
-        config_toml: crate::config::DEFAULT_TOML.to_string(),
-        gains_toml: crate::config::DEFAULT_GAINS_TOML.to_string(),
+        config_toml: flexlink_model::config::DEFAULT_TOML.to_string(),
+        gains_toml: flexlink_model::config::DEFAULT_GAINS_TOML.to_string(),
         extra,
     }
 }
@@ -126,8 +126,8 @@ fn recorder_round_trips_bit_exactly() {
     for (a, b) in recs.iter().zip(&back.records) {
         assert!(a.bit_eq(b), "cycle {}:\n{a:?}\n{b:?}", a.cycle);
     }
-    assert_eq!(back.config_toml, crate::config::DEFAULT_TOML);
-    assert_eq!(back.gains_toml, crate::config::DEFAULT_GAINS_TOML);
+    assert_eq!(back.config_toml, flexlink_model::config::DEFAULT_TOML);
+    assert_eq!(back.gains_toml, flexlink_model::config::DEFAULT_GAINS_TOML);
     assert_eq!(back.metadata["run"], "unit-test");
     assert_eq!(back.metadata["format_version"], recorder::FORMAT_VERSION);
     assert_eq!(back.dropped, Some(0));

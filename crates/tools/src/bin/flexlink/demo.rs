@@ -29,7 +29,7 @@ use std::process::{Command, ExitStatus};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use flexlink::config::{Config, Loaded, Profile};
+use flexlink_model::config::{Config, Loaded, Profile};
 use flexlink_tools::analysis;
 use flexlink_tools::metrics::{EnsembleMetrics, ImpactMetrics, MetricParams};
 use flexlink_tools::report::{self, Column, ReportRun};

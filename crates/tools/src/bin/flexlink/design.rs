@@ -38,17 +38,17 @@ pub struct DesignArgs {
 pub fn run(a: &DesignArgs) -> Result<(), Failure> {
     // The design needs no gains file (it writes one): read the config alone.
     let config = match &a.config {
-        None => flexlink::config::Config::embedded_default()
+        None => flexlink_model::config::Config::embedded_default()
             .map_err(|e| Failure::input(format!("invalid embedded configuration:\n{e}")))?,
         // Read at most 1 MiB (an endless file is refused, not read).
-        Some(p) => flexlink::config::Config::from_file(p).map_err(|e| {
+        Some(p) => flexlink_model::config::Config::from_file(p).map_err(|e| {
             Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
         })?,
     };
     let mut config = config;
     let profile = match a.profile.as_deref() {
-        Some("paper") => flexlink::config::Profile::Paper,
-        Some(_) => flexlink::config::Profile::Flexlink,
+        Some("paper") => flexlink_model::config::Profile::Paper,
+        Some(_) => flexlink_model::config::Profile::Flexlink,
         None => config.control.profile,
     };
     let label = a
@@ -57,7 +57,7 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
         .map_or("embedded default config".to_string(), |p| {
             p.display().to_string()
         });
-    if profile == flexlink::config::Profile::Flexlink {
+    if profile == flexlink_model::config::Profile::Flexlink {
         return robust(a, &config, &label);
     }
     config.design.energy_scaled |= a.energy_scaled;
@@ -85,7 +85,11 @@ pub fn run(a: &DesignArgs) -> Result<(), Failure> {
 }
 
 /// The flexlink profile's synthesis.
-fn robust(a: &DesignArgs, config: &flexlink::config::Config, label: &str) -> Result<(), Failure> {
+fn robust(
+    a: &DesignArgs,
+    config: &flexlink_model::config::Config,
+    label: &str,
+) -> Result<(), Failure> {
     use flexlink_tools::design::robust;
     let threads = a
         .threads

@@ -172,8 +172,8 @@ pub fn run(a: &IdentifyArgs) -> Result<(), Failure> {
     let problems = gate.judge(&f);
     let good = problems.is_empty();
     let alpha_ratio = {
-        let m0 = flexlink::model::StructuralModel::plant(cfg).map_err(Failure::input)?;
-        let m1 = flexlink::model::StructuralModel::plant(&grey.config(&f.x))
+        let m0 = flexlink_model::model::StructuralModel::plant(cfg).map_err(Failure::input)?;
+        let m1 = flexlink_model::model::StructuralModel::plant(&grey.config(&f.x))
             .map_err(Failure::runtime)?;
         m1.alpha / m0.alpha
     };

@@ -107,8 +107,8 @@ impl Failure {
 }
 
 /// Loads the configuration (embedded default without `--config`).
-pub fn load_config(path: Option<&PathBuf>) -> Result<flexlink::config::Loaded, Failure> {
-    flexlink::config::Config::load(path.map(PathBuf::as_path)).map_err(|e| {
+pub fn load_config(path: Option<&PathBuf>) -> Result<flexlink_model::config::Loaded, Failure> {
+    flexlink_model::config::Config::load(path.map(PathBuf::as_path)).map_err(|e| {
         let source = path.map_or("embedded default config".to_string(), |p| {
             p.display().to_string()
         });

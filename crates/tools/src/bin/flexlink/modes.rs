@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use flexlink::model::{ModelOptions, StructuralModel, modal};
+use flexlink_model::model::{ModelOptions, StructuralModel, modal};
 
 use crate::Failure;
 
@@ -40,9 +40,9 @@ pub fn run(a: &ModesArgs) -> Result<(), Failure> {
     // The modes need no gains file: read the config alone (an identified
     // config has no gains until `flexlink design` wrote them).
     let config = match &a.config {
-        None => flexlink::config::Config::embedded_default()
+        None => flexlink_model::config::Config::embedded_default()
             .map_err(|e| Failure::input(format!("invalid embedded configuration:\n{e}")))?,
-        Some(p) => flexlink::config::Config::from_file(p).map_err(|e| {
+        Some(p) => flexlink_model::config::Config::from_file(p).map_err(|e| {
             Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
         })?,
     };

@@ -534,7 +534,7 @@ fn identification_report(a: &ReportArgs, rec: &Recording) -> Result<(), Failure>
     let est = frf::estimate(&exp.layout, &ins, &outs).map_err(Failure::input)?;
     let (model_cfg, label) = match &a.identified {
         Some(p) => (
-            flexlink::config::Config::from_file(p).map_err(|e| {
+            flexlink_model::config::Config::from_file(p).map_err(|e| {
                 Failure::input(format!("invalid configuration ({}):\n{e}", p.display()))
             })?,
             format!("fitted model ({})", p.display()),

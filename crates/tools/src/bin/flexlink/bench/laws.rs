@@ -4,10 +4,10 @@
 //! direction-preserving clamp).
 
 use clap::Args;
-use flexlink::config::{Config, DEFAULT_TOML, FlexlinkGains, Gains, Profile, SquareGain};
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::protocol::{MAX_CHANNELS, Measurement};
 use flexlink::rt::now_ns;
+use flexlink_model::config::{Config, DEFAULT_TOML, FlexlinkGains, Gains, Profile, SquareGain};
 
 use crate::Failure;
 

@@ -141,10 +141,10 @@ fn soak_config(a: &SoakArgs, total_s: f64) -> Result<PathBuf, Failure> {
         }
         None => {
             for (name, body) in [
-                ("gains.toml", flexlink::config::DEFAULT_GAINS_TOML),
+                ("gains.toml", flexlink_model::config::DEFAULT_GAINS_TOML),
                 (
                     "gains-flexlink.toml",
-                    flexlink::config::DEFAULT_FLEXLINK_GAINS_TOML,
+                    flexlink_model::config::DEFAULT_FLEXLINK_GAINS_TOML,
                 ),
             ] {
                 let g = a.out.join(name);
@@ -152,7 +152,7 @@ fn soak_config(a: &SoakArgs, total_s: f64) -> Result<PathBuf, Failure> {
                     .map_err(|e| Failure::runtime(format!("{}: {e}", g.display())))?;
             }
             (
-                flexlink::config::DEFAULT_TOML.to_string(),
+                flexlink_model::config::DEFAULT_TOML.to_string(),
                 PathBuf::from("gains.toml"),
                 PathBuf::from("gains-flexlink.toml"),
             )

@@ -34,7 +34,7 @@
 //!
 //! The controller is any discrete state-space system
 //! x_k⁺ = A_k x_k + B_k y, u = C_k x_k + D_k y with u = [τ_fb, v_pa]
-//! ([`crate::law::rate_feedback::DiscreteSs`]); the paper's Eq. 10 with its
+//! ([`crate::discrete::rate_feedback::DiscreteSs`]); the paper's Eq. 10 with its
 //! differentiator is one ([`paper_controller`]), the flexlink profile's
 //! rate feedback another. The joint loop around it depends on the regime:
 //!
@@ -61,14 +61,14 @@
 //! overflowed. [`PlantCase::sample`] turns a refusal into
 //! [`LoopError::Exponential`], which says which term of the plant made the
 //! argument that large ([`PlantTerm`], with the config keys behind it). The
-//! config's bounds (`src/config.rs`) keep every physical plant well inside
+//! config's bounds (`crates/model/src/config/`) keep every physical plant well inside
 //! the limit; this is the net under them.
 
 use core::fmt;
 
 use nalgebra::{Complex, DMatrix};
 
-use crate::law::rate_feedback::DiscreteSs;
+use crate::discrete::rate_feedback::DiscreteSs;
 use crate::model::{StructuralModel, modal};
 
 /// The joint loop and contact state of one analysis (see the module docs).
@@ -514,7 +514,7 @@ impl ControllerMatrices {
 }
 
 /// The paper's Eq. 10 with its matched differentiator
-/// ([`crate::law::differentiator`]) as a discrete system from y to u:
+/// ([`crate::discrete::differentiator`]) as a discrete system from y to u:
 /// states [v_ps,prev; v̇_ps,prev] (2m), τ_fb = 0,
 /// v_pa = −G1·v_ps − G2·(b₀(v_ps − v_ps,prev) + p·v̇_ps,prev).
 pub fn paper_controller(

@@ -1,7 +1,7 @@
 //! Stability checks: the control laws closed around the structural model,
 //! off the real-time path.
 //!
-//! [`crate::law`] holds the per-cycle laws and [`crate::model`] the
+//! `flexlink::law` holds the per-cycle laws and [`crate::model`] the
 //! link's matrices, and neither imports the other; this module is where
 //! they meet. Both analyses run once (at start-up, in `flexlink design`,
 //! in the tools' reports), on dynamically sized matrices for any number of

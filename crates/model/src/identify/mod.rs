@@ -45,7 +45,7 @@ use std::f64::consts::PI;
 use std::fmt;
 
 use crate::config::IdentifyConfig;
-use crate::protocol::MAX_CHANNELS;
+use flexlink_protocol::MAX_CHANNELS;
 
 /// The largest plan table: `inputs × period_cycles` samples (8 MB).
 pub const MAX_TABLE_SAMPLES: u64 = 1 << 20;

@@ -14,7 +14,7 @@
 //!
 //! [`sampled_loop`] builds the exact discrete-time closed loop of the clamped
 //! link (N modes, exact ZOH discretisation), the controller's differentiator
-//! (the same [`crate::law::differentiator`] coefficients the daemon uses) and
+//! (the same [`crate::discrete::differentiator`] coefficients the daemon uses) and
 //! a first-order amplifier, and returns its spectral radius: < 1 is stable.
 
 use nalgebra::DMatrix;
@@ -22,7 +22,7 @@ use nalgebra::DMatrix;
 use core::fmt;
 
 use super::closed_loop::{ExpmError, PlantTerm, expm};
-use crate::law::differentiator::{Coefficients, DifferentiatorError, Discretisation};
+use crate::discrete::differentiator::{Coefficients, DifferentiatorError, Discretisation};
 use crate::model::{StructuralModel, modal};
 
 /// Why the sampled loop could not be analysed.

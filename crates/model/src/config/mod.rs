@@ -56,15 +56,17 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use crate::protocol::{MAX_CHANNELS, ServiceNames};
+use flexlink_protocol::rt::affinity::MAX_CPUS;
+use flexlink_protocol::{MAX_CHANNELS, ServiceNames};
 
 /// The embedded default configuration (`config/default.toml`).
-pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+pub const DEFAULT_TOML: &str = include_str!("../../../../config/default.toml");
 /// The embedded default gains of the paper profile (`config/gains.toml`).
-pub const DEFAULT_GAINS_TOML: &str = include_str!("../config/gains.toml");
+pub const DEFAULT_GAINS_TOML: &str = include_str!("../../../../config/gains.toml");
 /// The embedded default gains of the flexlink profile
 /// (`config/gains-flexlink.toml`).
-pub const DEFAULT_FLEXLINK_GAINS_TOML: &str = include_str!("../config/gains-flexlink.toml");
+pub const DEFAULT_FLEXLINK_GAINS_TOML: &str =
+    include_str!("../../../../config/gains-flexlink.toml");
 
 /// The whole configuration. Field docs give units; see `config/default.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -100,7 +102,7 @@ pub struct Config {
     #[serde(default)]
     pub robustness: RobustnessConfig,
     /// The identification experiment (`flexlinkd --identify`,
-    /// `src/identify/`).
+    /// `flexlink_model::identify`).
     #[serde(default)]
     pub identify: IdentifyConfig,
     /// What `flexlink identify` fitted, in the config it wrote (ID.toml).
@@ -202,7 +204,7 @@ fn validate_identified(v: &mut Validator, id: &IdentifiedConfig) {
 
 /// The identification experiment: a zippered random-phase multisine on the
 /// joint torque and every plate voltage, with the hub held by the joint PD
-/// (`src/identify/`). Missing keys take the defaults of
+/// (`flexlink_model::identify`). Missing keys take the defaults of
 /// `config/default.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -517,7 +519,7 @@ pub enum Profile {
     /// baseline.
     Paper,
     /// Eq. 9 plus the robust multivariable rate feedback of
-    /// [`crate::law::rate_feedback`] from θ̇, f and v_ps to the joint and the
+    /// [`crate::discrete::rate_feedback`] from θ̇, f and v_ps to the joint and the
     /// piezos, synthesised on the exact sampled loop over the robustness
     /// set, with direction-preserving piezo saturation.
     #[default]
@@ -954,6 +956,28 @@ pub struct RtConfig {
     pub preflight_seconds: f64,
 }
 
+impl From<&IpcConfig> for flexlink_protocol::service::IpcOptions {
+    /// The iceoryx2 options of `[ipc]` (its service-name prefix).
+    fn from(c: &IpcConfig) -> Self {
+        Self::new(c.prefix.clone())
+    }
+}
+
+impl RtConfig {
+    /// The RT set-up of the calling thread that `[rt]` asks for (`cpu < 0`
+    /// means no pinning); with `require` a refused step is an error
+    /// instead of a warning.
+    pub fn setup(&self, require: bool) -> flexlink_protocol::rt::setup::RtSetup {
+        flexlink_protocol::rt::setup::RtSetup {
+            lock_memory: self.lock_memory,
+            priority: self.priority,
+            cpu: usize::try_from(self.cpu).ok(),
+            require,
+            ..Default::default()
+        }
+    }
+}
+
 /// `rt.preflight`: what flexlinkd does when its pre-flight wake-up latency
 /// exceeds the stale window (`supervisor.stale_cycles` periods).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -1086,7 +1110,7 @@ impl fmt::Debug for SquareGain {
 
 /// The flexlink profile's gains (`control.flexlink.gains`), as written by
 /// `flexlink design`: the rate-feedback law of
-/// [`crate::law::rate_feedback`] in continuous form.
+/// [`crate::discrete::rate_feedback`] in continuous form.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FlexlinkGains {
@@ -2082,7 +2106,7 @@ fn validate_identify(cfg: &Config, v: &mut Validator) {
 
 /// The rules of the RT keys that place threads and measure latency.
 fn validate_rt_threads(rt: &RtConfig, v: &mut Validator) {
-    let limit = crate::rt::affinity::MAX_CPUS;
+    let limit = MAX_CPUS;
     if let Some(&c) = rt.housekeeping_cpus.iter().find(|&&c| c >= limit) {
         v.fail(
             "rt.housekeeping_cpus",
@@ -2610,8 +2634,6 @@ pub const MAX_STALE_WINDOW: f64 = 0.1;
 /// The stiffest contact accepted [N/m^1.5]. Hertz: K_e = 4/3·E*·√R, and
 /// diamond on diamond at R = 1 m gives about 8·10¹¹.
 pub const MAX_CONTACT_STIFFNESS: f64 = 1e12;
-/// CPU indices must be below this (`CPU_SETSIZE`, the bits of a `cpu_set_t`).
-pub const MAX_CPUS: usize = 8 * core::mem::size_of::<libc::cpu_set_t>();
 
 /// A number printed compactly for a message: plain for moderate values
 /// (`0.2`, `2`, `150`), with an exponent otherwise (`1e308`, `2.5e-7`), in
@@ -3193,5 +3215,25 @@ mod tests {
         ] {
             assert!(Config::from_toml(text).is_err());
         }
+    }
+
+    #[test]
+    fn rt_setup_maps_negative_cpu_to_none() {
+        let rt = RtConfig {
+            priority: 80,
+            cpu: -1,
+            lock_memory: true,
+            cpu_dma_latency_us: 0,
+            housekeeping_cpus: Vec::new(),
+            preflight: PreflightMode::Refuse,
+            preflight_seconds: 1.0,
+        };
+        let s = rt.setup(false);
+        assert_eq!((s.priority, s.cpu, s.lock_memory), (80, None, true));
+        let rt = RtConfig {
+            cpu: 1,
+            ..rt.clone()
+        };
+        assert_eq!(rt.setup(true).cpu, Some(1));
     }
 }

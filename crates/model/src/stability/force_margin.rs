@@ -37,7 +37,7 @@
 //! α B_pᵀ q (Eq. 7), an ideal derivative adds the symmetric terms of
 //! Eq. 12: α B_p G1 B_pᵀ to the stiffness and α B_p G2 B_pᵀ to the damping.
 //! Optionally ([`PiezoLoop::derivative_cutoff`]) the derivative is the
-//! filtered one of [`crate::law::differentiator`], H(s) = s ω_c/(s + ω_c),
+//! filtered one of [`crate::discrete::differentiator`], H(s) = s ω_c/(s + ω_c),
 //! realised with one state z per channel: v̇̂ = ω_c (v_ps − z), ż = v̇̂.
 //!
 //! The state matrix of x = [Δq; Δq̇] (and z) is
