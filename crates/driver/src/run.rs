@@ -27,7 +27,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use flexlink_protocol::{
-    Command, MAX_CHANNELS, MAX_WATCHDOG_TIMEOUT_NS, Measurement, PlantTruth, plant_status,
+    Command, MAX_CHANNELS, MAX_RATE_HZ, MAX_WATCHDOG_TIMEOUT_NS, MIN_RATE_HZ, Measurement,
+    PlantTruth, plant_status,
 };
 
 use crate::clock::{monotonic_ns, sleep_until_ns};
@@ -43,11 +44,6 @@ pub enum Pacing {
     /// Wall-clock paced at the control rate.
     Realtime,
 }
-
-/// The slowest control rate the protocol allows [Hz].
-pub const MIN_RATE_HZ: f64 = 100.0;
-/// The fastest control rate the protocol allows [Hz].
-pub const MAX_RATE_HZ: f64 = 20_000.0;
 
 /// Why a [`Timing`] was refused.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -79,6 +79,15 @@ pub const MAX_CHANNELS: usize = 8;
 ///   count of [`ControllerStatus`], and [`fault::READBACK`].
 pub const PROTOCOL_VERSION: u32 = 4;
 
+/// The slowest control rate the protocol allows [Hz]: `control.rate_hz`
+/// of the controller and the rate a driver paces at are both checked
+/// against it.
+pub const MIN_RATE_HZ: f64 = 100.0;
+/// The fastest control rate the protocol allows [Hz]: beyond it a PC
+/// cannot keep the deadline (wake-up latency alone is tens of µs on a
+/// stock kernel).
+pub const MAX_RATE_HZ: f64 = 20_000.0;
+
 /// The longest plant watchdog timeout the protocol allows [ns], exclusive:
 /// a driver zeroes its outputs *before* 10 ms without a new command.
 pub const MAX_WATCHDOG_TIMEOUT_NS: u64 = 10_000_000;

@@ -57,7 +57,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use flexlink_protocol::rt::affinity::MAX_CPUS;
-use flexlink_protocol::{MAX_CHANNELS, ServiceNames};
+use flexlink_protocol::{MAX_CHANNELS, MAX_RATE_HZ, MIN_RATE_HZ, ServiceNames};
 
 /// The embedded default configuration (`config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../../config/default.toml");
@@ -2605,11 +2605,6 @@ pub const MAX_BAND_RAD_S: f64 = 1e6;
 /// The largest magnitude of a gain entry (G1, G2, the flexlink K) [SI].
 pub const MAX_GAIN_ENTRY: f64 = 1e6;
 
-/// The slowest loop rate accepted [Hz].
-pub const MIN_RATE_HZ: f64 = 100.0;
-/// The fastest loop rate accepted [Hz]: beyond this a PC cannot keep the
-/// deadline (wake-up latency alone is tens of µs on a stock kernel).
-pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// The most modes a model may carry.
 pub const MAX_MODES: usize = 16;
 /// The most plants the robustness set may hold (each costs three
@@ -2625,8 +2620,9 @@ pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
 pub const MAX_FE_ELEMENTS: usize = 500;
 /// The longest beam accepted [m].
 pub const MAX_BEAM_LENGTH: f64 = 10.0;
-/// `plant.watchdog_timeout` must be below this [s]: the protocol's bound.
-pub const MAX_WATCHDOG_TIMEOUT: f64 = 0.010;
+/// `plant.watchdog_timeout` must be below this [s]: the protocol's bound
+/// ([`flexlink_protocol::MAX_WATCHDOG_TIMEOUT_NS`]) in seconds.
+pub const MAX_WATCHDOG_TIMEOUT: f64 = flexlink_protocol::MAX_WATCHDOG_TIMEOUT_NS as f64 * 1e-9;
 /// The longest stale window `supervisor.stale_cycles / control.rate_hz`
 /// accepted [s]: beyond it the laws would run on a held measurement for a
 /// good part of the first mode's period (0.28 s).
