@@ -37,14 +37,43 @@ fn status(prefix: &str) -> Option<serde_json::Value> {
         .flatten()
 }
 
+/// Why an attempt of the real-time scenario stopped short.
+#[derive(Debug)]
+enum Short {
+    /// The controller latched a fault that a machine stall causes (a stale
+    /// measurement or the plant's watchdog: the loop or the plant did not
+    /// run for milliseconds). The status names it; the scenario is about
+    /// the operator CLI, not about the machine, so it is run again.
+    Stalled(serde_json::Value),
+}
+
+/// The faults a stall of the shared machine (not the code under test)
+/// latches in a real-time run: the plant went silent (stale) or the
+/// controller did (the plant's watchdog tripped, so its outputs went to
+/// zero).
+const STALL_FAULTS: [&str; 2] = ["stale measurement", "plant watchdog tripped"];
+
 /// Polls the status until `f` holds (a hang guard, not a timing check).
-fn wait_status(prefix: &str, what: &str, f: impl Fn(&serde_json::Value) -> bool) {
+/// A latched fault ends the wait: `Err` when a machine stall explains it
+/// (only [`STALL_FAULTS`]), a panic otherwise.
+fn wait_status(
+    prefix: &str,
+    what: &str,
+    f: impl Fn(&serde_json::Value) -> bool,
+) -> Result<(), Short> {
     let start = Instant::now();
     while start.elapsed() < Duration::from_secs(120) {
-        if let Some(s) = status(prefix)
-            && f(&s)
-        {
-            return;
+        if let Some(s) = status(prefix) {
+            if f(&s) {
+                return Ok(());
+            }
+            if s["mode"] == "Fault" {
+                let first = s["first_fault"].as_str().unwrap_or_default();
+                let stalled =
+                    !first.is_empty() && first.split(", ").all(|name| STALL_FAULTS.contains(&name));
+                assert!(stalled, "a fault while waiting for {what}: {s}");
+                return Err(Short::Stalled(s));
+            }
         }
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -55,13 +84,29 @@ fn mode_is(m: &'static str) -> impl Fn(&serde_json::Value) -> bool {
     move |s| s["mode"] == m
 }
 
+/// Runs the real-time scenario up to three times: an attempt cut short by
+/// a fault that a machine stall latches ([`Short::Stalled`]) is repeated
+/// on fresh processes; any other fault, a wrong reply or a fourth stall
+/// fails the test.
 #[test]
 fn operator_cli_against_a_realtime_controller() {
+    for attempt in 0..3 {
+        match operator_scenario(attempt) {
+            Ok(()) => return,
+            Err(Short::Stalled(s)) => {
+                eprintln!("attempt {attempt}: cut short by a machine stall: {s}")
+            }
+        }
+    }
+    panic!("three attempts in a row were cut short by machine stalls");
+}
+
+fn operator_scenario(attempt: u32) -> Result<(), Short> {
     let dir = tempfile::tempdir().unwrap();
     let mut edits = REALTIME.to_vec();
     edits.push(("supervisor.autostart", "false"));
     let cfg = config_with(dir.path(), &edits);
-    let p = prefix("op");
+    let p = prefix(&format!("op{attempt}"));
     let _plant = realtime_plant(&cfg, &p);
     let _d = Kid::spawn(
         Command::new(daemon())
@@ -71,7 +116,7 @@ fn operator_cli_against_a_realtime_controller() {
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
     );
-    wait_status(&p, "Idle", mode_is("Idle"));
+    wait_status(&p, "Idle", mode_is("Idle"))?;
 
     // Text status names the mode and the parameters.
     let text = ok(&p, &["status"]);
@@ -84,11 +129,11 @@ fn operator_cli_against_a_realtime_controller() {
             s["mode"].as_str(),
             Some("Approach" | "Contact" | "Regulate")
         )
-    });
+    })?;
     ok(&p, &["stop"]);
-    wait_status(&p, "Stopped", mode_is("Stopped"));
+    wait_status(&p, "Stopped", mode_is("Stopped"))?;
     ok(&p, &["reset"]);
-    wait_status(&p, "Idle after reset", mode_is("Idle"));
+    wait_status(&p, "Idle after reset", mode_is("Idle"))?;
 
     // set several parameters at once; get shows them.
     ok(&p, &["set", "f_d=3", "kpf=0.25", "structural=off"]);
@@ -98,7 +143,7 @@ fn operator_cli_against_a_realtime_controller() {
     assert!(got.contains("structural  off"), "{got}");
     wait_status(&p, "the new parameters in the status", |s| {
         s["f_d"] == 3.0 && s["kpf"] == 0.25 && s["structural"] == false
-    });
+    })?;
 
     // An unstable K_pf is refused with a reason and changes nothing.
     let o = run(&p, &["set", "kpf=0.9"]);
@@ -120,6 +165,7 @@ fn operator_cli_against_a_realtime_controller() {
     assert!(!o.status.success(), "reset in Idle accepted");
     assert!(!o.stderr.is_empty(), "refusal without a message");
     assert_eq!(status(&p).unwrap()["mode"], "Idle");
+    Ok(())
 }
 
 /// `flexlink ARGS --prefix P --timeout-ms T`.
@@ -198,7 +244,8 @@ fn lockstep_pair(dir: &std::path::Path, tag: &str) -> (String, Kid, Kid) {
     );
     wait_status(&p, "the lockstep loop running", |s| {
         s["cycles"].as_u64().unwrap_or(0) > 2_000
-    });
+    })
+    .expect("a lockstep loop waits for its plant: no stall latches a fault");
     (p, plant, d)
 }
 
@@ -268,7 +315,8 @@ fn requests_that_timed_out_are_never_applied_later() {
     let resumed = cycles(&p);
     wait_status(&p, "the loop running again", |s| {
         s["cycles"].as_u64().unwrap_or(0) > resumed + 5_000
-    });
+    })
+    .expect("a lockstep loop waits for its plant: no stall latches a fault");
     let (mode, f_d, _) = get(&p);
     if set != Said::Unknown {
         assert_eq!(

@@ -314,14 +314,58 @@ fn op(prefix: &str, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// The faults a stall of the shared machine latches in a real-time run:
+/// the plant went silent (stale) or the controller did (the plant's
+/// watchdog tripped).
+const STALL_FAULTS: [&str; 2] = ["stale measurement", "plant watchdog tripped"];
+
+/// Waits until the controller is in an active mode. `Err` (with its
+/// status) when it latched a fault that a machine stall explains (only
+/// [`STALL_FAULTS`]) before the test caused one; a panic for any other
+/// fault or a timeout.
+fn wait_active(p: &str, what: &str) -> Result<(), serde_json::Value> {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(120) {
+        if let Some(s) = status(p) {
+            match s["mode"].as_str() {
+                Some("Approach" | "Contact" | "Regulate") => return Ok(()),
+                Some("Fault") => {
+                    let first = s["first_fault"].as_str().unwrap_or_default();
+                    assert!(
+                        !first.is_empty() && first.split(", ").all(|f| STALL_FAULTS.contains(&f)),
+                        "a fault while waiting for {what}: {s}"
+                    );
+                    return Err(s);
+                }
+                _ => {}
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("timed out waiting for {what}: {:?}", status(p));
+}
+
+/// Kills the plant under a running real-time controller: the stale fault
+/// latches, survives a new plant, and clears only on reset. An attempt in
+/// which a machine stall latched a fault where the test caused none is
+/// run again on fresh processes, at most three times.
 #[test]
 fn killed_plant_latches_a_stale_fault_until_reset() {
+    for attempt in 0..3 {
+        match killed_plant_attempt(attempt) {
+            Ok(()) => return,
+            Err(s) => eprintln!("attempt {attempt}: cut short by a machine stall: {s}"),
+        }
+    }
+    panic!("three attempts in a row were cut short by machine stalls");
+}
+
+fn killed_plant_attempt(attempt: u32) -> Result<(), serde_json::Value> {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config_with(dir.path(), &REALTIME);
-    let p = prefix("stale");
+    let p = prefix(&format!("stale{attempt}"));
     let rec = dir.path().join("stale.mcap");
     let log = dir.path().join("daemon.log");
-    let active = |m: &str| matches!(m, "Approach" | "Contact" | "Regulate");
     let plant1 = realtime_plant(&cfg, &p);
     let mut d = Kid::spawn(
         Command::new(daemon())
@@ -332,9 +376,7 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
             .stdout(Stdio::null())
             .stderr(File::create(&log).unwrap()),
     );
-    wait_for(Duration::from_secs(120), "an active mode", || {
-        mode_of(&p).is_some_and(|m| active(&m))
-    });
+    wait_active(&p, "an active mode")?;
     drop(plant1); // SIGKILL
     wait_for(Duration::from_secs(60), "Fault", || {
         mode_of(&p).as_deref() == Some("Fault")
@@ -361,9 +403,13 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
     });
     let r = op(&p, &["start"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    wait_for(Duration::from_secs(30), "Approach again", || {
-        mode_of(&p).is_some_and(|m| active(&m))
-    });
+    wait_active(&p, "Approach again")?;
+    // A stall after the restart latches a second fault: the log and the
+    // recording would then show two.
+    let before_stop = status(&p).unwrap_or_default();
+    if before_stop["mode"] == "Fault" {
+        wait_active(&p, "the run after the restart")?;
+    }
     d.signal(libc::SIGINT);
     assert!(
         d.wait(Duration::from_secs(60)).is_some_and(|s| s.success()),
@@ -414,6 +460,7 @@ fn killed_plant_latches_a_stale_fault_until_reset() {
         "no motion after reset + start"
     );
     assert_commands_sane(&rec, 5.0, 200.0);
+    Ok(())
 }
 
 /// Subscribes to `<prefix>/measurement` as a plain iceoryx2 reader (the
