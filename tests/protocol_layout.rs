@@ -14,14 +14,9 @@ use iceoryx2::prelude::ZeroCopySend;
 
 const DOC: &str = include_str!("../docs/protocol.md");
 
-/// One field as the compiler lays it out.
-#[derive(Debug, PartialEq)]
-struct Field {
-    offset: usize,
-    name: String,
-    ty: String,
-    size: usize,
-}
+#[path = "common/protocol_doc.rs"]
+mod protocol_doc;
+use protocol_doc::DocField as Field;
 
 macro_rules! layout {
     ($t:ty { $($f:ident : $ty:literal),* $(,)? }) => {{
@@ -35,69 +30,23 @@ macro_rules! layout {
     }};
 }
 
-/// The size in bytes of a type as the document spells it.
-fn doc_type_size(ty: &str) -> usize {
+/// The document's struct types, by the compiler's sizes.
+fn named(ty: &str) -> Option<usize> {
     match ty {
-        "u8" => 1,
-        "u32" | "i32" => 4,
-        "u64" | "f64" => 8,
-        "PlantTruth" => size_of::<PlantTruth>(),
-        "ParamValue" => size_of::<ParamValue>(),
-        _ => {
-            let inner = ty
-                .strip_prefix('[')
-                .and_then(|t| t.strip_suffix(']'))
-                .unwrap_or_else(|| panic!("unknown type {ty:?} in docs/protocol.md"));
-            let (elem, n) = inner.split_once("; ").expect("[T; N]");
-            doc_type_size(elem) * n.parse::<usize>().expect("array length")
-        }
+        "PlantTruth" => Some(size_of::<PlantTruth>()),
+        "ParamValue" => Some(size_of::<ParamValue>()),
+        _ => None,
     }
 }
 
 /// The rows of the table under "### `name`", and the "Size: N bytes,
 /// alignment A" it states.
 fn doc_table(name: &str) -> (Vec<Field>, usize, usize) {
-    let heading = format!("### `{name}`");
-    let start = DOC
-        .find(&heading)
-        .unwrap_or_else(|| panic!("docs/protocol.md has no section {heading}"));
-    let body = &DOC[start + heading.len()..];
-    let end = body.find("\n#").unwrap_or(body.len());
-    let body = &body[..end];
-
-    let size_line = body
-        .split("Size: ")
-        .nth(1)
-        .unwrap_or_else(|| panic!("{name}: no 'Size:' line"));
-    let mut words = size_line.split_whitespace();
-    let size: usize = words.next().unwrap().parse().unwrap();
-    let align: usize = size_line
-        .split("alignment ")
-        .nth(1)
-        .unwrap()
-        .trim_end_matches(|c: char| !c.is_ascii_digit())
-        .split(|c: char| !c.is_ascii_digit())
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
-
-    let rows = body
-        .lines()
-        .filter_map(|line| {
-            let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-            let offset = cells.get(1)?.parse::<usize>().ok()?;
-            let strip = |s: &str| s.trim_matches('`').to_owned();
-            let ty = strip(cells[3]);
-            Some(Field {
-                offset,
-                name: strip(cells[2]),
-                size: doc_type_size(&ty),
-                ty,
-            })
-        })
-        .collect();
-    (rows, size, align)
+    let t = protocol_doc::doc_table(DOC, name, &named);
+    let align = t
+        .align
+        .unwrap_or_else(|| panic!("{name}: no 'alignment A' after 'Size:'"));
+    (t.rows, t.size, align)
 }
 
 fn check<T>(name: &str, expected: Vec<Field>) {

@@ -224,48 +224,21 @@ fn out_dir(name: &str) -> PathBuf {
     dir
 }
 
+#[path = "../../../tests/common/protocol_doc.rs"]
+mod protocol_doc;
+
 /// The rows (field, offset, size) of the table under "### `name`" in
 /// docs/protocol.md, and its stated size.
 fn doc_table(name: &str) -> (Vec<(String, usize, usize)>, usize) {
     let doc = std::fs::read_to_string(crate_dir().join("../../docs/protocol.md")).unwrap();
-    let heading = format!("### `{name}`");
-    let start = doc
-        .find(&heading)
-        .unwrap_or_else(|| panic!("docs/protocol.md has no section {heading}"));
-    let body = &doc[start + heading.len()..];
-    let body = &body[..body.find("\n#").unwrap_or(body.len())];
-    let size = body
-        .split("Size: ")
-        .nth(1)
-        .and_then(|s| s.split_whitespace().next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("{name}: no 'Size: N bytes' in docs/protocol.md"));
-    fn type_size(ty: &str) -> usize {
-        match ty {
-            "u8" => 1,
-            "u32" | "i32" => 4,
-            "u64" | "f64" => 8,
-            "PlantTruth" => size_of::<flexlink_driver::PlantTruth>(),
-            _ => {
-                let inner = ty
-                    .strip_prefix('[')
-                    .and_then(|t| t.strip_suffix(']'))
-                    .unwrap_or_else(|| panic!("unknown type {ty:?} in docs/protocol.md"));
-                let (elem, n) = inner.split_once("; ").expect("[T; N]");
-                type_size(elem) * n.parse::<usize>().expect("array length")
-            }
-        }
-    }
-    let rows = body
-        .lines()
-        .filter_map(|line| {
-            let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-            let offset = cells.get(1)?.parse::<usize>().ok()?;
-            let strip = |s: &str| s.trim_matches('`').to_owned();
-            Some((strip(cells[2]), offset, type_size(&strip(cells[3]))))
-        })
+    let named = |ty: &str| (ty == "PlantTruth").then(size_of::<flexlink_driver::PlantTruth>);
+    let t = protocol_doc::doc_table(&doc, name, &named);
+    let rows = t
+        .rows
+        .into_iter()
+        .map(|f| (f.name, f.offset, f.size))
         .collect();
-    (rows, size)
+    (rows, t.size)
 }
 
 #[test]
