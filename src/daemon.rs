@@ -541,15 +541,14 @@ pub fn run(
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let loop_opts = LoopOptions {
         pacing: if opts.lockstep {
-            // A lockstep plant sets the pace; only a plant silent for
-            // seconds (dead, or starved on a loaded machine) is stale.
-            Pacing::Lockstep {
-                period_ns,
-                timeout_ns: crate::protocol::LOCKSTEP_TIMEOUT_NS,
-            }
+            Pacing::Lockstep
         } else {
-            Pacing::Periodic { period_ns }
+            Pacing::Realtime
         },
+        period_ns,
+        // A lockstep plant sets the pace; only a plant silent for seconds
+        // (dead, or starved on a loaded machine) is stale.
+        lockstep_timeout_ns: crate::protocol::LOCKSTEP_TIMEOUT_NS,
         duration_s: opts.duration,
         status_every: (cfg.control.rate_hz / 10.0).max(1.0) as u64,
         warmup_cycles: 100,

@@ -8,7 +8,7 @@ use std::process::Command;
 
 use flexlink::protocol::{Command as WireCommand, Measurement};
 use flexlink::rt::alloc::{self, CountingAlloc};
-use flexlink::rt::clock::Tick;
+use flexlink::rt::clock::Wake;
 use flexlink::rt::events::event_queue;
 use flexlink::rt::stats::{PhaseTimes, RtStats};
 use flexlink::telemetry::{CycleRecord, Recorder, RecordingInfo};
@@ -71,7 +71,7 @@ fn rt_pieces_never_allocate() {
     let (r0, f0) = alloc::thread_rt_counts();
     alloc::enter_rt_section();
     for cycle in 0..20_000u64 {
-        let tick = Tick {
+        let tick = Wake {
             cycle,
             planned_ns: cycle * 100_000,
             woke_ns: cycle * 100_000 + 3_000 + (cycle % 97) * 50,

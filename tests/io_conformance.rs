@@ -14,16 +14,17 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use flexlink::io::conformance::{self, sample_command, sample_measurement};
 use flexlink::io::ipc::{
     ControlClient, ControlServer, IpcOptions, IpcPlantEndpoint, IpcPlantIo, StatusPublisher,
     StatusSubscriber, cleanup_dead_nodes,
 };
-use flexlink::io::{IoError, PlantEndpoint, PlantIo, PortKind, ServiceKind, inprocess};
+use flexlink::io::{Endpoint, IoError, PlantIo, PortKind, ServiceKind, inprocess};
 use flexlink::protocol::{
     Command, ControlRequest, ControlResponse, ControllerStatus, Measurement, mode, outcome,
     request_kind,
 };
+use flexlink_conformance as conformance;
+use flexlink_conformance::{sample_command, sample_measurement};
 use iceoryx2::prelude::*;
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
@@ -165,7 +166,7 @@ impl PlainDriver {
     }
 }
 
-impl PlantEndpoint for PlainDriver {
+impl Endpoint for PlainDriver {
     type Error = IoError;
 
     fn read_command(&mut self) -> Result<Option<Command>, IoError> {

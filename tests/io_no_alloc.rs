@@ -7,12 +7,12 @@
 //! count, and the count is of calls, not bytes: one allocation of any size
 //! fails the test.
 
-use flexlink::io::conformance::{sample_command, sample_measurement};
 use flexlink::io::ipc::{
     IpcOptions, IpcPlantEndpoint, IpcPlantIo, StatusPublisher, StatusSubscriber,
 };
-use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
+use flexlink::io::{Endpoint, PlantIo, inprocess};
 use flexlink::protocol::ControllerStatus;
+use flexlink_conformance::{sample_command, sample_measurement};
 
 // The project's counting allocator (counts per thread inside an RT
 // section; `rt::alloc`), as flexlinkd installs it.
@@ -33,7 +33,7 @@ const CYCLES: u64 = 100_000;
 /// Lockstep cycles `first..first+n`; every tenth cycle the plant publishes
 /// twice, so the newest-wins drain runs too. Checks that each read returns
 /// the newest sample, so the loop cannot pass by doing nothing.
-fn cycles<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P, first: u64, n: u64) {
+fn cycles<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P, first: u64, n: u64) {
     for k in first..first + n {
         if k % 10 == 0 {
             p.publish(&sample_measurement(k * 2)).unwrap();
@@ -51,7 +51,7 @@ fn cycles<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P, first: u64, n: u64
     }
 }
 
-fn assert_no_allocations<C: PlantIo, P: PlantEndpoint>(backend: &str, c: &mut C, p: &mut P) {
+fn assert_no_allocations<C: PlantIo, P: Endpoint>(backend: &str, c: &mut C, p: &mut P) {
     cycles(c, p, 1, WARM_UP);
     let n = allocations_in(|| cycles(c, p, 1 + WARM_UP, CYCLES));
     assert_eq!(

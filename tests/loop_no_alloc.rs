@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use flexlink::bridge::OperatorBridge;
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
-use flexlink::io::{PlantEndpoint, PlantIo, inprocess};
+use flexlink::io::{Endpoint, PlantIo, inprocess};
 use flexlink::protocol::{
     Command, ControlRequest, ControllerStatus, MAX_CHANNELS, Measurement, mode, outcome, param,
     request_kind,
@@ -70,7 +70,7 @@ fn synthetic(seq: u64, command_seq: u64, channels: u32) -> Measurement {
 /// the first sample once `ready()` says the controller can receive it.
 /// Returns the number of commands answered, which it also keeps in
 /// `answered_so_far`.
-fn respond<P: PlantEndpoint>(
+fn respond<P: Endpoint>(
     p: &mut P,
     stop: &AtomicBool,
     ready: impl Fn(&P) -> bool,
@@ -171,10 +171,9 @@ fn run_loop<P: PlantIo>(io: &mut P, max_cycles: u64, warmup: u64) -> (LoopReport
         replies: reply_tx,
     };
     let opts = LoopOptions {
-        pacing: Pacing::Lockstep {
-            period_ns: PERIOD_NS,
-            timeout_ns: 2_000_000_000,
-        },
+        pacing: Pacing::Lockstep,
+        period_ns: PERIOD_NS,
+        lockstep_timeout_ns: 2_000_000_000,
         duration_s: None,
         status_every: 1_000,
         warmup_cycles: warmup,

@@ -23,10 +23,7 @@
 use core::convert::Infallible;
 use core::fmt;
 
-pub use flexlink_driver::{
-    Endpoint, MAX_CATCH_UP, Pacing, RunEnd, RunSignals, RunSummary, Timing, TimingError,
-    monotonic_ns, sleep_until_ns,
-};
+pub use flexlink_driver::{Endpoint, Pacing, RunEnd, RunSignals, RunSummary, Timing, TimingError};
 
 use crate::hardware::SimHardware;
 use crate::plant::Plant;

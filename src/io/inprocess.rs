@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicU8, Ordering};
 
 use core::convert::Infallible;
 
-use super::{PlantEndpoint, PlantIo};
+use super::{Endpoint, PlantIo};
 use crate::protocol::{Command, Measurement};
 
 /// Set in [`Mailbox::back`] when the buffer it names holds a value that
@@ -179,7 +179,7 @@ impl PlantIo for InProcessPlantIo {
     }
 }
 
-impl PlantEndpoint for InProcessEndpoint {
+impl Endpoint for InProcessEndpoint {
     /// A mailbox in memory cannot fail.
     type Error = Infallible;
 
@@ -190,6 +190,10 @@ impl PlantEndpoint for InProcessEndpoint {
     fn publish(&mut self, m: &Measurement) -> Result<(), Infallible> {
         self.measurements.write(m);
         Ok(())
+    }
+
+    fn peer_connected(&self) -> bool {
+        InProcessEndpoint::peer_connected(self)
     }
 }
 

@@ -84,14 +84,17 @@
 
 pub mod affinity;
 pub mod alloc;
-pub mod clock;
 pub mod events;
 pub mod pm_qos;
 pub mod preflight;
 pub mod setup;
 pub mod stats;
 
-pub use clock::{PeriodicClock, Tick, now_ns};
+/// The periodic clock and `CLOCK_MONOTONIC` are the protocol crate's
+/// ([`flexlink_protocol::clock`]), shared with the driver kit and the
+/// simulator.
+pub use crate::protocol::clock;
+pub use clock::{PeriodicClock, Wake, now_ns};
 pub use events::{EventLevel, EventLogger, EventQueue, EventReceiver, Loggable, RtEvent};
 pub use setup::{RtReport, RtSetup, RtSetupError, RtStep, StepOutcome};
 pub use stats::{PhaseTimes, RtStats, StatsSummary};

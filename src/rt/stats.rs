@@ -25,7 +25,7 @@ use hdrhistogram::Histogram;
 
 use crate::protocol::{ControllerStatus, STATUS_PERCENTILES};
 
-use super::clock::Tick;
+use super::clock::Wake;
 
 /// Highest value the histograms resolve [ns]; larger values are clamped.
 pub const HISTOGRAM_MAX_NS: u64 = 1_000_000_000;
@@ -105,7 +105,7 @@ pub struct StatsSummary {
     pub missed_periods: u64,
     /// Exact worst wake-up latency [ns].
     pub worst_latency_ns: u64,
-    /// Tick number ([`Tick::cycle`]) of the worst wake-up latency.
+    /// Tick number ([`Wake::cycle`]) of the worst wake-up latency.
     pub worst_cycle: u64,
     /// Wake-up latency, woke − planned [ns].
     pub latency: Percentiles,
@@ -346,7 +346,7 @@ impl RtStats {
     /// Records one clock tick: its wake-up latency, the interval since the
     /// previous tick's wake-up, and any skipped periods. RT-safe.
     #[inline]
-    pub fn record_tick(&mut self, tick: &Tick) {
+    pub fn record_tick(&mut self, tick: &Wake) {
         self.ticks += 1;
         self.latency.saturating_record(tick.latency_ns);
         self.status_latency.record(tick.latency_ns);
@@ -459,8 +459,8 @@ impl RtStats {
 mod tests {
     use super::*;
 
-    fn tick(cycle: u64, woke: u64, latency: u64, missed: u64) -> Tick {
-        Tick {
+    fn tick(cycle: u64, woke: u64, latency: u64, missed: u64) -> Wake {
+        Wake {
             cycle,
             planned_ns: woke - latency,
             woke_ns: woke,

@@ -27,7 +27,7 @@
 
 use std::sync::atomic::Ordering;
 
-use flexlink_driver::{RunSignals, monotonic_ns, sleep_until_ns};
+use flexlink_driver::{RunSignals, now_ns, sleep_until};
 use flexlink_protocol::ports::DriverPorts;
 use flexlink_protocol::service::{IpcOptions, ServiceKind, Setup};
 use flexlink_protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
@@ -99,7 +99,7 @@ fn main() {
     let (mut out_torque, mut out_v) = (0.0f64, [0.0f64; MAX_CHANNELS]);
     let n = (channels as usize).min(MAX_CHANNELS);
     let (mut last_cmd, mut fed_at, mut tripped): (Option<Command>, u64, bool) = (None, 0, false);
-    let origin = monotonic_ns();
+    let origin = now_ns();
     let mut k = 0u64;
     while lockstep && !ports.controller_connected() && !signals.stop.load(Ordering::Relaxed) {
         std::thread::sleep(std::time::Duration::from_millis(1));
@@ -191,8 +191,8 @@ fn main() {
             continue;
         }
         k += 1;
-        sleep_until_ns(origin + k * period);
-        let now = monotonic_ns();
+        sleep_until(origin + k * period);
+        let now = now_ns();
         // Late: one sample for every period that has passed, as the kit
         // does (its stamp shows the gap), not a burst of them.
         k = k.max((now - origin) / period);

@@ -11,7 +11,9 @@ use flexlink_protocol::rt::setup::{RtReport, RtSetup, RtSetupError};
 use flexlink_protocol::service::{IoError, IpcOptions};
 
 use crate::hardware::Hardware;
-use crate::run::{Pacing, RunError, RunSignals, RunSummary, Timing, TimingError, run};
+use flexlink_protocol::Pacing;
+
+use crate::run::{RunError, RunSignals, RunSummary, Timing, TimingError, run};
 
 /// Where the driver serves and how it is paced.
 #[derive(Debug, Clone, PartialEq)]

@@ -84,29 +84,29 @@
 
 #![deny(missing_docs)]
 
-mod clock;
 mod driver;
-mod endpoint;
 mod hardware;
 pub mod logging;
 mod run;
 mod watchdog;
 
-pub use clock::{monotonic_ns, sleep_until_ns};
 pub use driver::{Driver, DriverConfig, DriverError};
-pub use endpoint::Endpoint;
 /// The whole wire contract (`flexlink-protocol`), for what the kit does
 /// not re-export by name.
 pub use flexlink_protocol as protocol;
+/// The contract's clock: `CLOCK_MONOTONIC` now [ns] and an absolute sleep
+/// to a deadline [ns] (the protocol crate's, the one `flexlinkd` uses).
+pub use flexlink_protocol::clock::{now_ns, sleep_until};
 pub use flexlink_protocol::rt::setup::{RtReport, RtSetup, RtSetupError, RtStep, StepOutcome};
 pub use flexlink_protocol::service::IoError;
 pub use flexlink_protocol::{
-    Command, DEFAULT_WATCHDOG_TIMEOUT_NS, MAX_CHANNELS, MAX_WATCHDOG_TIMEOUT_NS, Measurement,
-    PROTOCOL_VERSION, PlantTruth, plant_status,
+    Command, DEFAULT_WATCHDOG_TIMEOUT_NS, Endpoint, MAX_CHANNELS, MAX_WATCHDOG_TIMEOUT_NS,
+    Measurement, PROTOCOL_VERSION, Pacing, PlantTruth, plant_status,
 };
 pub use hardware::{Hardware, Tick};
 pub use run::{
-    MAX_CATCH_UP, Pacing, RunEnd, RunError, RunSignals, RunSummary, Timing, TimingError, run,
+    EndpointCall, HardwareCall, MAX_CATCH_UP, RunEnd, RunError, RunSignals, RunSummary, Timing,
+    TimingError, run,
 };
 /// `tracing`, for the driver's own log lines (`tracing::info!`, …).
 pub use tracing;

@@ -24,26 +24,17 @@
 use core::fmt;
 use core::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use flexlink_protocol::clock::{now_ns, sleep_until};
+use flexlink_protocol::pacing::{Backoff, BackoffPolicy};
 use flexlink_protocol::{
-    Command, MAX_CHANNELS, MAX_RATE_HZ, MAX_WATCHDOG_TIMEOUT_NS, MIN_RATE_HZ, Measurement,
-    PlantTruth, plant_status,
+    Command, Endpoint, MAX_CHANNELS, MAX_RATE_HZ, MAX_WATCHDOG_TIMEOUT_NS, MIN_RATE_HZ,
+    Measurement, Pacing, PlantTruth, plant_status,
 };
 
-use crate::clock::{monotonic_ns, sleep_until_ns};
-use crate::endpoint::Endpoint;
 use crate::hardware::{Hardware, Tick};
 use crate::watchdog::Watchdog;
-
-/// The two pacing modes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pacing {
-    /// One period per command; deterministic.
-    Lockstep,
-    /// Wall-clock paced at the control rate.
-    Realtime,
-}
 
 /// Why a [`Timing`] was refused.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -240,21 +231,60 @@ pub struct RunSummary {
     pub reanchors: u64,
 }
 
+/// The [`Hardware`] call that failed, as a [`RunError`] names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HardwareCall {
+    /// [`Hardware::apply`].
+    Apply,
+    /// [`Hardware::safe_state`].
+    SafeState,
+    /// [`Hardware::read`].
+    Read,
+}
+
+impl fmt::Display for HardwareCall {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Apply => "apply",
+            Self::SafeState => "safe_state",
+            Self::Read => "read",
+        })
+    }
+}
+
+/// The [`Endpoint`] call that failed, as a [`RunError`] names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndpointCall {
+    /// [`Endpoint::read_command`].
+    ReadCommand,
+    /// [`Endpoint::publish`].
+    Publish,
+}
+
+impl fmt::Display for EndpointCall {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::ReadCommand => "read_command",
+            Self::Publish => "publish",
+        })
+    }
+}
+
 /// A failure during a run; the outputs were made safe (if the hardware
 /// still answered) before it was returned.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RunError<H, E> {
     /// The hardware failed.
     Hardware {
-        /// What the kit was doing: "apply", "safe_state" or "read".
-        during: &'static str,
+        /// The call that failed.
+        during: HardwareCall,
         /// The hardware's error.
         error: H,
     },
     /// The transport failed.
     Endpoint {
-        /// What the kit was doing: "read_command" or "publish".
-        during: &'static str,
+        /// The call that failed.
+        during: EndpointCall,
         /// The transport's error.
         error: E,
     },
@@ -283,19 +313,19 @@ impl<H: fmt::Debug + fmt::Display, E: fmt::Debug + fmt::Display> std::error::Err
 type Res<T, H, E> = Result<T, RunError<<H as Hardware>::Error, <E as Endpoint>::Error>>;
 
 fn hw_err<H: Hardware, E: Endpoint>(
-    during: &'static str,
+    during: HardwareCall,
 ) -> impl FnOnce(H::Error) -> RunError<H::Error, E::Error> {
     move |error| RunError::Hardware { during, error }
 }
 
 fn ep_err<H: Hardware, E: Endpoint>(
-    during: &'static str,
+    during: EndpointCall,
 ) -> impl FnOnce(E::Error) -> RunError<H::Error, E::Error> {
     move |error| RunError::Endpoint { during, error }
 }
 
 fn hw_fail<H: Hardware, E: Endpoint>(
-    (during, error): (&'static str, H::Error),
+    (during, error): (HardwareCall, H::Error),
 ) -> RunError<H::Error, E::Error> {
     RunError::Hardware { during, error }
 }
@@ -390,7 +420,7 @@ impl Contract {
         hw: &mut H,
         cmd: &Command,
         heard_ns: u64,
-    ) -> Result<(), (&'static str, H::Error)> {
+    ) -> Result<(), (HardwareCall, H::Error)> {
         if self.last_received == Some(cmd.seq) {
             return Ok(());
         }
@@ -403,10 +433,10 @@ impl Contract {
         if cmd.enable == 1 {
             self.outputs_on = true;
             self.change_at = Some(0);
-            hw.apply(cmd).map_err(|error| ("apply", error))
+            hw.apply(cmd).map_err(|error| (HardwareCall::Apply, error))
         } else {
             self.safe(hw, false, 0)
-                .map_err(|error| ("safe_state", error))
+                .map_err(|error| (HardwareCall::SafeState, error))
         }
     }
 
@@ -463,10 +493,11 @@ impl Contract {
             held,
             period_ns: self.period_ns,
             stamp_ns,
-            now_ns: monotonic_ns(),
+            now_ns: now_ns(),
         };
         let mut m = Measurement::default();
-        hw.read(&tick, &mut m).map_err(hw_err::<H, E>("read"))?;
+        hw.read(&tick, &mut m)
+            .map_err(hw_err::<H, E>(HardwareCall::Read))?;
         self.seq += 1;
         m.seq = self.seq;
         m.stamp_ns = if self.seq == 1 {
@@ -509,7 +540,8 @@ impl Contract {
         m.status = status;
         m.watchdog_trips = self.trips();
         hw.inject(&mut m);
-        ep.publish(&m).map_err(ep_err::<H, E>("publish"))?;
+        ep.publish(&m)
+            .map_err(ep_err::<H, E>(EndpointCall::Publish))?;
         Ok(status & plant_status::FINISHED != 0)
     }
 
@@ -522,42 +554,6 @@ impl Contract {
             late_periods: 0,
             worst_lateness_ns: 0,
             reanchors: 0,
-        }
-    }
-}
-
-/// Waiting for a lockstep command: spin briefly (the controller usually
-/// answers within microseconds), then yield, then sleep in short naps so an
-/// idle driver does not burn a core.
-struct Backoff {
-    since: Option<Instant>,
-    spins: u32,
-}
-
-impl Backoff {
-    fn new() -> Self {
-        Self {
-            since: None,
-            spins: 0,
-        }
-    }
-
-    fn reset(&mut self) {
-        self.since = None;
-        self.spins = 0;
-    }
-
-    fn wait(&mut self) {
-        if self.spins < 200 {
-            self.spins += 1;
-            core::hint::spin_loop();
-            return;
-        }
-        let since = *self.since.get_or_insert_with(Instant::now);
-        if since.elapsed() < Duration::from_millis(2) {
-            std::thread::yield_now();
-        } else {
-            std::thread::sleep(Duration::from_micros(200));
         }
     }
 }
@@ -578,7 +574,7 @@ pub fn run<H: Hardware, E: Endpoint>(
     let mut c = Contract::new(timing);
     let result = hw
         .safe_state()
-        .map_err(hw_err::<H, E>("safe_state"))
+        .map_err(hw_err::<H, E>(HardwareCall::SafeState))
         .and_then(|()| match timing.pacing {
             Pacing::Lockstep => run_lockstep(hw, ep, &mut c, signals),
             Pacing::Realtime => run_realtime(hw, ep, &mut c, signals),
@@ -595,7 +591,8 @@ fn stop_now<H: Hardware, E: Endpoint>(
     c: &mut Contract,
     stamp_ns: u64,
 ) -> Res<(), H, E> {
-    c.safe(hw, true, 0).map_err(hw_err::<H, E>("safe_state"))?;
+    c.safe(hw, true, 0)
+        .map_err(hw_err::<H, E>(HardwareCall::SafeState))?;
     c.sample(hw, ep, 1, stamp_ns)?;
     Ok(())
 }
@@ -616,7 +613,7 @@ fn run_lockstep<H: Hardware, E: Endpoint>(
     if c.sample(hw, ep, 0, 0)? {
         return Ok(c.summary(RunEnd::Finished));
     }
-    let mut backoff = Backoff::new();
+    let mut backoff = Backoff::new(BackoffPolicy::DRIVER);
     loop {
         signals.beat();
         let next_stamp = (c.periods + 1) * c.period_ns;
@@ -624,7 +621,13 @@ fn run_lockstep<H: Hardware, E: Endpoint>(
             stop_now(hw, ep, c, next_stamp)?;
             return Ok(c.summary(RunEnd::Stopped));
         }
-        let Some(cmd) = ep.read_command().map_err(ep_err::<H, E>("read_command"))? else {
+        let Some(cmd) = ep
+            .read_command()
+            .map_err(ep_err::<H, E>(EndpointCall::ReadCommand))?
+        else {
+            // Spin briefly (the controller usually answers within
+            // microseconds), then yield, then nap so that an idle driver
+            // does not burn a core.
             backoff.wait();
             continue;
         };
@@ -633,8 +636,7 @@ fn run_lockstep<H: Hardware, E: Endpoint>(
             // Not a new command: nothing to advance for.
             continue;
         }
-        c.command(hw, &cmd, monotonic_ns())
-            .map_err(hw_fail::<H, E>)?;
+        c.command(hw, &cmd, now_ns()).map_err(hw_fail::<H, E>)?;
         if c.sample(hw, ep, 1, next_stamp)? {
             return Ok(c.summary(RunEnd::Finished));
         }
@@ -648,7 +650,7 @@ fn run_realtime<H: Hardware, E: Endpoint>(
     signals: &RunSignals,
 ) -> Res<RunSummary, H, E> {
     let period = c.period_ns;
-    let mut origin = monotonic_ns();
+    let mut origin = now_ns();
     let mut sum = c.summary(RunEnd::Finished);
     if c.sample(hw, ep, 0, origin)? {
         return Ok(sum);
@@ -663,14 +665,14 @@ fn run_realtime<H: Hardware, E: Endpoint>(
         // the period is longer.
         loop {
             let wake = next_wake(c.expiry_ns(), deadline);
-            sleep_until_ns(wake);
+            sleep_until(wake);
             if wake >= deadline {
                 break;
             }
-            c.expire(hw, monotonic_ns())
-                .map_err(hw_err::<H, E>("safe_state"))?;
+            c.expire(hw, now_ns())
+                .map_err(hw_err::<H, E>(HardwareCall::SafeState))?;
         }
-        let now = monotonic_ns();
+        let now = now_ns();
         sum.worst_lateness_ns = sum.worst_lateness_ns.max(now.saturating_sub(deadline));
         // Every period whose deadline has passed is due now.
         let mut due = ((now - origin) / period).saturating_sub(done).max(1);
@@ -694,13 +696,16 @@ fn run_realtime<H: Hardware, E: Endpoint>(
         // the controller was alive through all of them (it drives them all),
         // otherwise each is checked against the watchdog.
         let first = origin + done * period;
-        match ep.read_command().map_err(ep_err::<H, E>("read_command"))? {
+        match ep
+            .read_command()
+            .map_err(ep_err::<H, E>(EndpointCall::ReadCommand))?
+        {
             Some(cmd) if c.last_received != Some(cmd.seq) => c
                 .command(hw, &cmd, first + (due - 1) * period)
                 .map_err(hw_fail::<H, E>)?,
             _ => c
                 .check_periods(hw, first, due)
-                .map_err(hw_err::<H, E>("safe_state"))?,
+                .map_err(hw_err::<H, E>(HardwareCall::SafeState))?,
         }
         done += due;
         if c.sample(hw, ep, due, origin + done * period)? {

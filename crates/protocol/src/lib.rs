@@ -8,7 +8,9 @@
 //! the helpers that open the services the way `docs/protocol.md` says
 //! ([`service`]: node creation, `open_or_create` with the contract's QoS,
 //! the clean-up of dead nodes, the single-instance check, and the
-//! allocation-free [`rt_service`]), and the real-time set-up of a thread
+//! allocation-free [`rt_service`]), the two ends of the per-cycle link as
+//! traits ([`PlantIo`], [`Endpoint`]), the pacing ([`pacing`]) and the
+//! clock ([`clock`]), and the real-time set-up of a thread
 //! that the controller and every driver share ([`rt`]). Its only heavy dependency is iceoryx2:
 //! no linear algebra, no plotting, no optimisation, no recording. The
 //! controller (`flexlink`, which re-exports this crate as
@@ -49,10 +51,15 @@
 
 pub mod clock;
 pub mod domain;
+pub mod endpoint;
+pub mod pacing;
 pub mod ports;
 pub mod rt;
 pub mod rt_service;
 pub mod service;
+
+pub use endpoint::{Endpoint, PlantIo};
+pub use pacing::Pacing;
 
 use iceoryx2::prelude::*;
 

@@ -7,9 +7,9 @@
 //! contract's QoS, dead-node clean-up, single-instance check), which a Rust
 //! driver can use without this crate; they are re-exported here, so
 //! `flexlink::io::ipc::{IpcOptions, cleanup_dead_nodes, …}` keep working.
-//! This module adds the ports that implement [`super::PlantIo`] and
-//! [`super::PlantEndpoint`], and the daemon's and the CLI's operator
-//! services.
+//! This module names the ports that implement [`super::PlantIo`] and
+//! [`super::Endpoint`] for the controller and the plant, and adds the
+//! daemon's and the CLI's operator services.
 //!
 //! # Threads and allocation
 //!

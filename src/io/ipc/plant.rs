@@ -3,13 +3,14 @@
 //!
 //! Both are the protocol crate's ready-made ports
 //! ([`crate::protocol::ports`], which a Rust driver uses without this
-//! crate), seen through this crate's traits: every hot path is one
+//! crate), which implement the protocol's [`PlantIo`](crate::io::PlantIo)
+//! and [`Endpoint`](crate::io::Endpoint) there: every hot path is one
 //! `loan_uninit → write_payload → send` and a short `receive` drain, with no
 //! allocation, no lock and no syscall once the ports are connected.
 
-use crate::io::{IoError, PlantEndpoint, PlantIo};
+#[cfg(doc)]
+use crate::io::IoError;
 use crate::protocol::ports::{ControllerPorts, DriverPorts};
-use crate::protocol::{Command, Measurement};
 
 /// The controller side over iceoryx2: subscribes to `<p>/measurement`,
 /// publishes `<p>/command` as its single publisher
@@ -24,27 +25,3 @@ pub type IpcPlantIo = ControllerPorts;
 ///
 /// `!Send`: construct it on the thread that runs the plant loop.
 pub type IpcPlantEndpoint = DriverPorts;
-
-impl PlantIo for ControllerPorts {
-    type Error = IoError;
-
-    fn read(&mut self) -> Result<Option<Measurement>, IoError> {
-        self.read_measurement()
-    }
-
-    fn write(&mut self, cmd: &Command) -> Result<(), IoError> {
-        self.send_command(cmd)
-    }
-}
-
-impl PlantEndpoint for DriverPorts {
-    type Error = IoError;
-
-    fn read_command(&mut self) -> Result<Option<Command>, IoError> {
-        DriverPorts::read_command(self)
-    }
-
-    fn publish(&mut self, m: &Measurement) -> Result<(), IoError> {
-        DriverPorts::publish(self, m)
-    }
-}

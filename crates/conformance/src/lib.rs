@@ -1,5 +1,11 @@
-//! The conformance suite every [`PlantIo`]/[`PlantEndpoint`] backend must
-//! pass (test support, hidden from the docs).
+//! flexlink-conformance: the conformance suite every pair of plant-link
+//! backends (a [`PlantIo`] for the controller, an [`Endpoint`] for the
+//! plant or driver, the protocol crate's two traits) must pass.
+//!
+//! Test support, and only that: the crates that test a backend take it as
+//! a dev-dependency, so none of its `expect`s is compiled into the daemon,
+//! the simulator or a driver. It depends on the protocol crate alone, like
+//! a driver, so a driver crate can run it against its own endpoint.
 //!
 //! iceoryx2 runs one generic suite over every implementation of a concept;
 //! this is the same idea for the plant link. A backend's test hands
@@ -10,8 +16,9 @@
 //! The checks panic with a message naming the check, the field and both
 //! values, which is what a test wants.
 
-use super::{PlantEndpoint, PlantIo};
-use crate::protocol::{Command, MAX_CHANNELS, Measurement, PlantTruth, fault, mode, plant_status};
+use flexlink_protocol::{
+    Command, Endpoint, MAX_CHANNELS, Measurement, PlantIo, PlantTruth, fault, mode, plant_status,
+};
 
 /// Cycles run by [`lockstep_cycles`] from [`run_all`].
 pub const LOCKSTEP_CYCLES: u64 = 2_000;
@@ -20,7 +27,7 @@ pub const LOCKSTEP_CYCLES: u64 = 2_000;
 pub fn run_all<C, P, F>(mut make: F)
 where
     C: PlantIo,
-    P: PlantEndpoint,
+    P: Endpoint,
     F: FnMut() -> (C, P),
 {
     let checks: [fn(&mut C, &mut P); 7] = [
@@ -41,7 +48,7 @@ where
 }
 
 /// A fresh pair has nothing to read on either side.
-pub fn nothing_to_read_at_first<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn nothing_to_read_at_first<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     assert_eq!(
         c.read().expect("read"),
         None,
@@ -55,7 +62,7 @@ pub fn nothing_to_read_at_first<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut
 }
 
 /// One published measurement is read exactly once.
-pub fn measurement_read_once<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn measurement_read_once<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     let m = sample_measurement(1);
     p.publish(&m).expect("publish");
     let got = c.read().expect("read").expect("the published measurement");
@@ -73,7 +80,7 @@ pub fn measurement_read_once<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P)
 }
 
 /// One written command is read exactly once.
-pub fn command_read_once<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn command_read_once<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     let cmd = sample_command(1);
     c.write(&cmd).expect("write");
     let got = p
@@ -90,7 +97,7 @@ pub fn command_read_once<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
 
 /// When several samples arrive between two reads, the newest is returned
 /// and the rest are gone; in both directions, and again after a read.
-pub fn newest_wins<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn newest_wins<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     for burst in [2u64, 3, 5, 17] {
         let base = burst * 100;
         for k in 0..burst {
@@ -126,7 +133,7 @@ pub fn newest_wins<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
 /// Every command field arrives bit for bit, over all [`MAX_CHANNELS`]
 /// channels, including negative zero, subnormals, infinities and a NaN
 /// with a payload.
-pub fn command_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn command_arrives_intact<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     let cmd = Command {
         seq: u64::MAX - 1,
         stamp_ns: 0x0123_4567_89AB_CDEF,
@@ -161,7 +168,7 @@ pub fn command_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P
 
 /// Every measurement field, including the ground truth, arrives bit for
 /// bit.
-pub fn measurement_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn measurement_arrives_intact<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     let floats = special_floats();
     let m = Measurement {
         seq: 7,
@@ -205,7 +212,7 @@ pub fn measurement_arrives_intact<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &m
 
 /// Sequence numbers (including the cross-references `command_seq` and
 /// `measurement_seq`) pass unchanged, whatever their values.
-pub fn sequence_numbers_preserved<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P) {
+pub fn sequence_numbers_preserved<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P) {
     for seq in [1u64, 2, 3, 1 << 32, (1 << 53) + 1, u64::MAX - 1, u64::MAX] {
         let mut m = sample_measurement(seq);
         m.command_seq = seq ^ 0xFFFF;
@@ -231,7 +238,7 @@ pub fn sequence_numbers_preserved<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &m
 /// `cycles` lockstep cycles in a row: the plant publishes measurement k,
 /// the controller reads exactly it, answers command k, and the plant reads
 /// exactly that; nothing is left over at any point.
-pub fn lockstep_cycles<C: PlantIo, P: PlantEndpoint>(c: &mut C, p: &mut P, cycles: u64) {
+pub fn lockstep_cycles<C: PlantIo, P: Endpoint>(c: &mut C, p: &mut P, cycles: u64) {
     let mut last_command_seq = 0;
     for k in 1..=cycles {
         let mut m = sample_measurement(k);
