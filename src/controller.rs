@@ -143,7 +143,8 @@ pub struct ControllerParams {
     pub lever: f64,
     /// The approach law (DESIGN.md §3).
     pub approach: ApproachLaw,
-    /// The force law (Eq. 9) with the start-up f_d and K_pf.
+    /// The force law (Eq. 9) with the start-up K_pf; its f_d is the
+    /// supervisor's (`supervisor.desired_force` at start-up).
     pub force: ForceLaw,
     /// `control.limits`.
     pub limits: Limits,
@@ -155,10 +156,9 @@ pub struct ControllerParams {
     pub differentiator: Coefficients,
     /// Structural control at start-up.
     pub structural: bool,
-    /// Which controller runs (`control.profile`).
-    pub profile: Profile,
     /// The flexlink profile's rate-feedback law, discretised at the loop
-    /// period (`None` for the paper profile).
+    /// period; `None` is the paper profile (Eq. 10 with G1, G2). This is the
+    /// one encoding of `control.profile` ([`Self::profile`]).
     pub rate_feedback: Option<DiscreteSs>,
     /// The supervisor's thresholds.
     pub supervisor: SupervisorParams,
@@ -225,7 +225,6 @@ impl ControllerParams {
             force: ForceLaw {
                 lever,
                 kpf: c.force.kpf,
-                desired: c.force.desired,
             },
             limits: Limits {
                 torque: c.limits.torque,
@@ -240,7 +239,6 @@ impl ControllerParams {
             )
             .map_err(ParamsError::Differentiator)?,
             structural,
-            profile: c.profile,
             rate_feedback,
             supervisor: SupervisorParams::from_config(config),
             kpf_limits: KpfLimits::none(),
@@ -256,11 +254,20 @@ impl ControllerParams {
         })
     }
 
+    /// Which controller runs (`control.profile`): the flexlink profile if
+    /// it has the rate-feedback law.
+    pub fn profile(&self) -> Profile {
+        match self.rate_feedback {
+            Some(_) => Profile::Flexlink,
+            None => Profile::Paper,
+        }
+    }
+
     /// Sets the K_pf stability table, refusing it if the start-up K_pf is
     /// not below the limit at the start-up f_d (K_pf = 0, feed-forward
     /// only, needs no limit).
     pub fn with_kpf_limits(mut self, limits: KpfLimits) -> Result<Self, ParamsError> {
-        let (kpf, f_d) = (self.force.kpf, self.force.desired);
+        let (kpf, f_d) = (self.force.kpf, self.supervisor.desired_force);
         if kpf > 0.0 {
             match limits.at(f_d) {
                 Some(l) if kpf < l => {}
@@ -466,17 +473,38 @@ struct Staged {
     structural: Option<bool>,
 }
 
+/// The structural law of a profile, the one the controller runs.
+#[derive(Debug, Clone)]
+enum StructuralLaw {
+    /// The paper profile: collocated piezo damping, Eq. 10.
+    Eq10(PiezoDamping),
+    /// The flexlink profile: rate feedback from every sensor to every
+    /// actuator.
+    RateFeedback(RateFeedback),
+}
+
+impl StructuralLaw {
+    /// Clears the law's state (an operator `reset`).
+    fn reset(&mut self) {
+        match self {
+            Self::Eq10(piezo) => piezo.reset(),
+            Self::RateFeedback(rf) => rf.reset(),
+        }
+    }
+}
+
 /// The controller state machine and laws.
 #[derive(Debug, Clone)]
 pub struct Controller {
     params: ControllerParams,
-    live: LiveParams,
+    /// Structural control on (a live parameter; f_d is the supervisor's,
+    /// K_pf the force law's).
+    structural: bool,
     staged: Staged,
     supervisor: Supervisor,
     force: ForceLaw,
-    piezo: PiezoDamping,
-    /// The flexlink profile's law (`None`: the paper profile).
-    rate_feedback: Option<RateFeedback>,
+    /// The structural law of the profile.
+    law: StructuralLaw,
     seq: u64,
     prev_mode: Mode,
     /// (t₀ [s], θ₀ [rad], v₀ [m/s]) of the current approach: its start
@@ -497,11 +525,7 @@ impl Controller {
     /// A controller in Idle.
     pub fn new(params: ControllerParams) -> Self {
         Self {
-            live: LiveParams {
-                desired_force: params.force.desired,
-                kpf: params.force.kpf,
-                structural: params.structural,
-            },
+            structural: params.structural,
             staged: Staged::default(),
             // The supervisor runs the experiment this controller has.
             supervisor: Supervisor::new(SupervisorParams {
@@ -512,8 +536,14 @@ impl Controller {
                 ..params.supervisor
             }),
             force: params.force,
-            piezo: PiezoDamping::new(params.g1, params.g2, params.differentiator),
-            rate_feedback: params.rate_feedback.map(RateFeedback::new),
+            law: match params.rate_feedback {
+                None => StructuralLaw::Eq10(PiezoDamping::new(
+                    params.g1,
+                    params.g2,
+                    params.differentiator,
+                )),
+                Some(ss) => StructuralLaw::RateFeedback(RateFeedback::new(ss)),
+            },
             seq: 0,
             prev_mode: Mode::Idle,
             approach_origin: None,
@@ -534,7 +564,11 @@ impl Controller {
 
     /// The live parameters in effect (staged changes not yet included).
     pub fn live(&self) -> LiveParams {
-        self.live
+        LiveParams {
+            desired_force: self.supervisor.desired_force(),
+            kpf: self.force.kpf,
+            structural: self.structural,
+        }
     }
 
     /// The current mode.
@@ -602,11 +636,11 @@ impl Controller {
                             rule: "must be finite",
                         });
                     }
-                    if !(f > p.contact_threshold && f < p.force_limit) {
+                    if !(f > p.tare.floor && f < p.force_limit) {
                         return Err(Refusal::OutOfRange {
                             key: "control.force.desired",
                             value: f,
-                            above: p.contact_threshold,
+                            above: p.tare.floor,
                             below: p.force_limit,
                         });
                     }
@@ -641,8 +675,8 @@ impl Controller {
         let f_d = next
             .desired_force
             .or(self.staged.desired_force)
-            .unwrap_or(self.live.desired_force);
-        let kpf = next.kpf.or(self.staged.kpf).unwrap_or(self.live.kpf);
+            .unwrap_or(self.supervisor.desired_force());
+        let kpf = next.kpf.or(self.staged.kpf).unwrap_or(self.force.kpf);
         if next.desired_force.is_some() || next.kpf.is_some() {
             self.check_stable(kpf, f_d)?;
         }
@@ -681,10 +715,7 @@ impl Controller {
             .operator(op, &mut self.pending)
             .map_err(Refusal::Operator)?;
         if op == Operator::Reset {
-            self.piezo.reset();
-            if let Some(rf) = &mut self.rate_feedback {
-                rf.reset();
-            }
+            self.law.reset();
             self.approach_origin = None;
         }
         Ok(())
@@ -693,19 +724,16 @@ impl Controller {
     fn apply_staged(&mut self) {
         let s = core::mem::take(&mut self.staged);
         if let Some(f) = s.desired_force {
-            self.live.desired_force = f;
-            self.force.desired = f;
             self.supervisor.set_desired_force(f);
         }
         if let Some(k) = s.kpf {
-            self.live.kpf = k;
             self.force.kpf = k;
         }
         if let Some(on) = s.structural {
-            if on && !self.live.structural {
+            if on && !self.structural {
                 self.prime_piezo = true;
             }
-            self.live.structural = on;
+            self.structural = on;
         }
     }
 
@@ -776,23 +804,23 @@ impl Controller {
                             s.theta_dot,
                         )
                     }
-                    _ => self.force.torque(s.force),
+                    _ => self.force.torque(s.force, self.supervisor.desired_force()),
                 };
-                if self.live.structural {
+                if self.structural {
                     let prime = entering || self.prime_piezo;
                     self.prime_piezo = false;
-                    match &mut self.rate_feedback {
+                    match &mut self.law {
                         // Paper profile: Eq. 10.
-                        None => {
+                        StructuralLaw::Eq10(piezo) => {
                             if prime {
-                                self.piezo.prime(&s.v_ps);
+                                piezo.prime(&s.v_ps);
                             }
-                            v_pa = self.piezo.step(&s.v_ps);
+                            v_pa = piezo.step(&s.v_ps);
                         }
                         // Flexlink profile: the rate feedback runs in every
                         // active mode; its torque correction joins Eq. 9 in
                         // contact only (the approach keeps its PD).
-                        Some(rf) => {
+                        StructuralLaw::RateFeedback(rf) => {
                             let y = law_input(&s, self.params.channels);
                             if prime {
                                 rf.prime(&y);
@@ -823,36 +851,28 @@ impl Controller {
 
         let mut out = None;
         if mode.is_active() {
-            let o = match self.params.profile {
+            let (limits, m) = (&self.params.limits, self.params.channels);
+            let o = match self.law {
                 // Identify: each output clamped on its own, so a plate's
                 // excitation is never scaled by another's.
-                _ if mode == Mode::Identify => {
-                    self.params
-                        .limits
-                        .apply(torque, &v_pa, self.params.channels)
-                }
-                Profile::Paper => self
-                    .params
-                    .limits
-                    .apply(torque, &v_pa, self.params.channels),
-                Profile::Flexlink => {
-                    self.params
-                        .limits
-                        .apply_direction(torque, &v_pa, self.params.channels)
-                }
+                _ if mode == Mode::Identify => limits.apply(torque, &v_pa, m),
+                StructuralLaw::Eq10(_) => limits.apply(torque, &v_pa, m),
+                // The multivariable law keeps the direction of its piezo
+                // vector (README, "A direction-preserving clamp").
+                StructuralLaw::RateFeedback(_) => limits.apply_direction(torque, &v_pa, m),
             };
             let v_sq = o.v_pa.iter().map(|v| v * v).sum();
             let (m, degrade) = self.supervisor.outputs(
                 o.report.any(),
                 v_sq,
-                self.live.structural && mode != Mode::Identify,
+                self.structural && mode != Mode::Identify,
                 &mut self.events,
             );
             mode = m;
             if degrade == Some(Degrade::StructuralOff) {
                 // Eq. 9 alone from the next cycle (the supervisor logged
                 // why); an operator `set structural=on` brings it back.
-                self.live.structural = false;
+                self.structural = false;
             }
             out = Some(o);
         }

@@ -120,6 +120,7 @@
 
 pub mod contact;
 pub mod health;
+mod params;
 pub mod readback;
 pub mod tare;
 
@@ -132,7 +133,7 @@ pub use tare::{ForceTare, Tare, TareParams, TareRefusal, TareStep};
 
 use crate::law::{ChannelVector, MAX_CHANNELS, mask};
 use crate::protocol::{Command, Measurement, fault, mode, plant_status};
-use flexlink_model::config::Config;
+use flexlink_model::format::Compact;
 
 /// How long |f − f_d| ≤ band·f_d must hold before Contact → Regulate [s].
 /// 50 ms is several periods of the first contact mode (≈ 30 Hz) and far
@@ -523,10 +524,9 @@ pub struct SupervisorParams {
     pub theta_dot_range: f64,
     /// `supervisor.vps_range` [V].
     pub vps_range: f64,
-    /// `control.force.contact_threshold` [N]: the floor of the contact
-    /// threshold and of the negative-force tolerance.
-    pub contact_threshold: f64,
-    /// The force sensor's tare.
+    /// The force sensor's tare; its `floor` (`control.force.contact_threshold`)
+    /// is also the floor of the contact detector's levels and of the
+    /// negative-force tolerance.
     pub tare: TareParams,
     /// Contact detection.
     pub detector: DetectorParams,
@@ -538,6 +538,9 @@ pub struct SupervisorParams {
     /// `control.force.settle_band` [-].
     pub settle_band: f64,
     /// The desired force f_d at start-up [N] (`control.force.desired`).
+    /// The supervisor holds the f_d in effect ([`Supervisor::desired_force`]):
+    /// the settle band, the tare's largest threshold (f_d/2) and the force
+    /// law read it there.
     pub desired_force: f64,
     /// The settle dwell [s] ([`SETTLE_DWELL_S`]).
     pub settle_dwell: f64,
@@ -552,69 +555,6 @@ pub struct SupervisorParams {
     pub identify_total: u64,
     /// `identify.force_guard` [N].
     pub identify_guard: f64,
-}
-
-impl SupervisorParams {
-    /// The parameters of a (validated) configuration.
-    pub fn from_config(config: &Config) -> Self {
-        let s = &config.supervisor;
-        let f = &config.control.force;
-        let rate = config.control.rate_hz;
-        // A duration as whole control periods, at least one.
-        let cycles = |t: f64| ((t * rate).round().clamp(1.0, f64::from(u32::MAX))) as u32;
-        Self {
-            channels: config.channels() as u32,
-            stale_cycles: s.stale_cycles,
-            max_consecutive_rejects: s.max_consecutive_rejects,
-            force_limit: s.force_limit,
-            torque_fault: s.torque_fault,
-            voltage_fault: s.voltage_fault,
-            theta_range: s.theta_range,
-            theta_dot_range: s.theta_dot_range,
-            vps_range: s.vps_range,
-            contact_threshold: f.contact_threshold,
-            tare: TareParams {
-                samples: cycles(f.tare_seconds),
-                max_offset: f.max_tare_offset,
-                floor: f.contact_threshold,
-                sigmas: f.contact_sigmas,
-                max_threshold: 0.5 * f.desired,
-                debounce: f.contact_debounce,
-            },
-            detector: DetectorParams {
-                debounce: f.contact_debounce,
-                loss_samples: cycles(f.contact_loss_seconds),
-            },
-            health: HealthParams {
-                window_cycles: cycles(s.health.window),
-                windows: s.health.windows,
-                saturation_windows: s.health.saturation_windows,
-                saturation_share: s.health.saturation_share,
-                band_share: s.health.band_share,
-                voltage_rms: s.health.voltage_rms,
-            },
-            readback: ReadbackParams {
-                torque_tolerance: s.readback.torque_tolerance,
-                voltage_tolerance: s.readback.voltage_tolerance,
-                window: ((s.readback.window * rate).round() as u32)
-                    .clamp(1, flexlink_model::config::MAX_READBACK_WINDOW as u32),
-                cycles: s.readback.cycles,
-            },
-
-            settle_band: f.settle_band,
-            desired_force: f.desired,
-            settle_dwell: SETTLE_DWELL_S,
-            autostart: s.autostart,
-            autostart_identify: false,
-            identify_total: flexlink_model::identify::total_cycles(
-                &config.identify,
-                rate,
-                config.channels(),
-            )
-            .unwrap_or(0),
-            identify_guard: config.identify.force_guard,
-        }
-    }
 }
 
 /// An accepted measurement, reduced to what the laws use.
@@ -706,7 +646,7 @@ impl fmt::Display for OperatorRefusal {
                 "identify refused: the tip touches (tared force {:.3} N, identify.force_guard {} N); \
                  move it free of the surface",
                 force,
-                flexlink_model::config::Compact(*guard)
+                Compact(*guard)
             ),
         }
     }
@@ -788,7 +728,7 @@ impl Supervisor {
             trips_seen: None,
             desired_force: params.desired_force,
             tare: ForceTare::new(params.tare),
-            detector: ContactDetector::new(params.detector, params.contact_threshold),
+            detector: ContactDetector::new(params.detector, params.tare.floor),
             health: HealthMonitor::new(params.health),
             degraded: false,
             alarms: 0,
@@ -856,8 +796,8 @@ impl Supervisor {
     fn negative_tolerance(&self) -> f64 {
         let p = &self.params;
         match self.tare.result() {
-            Some(t) => p.contact_threshold.max(contact::FAST_SIGMAS * t.sigma),
-            None => p.tare.max_offset + p.contact_threshold,
+            Some(t) => p.tare.floor.max(contact::FAST_SIGMAS * t.sigma),
+            None => p.tare.max_offset + p.tare.floor,
         }
     }
 
@@ -905,7 +845,6 @@ impl Supervisor {
     /// largest usable threshold (a live f_d change, applied by the
     /// controller at a cycle boundary).
     pub fn set_desired_force(&mut self, f_d: f64) {
-        self.tare.set_max_threshold(0.5 * f_d);
         self.desired_force = f_d;
         self.settle_since = None;
     }
@@ -972,7 +911,7 @@ impl Supervisor {
         // structural control as configured; a lost contact keeps the tare.
         if to == Mode::Approach && !self.mode.is_active() {
             self.tare.reset();
-            let floor = self.params.contact_threshold;
+            let floor = self.params.tare.floor;
             self.detector.arm(floor, floor);
             self.degraded = false;
         }
@@ -982,7 +921,7 @@ impl Supervisor {
         if to == Mode::Identify {
             // The experiment tares the sensor again in its hold.
             self.tare.reset();
-            let floor = self.params.contact_threshold;
+            let floor = self.params.tare.floor;
             self.detector.arm(floor, floor);
             self.detector.clear();
             self.degraded = false;
@@ -1254,25 +1193,24 @@ impl Supervisor {
     /// was `raw` [N].
     fn detect_contact(&mut self, s: &Sample, raw: f64, events: &mut Events) {
         match self.mode {
-            Mode::Approach if self.tare.result().is_none() => match self.tare.push(raw) {
-                TareStep::Collecting => {}
-                TareStep::Finished(Ok(t)) => {
-                    let threshold = t.threshold(&self.params.tare);
-                    let fast = self
-                        .params
-                        .contact_threshold
-                        .max(contact::FAST_SIGMAS * t.sigma);
-                    self.detector.arm(threshold, fast);
-                    events.push(Event::TareFinished { tare: t, threshold });
-                    if t.cut_by_contact {
-                        self.transition(Mode::Contact, Cause::ContactDetected, events);
+            Mode::Approach if self.tare.result().is_none() => {
+                match self.tare.push(raw, 0.5 * self.desired_force) {
+                    TareStep::Collecting => {}
+                    TareStep::Finished(Ok(t)) => {
+                        let threshold = t.threshold(&self.params.tare);
+                        let fast = self.params.tare.floor.max(contact::FAST_SIGMAS * t.sigma);
+                        self.detector.arm(threshold, fast);
+                        events.push(Event::TareFinished { tare: t, threshold });
+                        if t.cut_by_contact {
+                            self.transition(Mode::Contact, Cause::ContactDetected, events);
+                        }
+                    }
+                    TareStep::Finished(Err(r)) => {
+                        events.push(Event::TareRefused(r));
+                        self.latch(fault::FORCE_SENSOR, events);
                     }
                 }
-                TareStep::Finished(Err(r)) => {
-                    events.push(Event::TareRefused(r));
-                    self.latch(fault::FORCE_SENSOR, events);
-                }
-            },
+            }
             Mode::Approach if self.detector.onset(s.force) => {
                 self.transition(Mode::Contact, Cause::ContactDetected, events);
             }
@@ -1289,7 +1227,7 @@ impl Supervisor {
     fn identify_guard(&mut self, s: &Sample, raw: f64, events: &mut Events) {
         let guard = self.params.identify_guard;
         if self.tare.result().is_none() {
-            match self.tare.push(raw) {
+            match self.tare.push(raw, 0.5 * self.desired_force) {
                 TareStep::Collecting => {
                     if raw.abs() > self.params.tare.max_offset + guard {
                         self.latch(fault::IDENTIFY_GUARD, events);
@@ -1424,7 +1362,7 @@ mod tests {
     /// The default parameters with a one-sample tare (these cases are
     /// about the mode logic; the tare's own cases use [`tare_params`]).
     fn params() -> SupervisorParams {
-        let mut p = SupervisorParams::from_config(&Config::embedded_default().unwrap());
+        let mut p = params::embedded_default();
         p.tare.samples = 1;
         p
     }

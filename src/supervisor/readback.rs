@@ -27,8 +27,8 @@
 //! allocates: the last [`MAX_READBACK_WINDOW`] commands sit in a fixed
 //! ring.
 
+use super::params::MAX_READBACK_WINDOW;
 use crate::protocol::{Command, MAX_CHANNELS, Measurement, plant_status};
-use flexlink_model::config::MAX_READBACK_WINDOW;
 
 #[cfg(doc)]
 use crate::protocol::fault;

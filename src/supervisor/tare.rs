@@ -54,8 +54,6 @@ pub struct TareParams {
     pub floor: f64,
     /// The contact threshold in σ̂ (`control.force.contact_sigmas`).
     pub sigmas: f64,
-    /// The largest usable contact threshold [N]: half the desired force.
-    pub max_threshold: f64,
     /// Samples in a row that make a detection (`control.force.contact_debounce`).
     pub debounce: u32,
 }
@@ -172,11 +170,6 @@ impl ForceTare {
         self.done
     }
 
-    /// Sets the largest usable threshold [N] (a live f_d change).
-    pub fn set_max_threshold(&mut self, limit: f64) {
-        self.params.max_threshold = limit;
-    }
-
     /// The offset to subtract now [N]: the final one once done, the running
     /// mean while collecting, 0 before the first sample.
     pub fn offset(&self) -> f64 {
@@ -194,9 +187,12 @@ impl ForceTare {
             .map_or_else(|| sigma_of(self.n, self.m2), |t| t.sigma)
     }
 
-    /// Adds one accepted raw force sample [N]. Once finished, further
+    /// Adds one accepted raw force sample [N]. `max_threshold` is the
+    /// largest usable contact threshold [N], half the desired force in
+    /// effect (the supervisor's f_d, which a live change moves): a tare
+    /// whose threshold exceeds it is refused. Once finished, further
     /// samples are ignored and `Finished` is not repeated.
-    pub fn push(&mut self, raw: f64) -> TareStep {
+    pub fn push(&mut self, raw: f64, max_threshold: f64) -> TareStep {
         if self.done.is_some() {
             return TareStep::Collecting;
         }
@@ -211,7 +207,7 @@ impl ForceTare {
                 self.rising += 1;
                 if self.rising >= p.debounce.max(1) {
                     let (n, mean, m2) = self.before_rise;
-                    return self.finish(n, mean, m2, true);
+                    return self.finish(n, mean, m2, true, max_threshold);
                 }
                 // A sample of the (possible) rise stays out of the
                 // statistics until it is known to be noise.
@@ -224,12 +220,12 @@ impl ForceTare {
         self.mean += d / f64::from(self.n);
         self.m2 += d * (raw - self.mean);
         if self.n >= p.samples.max(1) {
-            return self.finish(self.n, self.mean, self.m2, false);
+            return self.finish(self.n, self.mean, self.m2, false, max_threshold);
         }
         TareStep::Collecting
     }
 
-    fn finish(&mut self, n: u32, mean: f64, m2: f64, cut: bool) -> TareStep {
+    fn finish(&mut self, n: u32, mean: f64, m2: f64, cut: bool, max_threshold: f64) -> TareStep {
         let p = self.params;
         let tare = Tare {
             offset: mean,
@@ -249,11 +245,11 @@ impl ForceTare {
             }));
         }
         let threshold = tare.threshold(&p);
-        if !threshold.is_finite() || threshold > p.max_threshold {
+        if !threshold.is_finite() || threshold > max_threshold {
             return TareStep::Finished(Err(TareRefusal::Noise {
                 sigma: tare.sigma,
                 threshold,
-                limit: p.max_threshold,
+                limit: max_threshold,
             }));
         }
         TareStep::Finished(Ok(tare))
@@ -278,9 +274,11 @@ mod tests {
         max_offset: 5.0,
         floor: 0.05,
         sigmas: 5.0,
-        max_threshold: 1.0,
         debounce: 3,
     };
+
+    /// The largest usable threshold of these cases [N] (f_d = 2 N).
+    const LIMIT: f64 = 1.0;
 
     #[test]
     fn mean_and_sigma_by_hand() {
@@ -289,10 +287,10 @@ mod tests {
         let mut t = ForceTare::new(P);
         assert_eq!(t.offset(), 0.0);
         for x in [0.1, 0.3, 0.2] {
-            assert_eq!(t.push(x), TareStep::Collecting);
+            assert_eq!(t.push(x, LIMIT), TareStep::Collecting);
         }
         assert!((t.offset() - 0.2).abs() < 1e-15, "running mean");
-        let TareStep::Finished(Ok(r)) = t.push(0.4) else {
+        let TareStep::Finished(Ok(r)) = t.push(0.4, LIMIT) else {
             panic!("a full tare finishes");
         };
         assert!((r.offset - 0.25).abs() < 1e-15);
@@ -301,7 +299,7 @@ mod tests {
         // Threshold: max(0.05, 5·0.1291) = 0.6455.
         assert!((r.threshold(&P) - 0.645_497_224_367_903).abs() < 1e-12);
         // Done: later samples change nothing.
-        assert_eq!(t.push(100.0), TareStep::Collecting);
+        assert_eq!(t.push(100.0, LIMIT), TareStep::Collecting);
         assert_eq!(t.offset(), r.offset);
     }
 
@@ -309,9 +307,9 @@ mod tests {
     fn a_quiet_cell_gets_the_floor() {
         let mut t = ForceTare::new(P);
         for _ in 0..3 {
-            t.push(-0.1);
+            t.push(-0.1, LIMIT);
         }
-        let TareStep::Finished(Ok(r)) = t.push(-0.1) else {
+        let TareStep::Finished(Ok(r)) = t.push(-0.1, LIMIT) else {
             panic!()
         };
         assert!((r.offset + 0.1).abs() < 1e-15);
@@ -323,18 +321,18 @@ mod tests {
     fn refuses_a_large_offset_and_a_noisy_cell() {
         let mut t = ForceTare::new(P);
         for _ in 0..3 {
-            t.push(6.0);
+            t.push(6.0, LIMIT);
         }
         assert!(matches!(
-            t.push(6.0),
+            t.push(6.0, LIMIT),
             TareStep::Finished(Err(TareRefusal::Offset { .. }))
         ));
         // σ = 0.2582 (twice the first test's): 5σ = 1.29 > 1.0.
         let mut t = ForceTare::new(P);
         for x in [0.2, 0.6, 0.4] {
-            t.push(x);
+            t.push(x, LIMIT);
         }
-        let TareStep::Finished(Err(e)) = t.push(0.8) else {
+        let TareStep::Finished(Err(e)) = t.push(0.8, LIMIT) else {
             panic!()
         };
         assert!(matches!(e, TareRefusal::Noise { .. }));
@@ -349,7 +347,7 @@ mod tests {
     fn non_finite_statistics_are_refused() {
         let mut t = ForceTare::new(TareParams { samples: 1, ..P });
         assert!(matches!(
-            t.push(f64::NAN),
+            t.push(f64::NAN, LIMIT),
             TareStep::Finished(Err(TareRefusal::Offset { .. }))
         ));
     }
@@ -362,17 +360,17 @@ mod tests {
         // rise: guard = max(8·0.0101, 0.1) = 0.1 above the mean.
         for k in 0..40 {
             assert_eq!(
-                t.push(if k % 2 == 0 { 0.09 } else { 0.11 }),
+                t.push(if k % 2 == 0 { 0.09 } else { 0.11 }, LIMIT),
                 TareStep::Collecting
             );
         }
         // One sample above, then back: noise, kept out, nothing ends.
-        assert_eq!(t.push(0.25), TareStep::Collecting);
-        assert_eq!(t.push(0.1), TareStep::Collecting);
+        assert_eq!(t.push(0.25, LIMIT), TareStep::Collecting);
+        assert_eq!(t.push(0.1, LIMIT), TareStep::Collecting);
         // Three in a row: a contact; the tare is the 41 quiet samples.
-        assert_eq!(t.push(0.3), TareStep::Collecting);
-        assert_eq!(t.push(0.6), TareStep::Collecting);
-        let TareStep::Finished(Ok(r)) = t.push(1.2) else {
+        assert_eq!(t.push(0.3, LIMIT), TareStep::Collecting);
+        assert_eq!(t.push(0.6, LIMIT), TareStep::Collecting);
+        let TareStep::Finished(Ok(r)) = t.push(1.2, LIMIT) else {
             panic!("a rise ends the tare")
         };
         assert!(r.cut_by_contact);
@@ -385,10 +383,10 @@ mod tests {
         let mut t = ForceTare::new(TareParams { samples: 1000, ..P });
         // Fewer than GUARD_MIN_SAMPLES: a rise is just statistics.
         for _ in 0..(GUARD_MIN_SAMPLES - 1) {
-            t.push(0.0);
+            t.push(0.0, LIMIT);
         }
         for _ in 0..3 {
-            assert_eq!(t.push(5.0), TareStep::Collecting);
+            assert_eq!(t.push(5.0, LIMIT), TareStep::Collecting);
         }
         assert!(t.result().is_none());
     }

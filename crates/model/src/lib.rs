@@ -25,6 +25,10 @@
 #![deny(missing_docs)]
 
 pub mod config;
+/// Numbers in messages ([`format::Compact`], [`format::Compact4`]): the
+/// config's own formatting, which the supervisor's and the controller's
+/// messages share, so that one value reads the same everywhere.
+pub use config::format;
 pub mod discrete;
 pub mod identify;
 pub mod model;
