@@ -3,24 +3,35 @@
 //! drive without spawning a process.
 //!
 //! [`load_config`] loads and validates the configuration (with the
-//! command-line overrides); [`run`] then builds the design model, refuses
-//! an unstable K_pf, builds the controller, sizes the rings to the non-RT
-//! threads, opens the recorder and the event logger, and starts the RT
-//! thread. The RT thread locks memory, takes SCHED_FIFO and its CPU, opens
-//! the plant I/O (iceoryx2 ports are bound to the thread that made them)
-//! and runs [`crate::runtime::run`] until [`LoopShared::stop`], the
-//! configured duration or an operator stop. The calling thread meanwhile
-//! serves the operator: control requests (the operator bridge to the RT
-//! thread), status at 10 Hz and on every mode change, and systemd's
-//! READY=1 and WATCHDOG=1 (the latter only while the RT loop makes
-//! progress). At the end it finishes the recording, logs the exit summary
-//! and returns the loop's report and timing statistics.
+//! command-line overrides); [`run`] then goes through named steps, so that
+//! each can be read, and the first tested, on its own:
 //!
-//! Every failure is a [`DaemonError`] that carries the exit code
-//! `flexlinkd` uses: 2 for bad input (arguments, config, unstable gains),
-//! 1 for a runtime failure (e.g. another controller on the same prefix).
-//! The binary itself only parses arguments, installs the signal handler
-//! and the counting allocator, and prints the result.
+//! 1. [`prepare`]: a pure function from the options and the configuration
+//!    to a [`Plan`]. It builds the design model once (the paper profile's
+//!    K_pf margin and the recording's metadata share it), refuses unstable
+//!    gains or K_pf ([`startup_analysis`]), and sizes the rings and the
+//!    recording. It opens no service, starts no thread, touches no file.
+//! 2. Hold the machine's settings for the run (`/dev/cpu_dma_latency`,
+//!    `rt.housekeeping_cpus`), start the event logger and the recorder.
+//! 3. Spawn the RT thread and wait for its start-up: it locks memory,
+//!    takes SCHED_FIFO and its CPU, opens the plant I/O (iceoryx2 ports are
+//!    bound to the thread that made them), runs the pre-flight check, and
+//!    then [`crate::runtime::run`] until [`LoopShared::stop`], the
+//!    configured duration or an operator stop.
+//! 4. Operate: the calling thread serves control requests (the operator
+//!    bridge to the RT thread), status at 10 Hz and on every mode change,
+//!    and systemd's READY=1 and WATCHDOG=1 (the latter only while the RT
+//!    loop makes progress).
+//! 5. Finish: the recording, the last status, the exit summary, and the
+//!    loop's report and timing statistics.
+//!
+//! Every failure is a [`DaemonError`]: one variant per way start-up or the
+//! run can fail, keeping its cause ([`std::error::Error::source`]), with
+//! the exit code `flexlinkd` uses ([`DaemonError::class`]): 2 for bad input
+//! (arguments, config, unstable gains) and a refused pre-flight check, 1
+//! for a runtime failure (e.g. another controller on the same prefix). The
+//! binary itself only parses arguments, installs the signal handler and the
+//! counting allocator, and prints the result.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -28,27 +39,35 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use crate::bridge::OperatorBridge;
-use crate::controller::{Controller, ControllerParams};
+use crate::controller::{Controller, ControllerParams, ParamsError};
+use crate::io::IoError;
 use crate::io::ipc::{ControlCall, ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
+use crate::protocol::domain::DomainError;
+use crate::protocol::rt::affinity::AffinityError;
 use crate::protocol::{ControllerStatus, preflight};
 use crate::rt::alloc;
-use crate::rt::clock::now_ns;
+use crate::rt::clock::{ClockError, now_ns};
 use crate::rt::events::{EventLogger, event_queue};
 use crate::rt::pm_qos::CpuDmaLatency;
 use crate::rt::preflight::PreflightFigures;
-use crate::rt::{RtSetupError, RtStats};
+use crate::rt::{RtSetup, RtSetupError, RtStats};
 use crate::runtime::{
     self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
 };
-use crate::telemetry::{Recorder, RecordingInfo};
+use crate::telemetry::{Recorder, RecordingInfo, TelemetryError};
 use flexlink_model::config::Compact4;
 use flexlink_model::config::PreflightMode;
-use flexlink_model::config::{Config, Loaded, Profile, VerifiedRanges};
+use flexlink_model::config::{Config, ConfigErrors, Loaded, Profile, VerifiedRanges};
 use flexlink_model::discrete::differentiator::Coefficients;
-use flexlink_model::model::StructuralModel;
+use flexlink_model::model::{ModelError, StructuralModel};
 use flexlink_model::stability::closed_loop::{ControllerMatrices, paper_controller};
-use flexlink_model::stability::force_margin::{ForceLoopParams, KpfError, check_kpf, kpf_limits};
-use flexlink_model::stability::robust::{configured_report, robustness_report, sampled_kpf_limits};
+use flexlink_model::stability::force_margin::{
+    ForceLoopParams, KpfError, KpfLimits, MarginError, check_kpf, kpf_limits,
+};
+use flexlink_model::stability::robust::{
+    PlantVariant, RegimeVerdict, RobustError, configured_report, robustness_report,
+    sampled_kpf_limits,
+};
 use flexlink_model::stability::verified::outside;
 
 /// What `flexlinkd` was asked to do (its command line).
@@ -84,49 +103,340 @@ pub struct DaemonOptions {
     pub identify: bool,
 }
 
-/// Why the daemon stopped with an error, with the exit code it means.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// Why the daemon stopped with an error. Each variant keeps its cause
+/// ([`std::error::Error::source`] gives it where there is one); the
+/// [`Display`](core::fmt::Display) text is what `flexlinkd` prints after
+/// `flexlinkd: error: `, and [`DaemonError::exit_code`] the code it exits
+/// with.
+#[derive(Debug)]
 pub enum DaemonError {
-    /// Bad input: arguments, configuration, gains, an unstable K_pf. Exit
-    /// code 2 (under systemd: do not restart, fix the input).
-    Input(String),
-    /// A runtime failure, e.g. another controller on the same prefix, or a
-    /// refused RT set-up with `--require-rt`. Exit code 1.
-    Runtime(String),
+    /// The configuration or a gains file it names was refused (while it
+    /// was read, or by its validation). Exit code 2.
+    Config(ConfigErrors),
+    /// The iceoryx2 config was refused (exit code 2, it names the file), or
+    /// this user's private domain could not be set up (exit code 1).
+    Domain(DomainError),
+    /// `--duration` is not a positive number of seconds. Exit code 2.
+    Duration(f64),
+    /// `--identify` without `--record`. Exit code 2.
+    IdentifyWithoutRecord,
+    /// The controller's parameters could not be built from the config and
+    /// its gains. Exit code 2.
+    Params(ParamsError),
+    /// The stability analysis of the sampled loop could not run. Exit
+    /// code 2.
+    Robustness(RobustError),
+    /// The gains are unstable on the configured plant or on the
+    /// robustness set. Exit code 2.
+    Unstable(Box<Instability>),
+    /// The structural model of the link could not be built. Exit code 2.
+    Model(ModelError),
+    /// The paper profile's force loop refuses `control.force.kpf`. Exit
+    /// code 2.
+    ForceLoop(Box<ForceLoopRefusal>),
+    /// The paper profile's K_pf limit table could not be computed. Exit
+    /// code 2.
+    KpfTable {
+        /// `control.force.contact_threshold` [N], the table's lowest force.
+        contact_threshold: f64,
+        /// `supervisor.force_limit` [N], the table's highest force.
+        force_limit: f64,
+        /// The cause.
+        error: MarginError,
+    },
+    /// The RT set-up failed: a step refused with `--require-rt` (exit
+    /// code 1) or a priority or CPU the machine does not have (the
+    /// config's fault, exit code 2).
+    RtSetup(RtSetupError),
+    /// The pre-flight check could not run its clock. Exit code 2.
+    Preflight(ClockError),
     /// The machine cannot hold the configured deadline: the pre-flight
     /// wake-up latency exceeded the stale window with
     /// `rt.preflight = "refuse"`. Exit code 2, like bad input: under
     /// systemd (`RestartPreventExitStatus=2`) it is not restarted, since a
     /// restart would measure the same machine; tune it or change the
     /// config.
-    Environment(String),
+    PreflightRefused(Box<PreflightRefusal>),
+    /// `rt.housekeeping_cpus` refused with `--require-rt`. Exit code 1.
+    Housekeeping(AffinityError),
+    /// The event logger thread could not start. Exit code 1.
+    EventLogger(std::io::Error),
+    /// The recording could not be created. Exit code 1.
+    Record {
+        /// The file asked for.
+        path: PathBuf,
+        /// The cause.
+        error: TelemetryError,
+    },
+    /// An iceoryx2 service could not be opened, e.g. another controller
+    /// on the same prefix. Exit code 1.
+    Ipc(IoError),
+    /// The RT thread could not be spawned. Exit code 1.
+    RtThreadSpawn(std::io::Error),
+    /// The RT thread ended before it reported its start-up. Exit code 1.
+    RtThreadDied,
+    /// The RT thread panicked. Exit code 1.
+    RtThreadPanicked,
+    /// The RT loop refused its period (zero). Exit code 1.
+    ZeroPeriod,
+}
+
+/// What kind of failure a [`DaemonError`] is, which decides the exit code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorClass {
+    /// Bad input: arguments, configuration, gains, an unstable K_pf. Exit
+    /// code 2 (under systemd: do not restart, fix the input).
+    Input,
+    /// A runtime failure, e.g. another controller on the same prefix, or a
+    /// refused RT set-up with `--require-rt`. Exit code 1.
+    Runtime,
+    /// The machine cannot hold the configured deadline (a refused
+    /// pre-flight check). Exit code 2: a restart would measure the same
+    /// machine.
+    Environment,
 }
 
 impl DaemonError {
-    /// The process exit code: 2 for [`Self::Input`] and
-    /// [`Self::Environment`], 1 for [`Self::Runtime`].
-    pub const fn exit_code(&self) -> u8 {
+    /// Which kind of failure this is.
+    pub fn class(&self) -> ErrorClass {
         match self {
-            Self::Input(_) | Self::Environment(_) => 2,
-            Self::Runtime(_) => 1,
+            Self::Domain(DomainError::Config { .. }) => ErrorClass::Input,
+            Self::RtSetup(RtSetupError::Refused { .. }) => ErrorClass::Runtime,
+            Self::Config(_)
+            | Self::Duration(_)
+            | Self::IdentifyWithoutRecord
+            | Self::Params(_)
+            | Self::Robustness(_)
+            | Self::Unstable(_)
+            | Self::Model(_)
+            | Self::ForceLoop(_)
+            | Self::KpfTable { .. }
+            | Self::RtSetup(_)
+            | Self::Preflight(_) => ErrorClass::Input,
+            Self::PreflightRefused(_) => ErrorClass::Environment,
+            Self::Domain(_)
+            | Self::Housekeeping(_)
+            | Self::EventLogger(_)
+            | Self::Record { .. }
+            | Self::Ipc(_)
+            | Self::RtThreadSpawn(_)
+            | Self::RtThreadDied
+            | Self::RtThreadPanicked
+            | Self::ZeroPeriod => ErrorClass::Runtime,
         }
     }
 
-    /// What went wrong (names the key, the value and the rule where it can).
-    pub fn message(&self) -> &str {
-        match self {
-            Self::Input(m) | Self::Runtime(m) | Self::Environment(m) => m,
+    /// The process exit code: 2 for [`ErrorClass::Input`] and
+    /// [`ErrorClass::Environment`], 1 for [`ErrorClass::Runtime`].
+    pub fn exit_code(&self) -> u8 {
+        match self.class() {
+            ErrorClass::Input | ErrorClass::Environment => 2,
+            ErrorClass::Runtime => 1,
         }
+    }
+
+    /// What went wrong (names the key, the value and the rule where it
+    /// can): the [`Display`](core::fmt::Display) text.
+    pub fn message(&self) -> String {
+        self.to_string()
     }
 }
 
 impl core::fmt::Display for DaemonError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(self.message())
+        match self {
+            Self::Config(e) => write!(f, "invalid configuration:\n{e}"),
+            Self::Domain(e) => write!(f, "{e}"),
+            Self::Duration(d) => write!(f, "--duration = {d}: must be > 0"),
+            Self::IdentifyWithoutRecord => {
+                f.write_str("--identify records the experiment: expected --record FILE.mcap")
+            }
+            Self::Params(e) => write!(f, "{e}"),
+            Self::Robustness(e) => write!(f, "{e}"),
+            Self::Unstable(i) => write!(f, "{i}"),
+            Self::Model(e) => write!(
+                f,
+                "structural model of the link (beam.*, hub.*, tip.*, piezo.*, \
+                 model.element_length, design.modes): {e}"
+            ),
+            Self::ForceLoop(r) => write!(f, "{r}"),
+            Self::KpfTable {
+                contact_threshold,
+                force_limit,
+                error,
+            } => write!(
+                f,
+                "K_pf limit table (control.force.contact_threshold = {} N to \
+                 supervisor.force_limit = {} N): {error}",
+                Compact4(*contact_threshold),
+                Compact4(*force_limit)
+            ),
+            Self::RtSetup(e @ RtSetupError::Refused { .. }) => write!(f, "--require-rt: {e}"),
+            Self::RtSetup(e) => write!(f, "invalid configuration: {e}"),
+            Self::Preflight(e) => write!(f, "pre-flight: {e}"),
+            Self::PreflightRefused(r) => write!(f, "{}", r.plan.refusal(&r.figures)),
+            Self::Housekeeping(e) => write!(f, "--require-rt: rt.housekeeping_cpus: {e}"),
+            Self::EventLogger(e) => write!(f, "cannot start the event logger: {e}"),
+            Self::Record { path, error } => {
+                write!(f, "cannot record to {}: {error}", path.display())
+            }
+            Self::Ipc(e) => write!(f, "{e}"),
+            Self::RtThreadSpawn(e) => write!(f, "cannot start the RT thread: {e}"),
+            Self::RtThreadDied => f.write_str("the RT thread died during start-up"),
+            Self::RtThreadPanicked => f.write_str("the RT thread panicked"),
+            Self::ZeroPeriod => f.write_str("the RT loop could not start (zero period)"),
+        }
     }
 }
 
-impl std::error::Error for DaemonError {}
+impl std::error::Error for DaemonError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Config(e) => Some(e),
+            Self::Domain(e) => Some(e),
+            Self::Params(e) => Some(e),
+            Self::Robustness(e) => Some(e),
+            Self::Model(e) => Some(e),
+            Self::ForceLoop(r) => Some(&r.error),
+            Self::KpfTable { error, .. } => Some(error),
+            Self::RtSetup(e) => Some(e),
+            Self::Preflight(e) => Some(e),
+            Self::Housekeeping(e) => Some(e),
+            Self::EventLogger(e) | Self::RtThreadSpawn(e) => Some(e),
+            Self::Record { error, .. } => Some(error),
+            Self::Ipc(e) => Some(e),
+            Self::Duration(_)
+            | Self::IdentifyWithoutRecord
+            | Self::Unstable(_)
+            | Self::PreflightRefused(_)
+            | Self::RtThreadDied
+            | Self::RtThreadPanicked
+            | Self::ZeroPeriod => None,
+        }
+    }
+}
+
+/// Gains the start-up stability gate refuses.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Instability {
+    /// Unstable on the configured plant (always refused).
+    ConfiguredPlant {
+        /// `control.profile`.
+        profile: &'static str,
+        /// The configured plant.
+        plant: PlantVariant,
+        /// The first unstable regime's verdict.
+        verdict: RegimeVerdict,
+        /// `control.force.kpf` [-], named when the contact loop is the
+        /// unstable one (it closes the force law).
+        kpf: f64,
+    },
+    /// Unstable on plants of the robustness set, with
+    /// `robustness.enforce = true`.
+    RobustnessSet(SetInstability),
+}
+
+/// The plants of the robustness set on which the gains are unstable.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetInstability {
+    /// `control.profile`.
+    pub profile: &'static str,
+    /// How many plant loops are unstable.
+    pub unstable: usize,
+    /// How many plant loops the set has (three regimes per plant).
+    pub loops: usize,
+    /// The first unstable one.
+    pub example: (PlantVariant, RegimeVerdict),
+}
+
+impl core::fmt::Display for SetInstability {
+    /// The finding alone (the warning with `robustness.enforce = false`).
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let (p, r) = &self.example;
+        write!(
+            f,
+            "control.profile = {:?}: the gains are unstable on {} of the {} plant loops of the \
+             robustness set, e.g. {p} ({}, radius {:.6})",
+            self.profile, self.unstable, self.loops, r.regime, r.radius
+        )
+    }
+}
+
+impl core::fmt::Display for Instability {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::ConfiguredPlant {
+                profile,
+                plant,
+                verdict: r,
+                kpf,
+            } => {
+                write!(
+                    f,
+                    "control.profile = {profile:?}: the gains are unstable on the configured \
+                     plant ({plant}), {} loop: spectral radius {:.6} >= 1 (least damped pole \
+                     ζ = {:.4} at {:.0} rad/s)",
+                    r.regime, r.radius, r.min_damping, r.min_damping_omega
+                )?;
+                // In contact the loop closes Eq. 9 too: name its gain, the
+                // one key an operator is likely to have changed.
+                if r.regime == "contact" {
+                    write!(
+                        f,
+                        "; the contact loop closes the force law at control.force.kpf = {kpf} \
+                         (K_pf): lower K_pf, or "
+                    )?;
+                } else {
+                    f.write_str("; ")?;
+                }
+                f.write_str("refused (run `flexlink design`)")
+            }
+            Self::RobustnessSet(s) => write!(
+                f,
+                "{s}; refused (run `flexlink design`, or robustness.enforce = false to run a \
+                 known-fragile baseline in simulation)"
+            ),
+        }
+    }
+}
+
+/// The paper profile's force loop refuses `control.force.kpf`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForceLoopRefusal {
+    /// `control.force.desired` [N].
+    pub desired: f64,
+    /// `contact.stiffness` [N/m^1.5].
+    pub contact_stiffness: f64,
+    /// `control.force.kpf` [-].
+    pub kpf: f64,
+    /// The cause.
+    pub error: KpfError,
+}
+
+impl core::fmt::Display for ForceLoopRefusal {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match &self.error {
+            KpfError::Margin(m) => write!(
+                f,
+                "the force-loop margin at control.force.desired = {} N on contact.stiffness = \
+                 {} N/m^1.5, control.force.kpf = {}: {m}",
+                Compact4(self.desired),
+                Compact4(self.contact_stiffness),
+                self.kpf
+            ),
+            other => write!(f, "{other}"),
+        }
+    }
+}
+
+/// A refused pre-flight check: the plan it ran and what it measured.
+#[derive(Debug, Clone)]
+pub struct PreflightRefusal {
+    /// The check as configured.
+    pub plan: PreflightPlan,
+    /// What it measured.
+    pub figures: PreflightFigures,
+}
 
 /// The exit code of a run that finished but whose recording lost cycles
 /// (a write error such as a full disk, or a writer that fell behind): the
@@ -278,61 +588,41 @@ pub fn check_robustness(
     } else {
         robustness_report(cfg, ctl)
     }
-    .map_err(|e| DaemonError::Input(e.to_string()))?;
+    .map_err(DaemonError::Robustness)?;
+    let profile = cfg.control.profile.name();
     let configured = &report.plants[0];
     if let Some(r) = configured.regimes.iter().find(|r| r.radius >= 1.0) {
-        // In contact the loop closes Eq. 9 too: name its gain, the one
-        // key an operator is likely to have changed.
-        let hint = if r.regime == "contact" {
-            format!(
-                "; the contact loop closes the force law at control.force.kpf = {} (K_pf): \
-                 lower K_pf, or ",
-                cfg.control.force.kpf
-            )
-        } else {
-            "; ".to_string()
-        };
-        return Err(DaemonError::Input(format!(
-            "control.profile = {:?}: the gains are unstable on the configured plant ({}), \
-             {} loop: spectral radius {:.6} >= 1 (least damped pole ζ = {:.4} at {:.0} rad/s)\
-             {hint}refused (run `flexlink design`)",
-            cfg.control.profile.name(),
-            configured.plant,
-            r.regime,
-            r.radius,
-            r.min_damping,
-            r.min_damping_omega
+        return Err(DaemonError::Unstable(Box::new(
+            Instability::ConfiguredPlant {
+                profile,
+                plant: configured.plant,
+                verdict: r.clone(),
+                kpf: cfg.control.force.kpf,
+            },
         )));
     }
-    let unstable: Vec<String> = report
-        .unstable()
-        .map(|(p, r)| format!("{p} ({}, radius {:.6})", r.regime, r.radius))
-        .collect();
     let (worst_r, worst_z) = report.worst();
     if fast {
-        let (r, z) = report.worst();
         tracing::info!(
-            "gains stable on the configured plant (radius {r:.6}, least ζ = {z:.4}), which lies \
-             inside the ranges they were verified on"
+            "gains stable on the configured plant (radius {worst_r:.6}, least ζ = {worst_z:.4}), \
+             which lies inside the ranges they were verified on"
         );
         return Ok(());
     }
-    if !unstable.is_empty() {
-        let msg = format!(
-            "control.profile = {:?}: the gains are unstable on {} of the {} plant loops of the \
-             robustness set, e.g. {}",
-            cfg.control.profile.name(),
-            unstable.len(),
-            3 * (report.plants.len() - 1),
-            unstable[0]
-        );
+    let mut unstable = report.unstable();
+    if let Some((p, r)) = unstable.next() {
+        let set = SetInstability {
+            profile,
+            unstable: 1 + unstable.count(),
+            loops: 3 * (report.plants.len() - 1),
+            example: (*p, r.clone()),
+        };
         if cfg.robustness.enforce {
-            return Err(DaemonError::Input(format!(
-                "{msg}; refused (run `flexlink design`, or robustness.enforce = false to run \
-                 a known-fragile baseline in simulation)"
-            )));
+            return Err(DaemonError::Unstable(Box::new(Instability::RobustnessSet(
+                set,
+            ))));
         }
-        tracing::warn!("{msg}; running anyway because robustness.enforce = false");
+        tracing::warn!("{set}; running anyway because robustness.enforce = false");
     } else {
         let below = report.below_margin().count();
         if below > 0 {
@@ -360,12 +650,9 @@ pub fn check_robustness(
 /// (exit code 2) that names the file; a private domain that cannot be set
 /// up is a runtime failure (exit code 1), as when the services open.
 pub fn check_iceoryx_config(opts: &DaemonOptions) -> Result<(), DaemonError> {
-    use crate::protocol::domain::{self, DomainError};
-    match domain::load(opts.iceoryx_config.as_deref()) {
-        Ok(_) => Ok(()),
-        Err(e @ DomainError::Config { .. }) => Err(DaemonError::Input(e.to_string())),
-        Err(e) => Err(DaemonError::Runtime(e.to_string())),
-    }
+    crate::protocol::domain::load(opts.iceoryx_config.as_deref())
+        .map(|_| ())
+        .map_err(DaemonError::Domain)
 }
 
 /// Loads the configuration named in `opts` (or the embedded default),
@@ -373,18 +660,14 @@ pub fn check_iceoryx_config(opts: &DaemonOptions) -> Result<(), DaemonError> {
 /// and checks the iceoryx2 config ([`check_iceoryx_config`]): every input
 /// file is read and checked here, before [`run`] starts any thread.
 pub fn load_config(opts: &DaemonOptions) -> Result<Loaded, DaemonError> {
-    let mut loaded = Config::load(opts.config.as_deref())
-        .map_err(|e| DaemonError::Input(format!("invalid configuration:\n{e}")))?;
+    let mut loaded = Config::load(opts.config.as_deref()).map_err(DaemonError::Config)?;
     if let Some(p) = &opts.prefix {
         loaded.config.ipc.prefix = p.clone();
     }
     if let Some(r) = opts.rate {
         loaded.config.control.rate_hz = r;
     }
-    loaded
-        .config
-        .validate()
-        .map_err(|e| DaemonError::Input(format!("invalid configuration:\n{e}")))?;
+    loaded.config.validate().map_err(DaemonError::Config)?;
     check_iceoryx_config(opts)?;
     Ok(loaded)
 }
@@ -399,23 +682,35 @@ pub fn structural(opts: &DaemonOptions, cfg: &Config) -> bool {
 /// starts any thread or touches the RT set-up: the `--duration`, the
 /// controller's parameters, the exact sampled loop on the configured plant
 /// and on the robustness set, the K_pf margin and its limit table. A bad
-/// input of any kind is a [`DaemonError::Input`] (exit code 2) that names
-/// the key; nothing here panics on a validated config, however extreme its
+/// input of any kind is a [`DaemonError`] of exit code 2 that names the
+/// key; nothing here panics on a validated config, however extreme its
 /// values (`tests/config_fuzz.rs` sweeps them).
 pub fn startup_analysis(
     opts: &DaemonOptions,
     loaded: &Loaded,
 ) -> Result<ControllerParams, DaemonError> {
+    analyse(opts, loaded, false).map(|(params, _)| params)
+}
+
+/// [`startup_analysis`], which also returns the structural model if it
+/// built one: the paper profile's force-loop margin needs it, and with
+/// `want_model` it is built for the caller in any case (the recording's
+/// metadata names its α), so that it is built once.
+fn analyse(
+    opts: &DaemonOptions,
+    loaded: &Loaded,
+    want_model: bool,
+) -> Result<(ControllerParams, Option<StructuralModel>), DaemonError> {
     if let Some(d) = opts.duration
         && !(d.is_finite() && d > 0.0)
     {
-        return Err(DaemonError::Input(format!("--duration = {d}: must be > 0")));
+        return Err(DaemonError::Duration(d));
     }
     let cfg = &loaded.config;
     let structural = structural(opts, cfg);
     let params =
         ControllerParams::from_config(cfg, &loaded.gains, loaded.flexlink.as_ref(), structural)
-            .map_err(|e| DaemonError::Input(e.to_string()))?;
+            .map_err(DaemonError::Params)?;
     // The whole loop, exactly as it will run, on the configured plant and
     // on every plant of the robustness set: refuse gains it shows unstable
     // before anything moves.
@@ -427,117 +722,159 @@ pub fn startup_analysis(
         Profile::Paper => None,
     };
     check_robustness(cfg, &ctl, verified)?;
-    let limits = match cfg.control.profile {
-        Profile::Paper => {
-            // The force-loop margin on the linearised contact model (Eq. 12
-            // closed around Eq. 9): refuse an unstable K_pf.
-            let model = StructuralModel::design(cfg).map_err(|e| {
-                DaemonError::Input(format!(
-                    "structural model of the link (beam.*, hub.*, tip.*, piezo.*, \
-                     model.element_length, design.modes): {e}"
-                ))
-            })?;
-            let rotating = model.rotating();
-            let margin = ForceLoopParams::from_config(cfg, &loaded.gains, model.alpha, structural);
-            let m = check_kpf(&rotating, &margin, cfg.control.force.kpf).map_err(|e| match e {
-                KpfError::Margin(m) => DaemonError::Input(format!(
-                    "the force-loop margin at control.force.desired = {} N on contact.stiffness = \
-                     {} N/m^1.5, control.force.kpf = {}: {m}",
-                    Compact4(cfg.control.force.desired),
-                    Compact4(cfg.contact.stiffness),
-                    cfg.control.force.kpf
-                )),
-                other => DaemonError::Input(other.to_string()),
-            })?;
-            let ld = m.least_damped;
-            tracing::info!(
-                "force loop stable at K_pf = {} (least damped pole {:.2} ± {:.2}i rad/s)",
-                cfg.control.force.kpf,
-                ld.re,
-                ld.im
-            );
-            kpf_limits(
-                &rotating,
-                &margin,
-                cfg.control.force.contact_threshold,
-                cfg.supervisor.force_limit,
-                16,
-            )
-            .map_err(|e| {
-                DaemonError::Input(format!(
-                    "K_pf limit table (control.force.contact_threshold = {} N to \
-                     supervisor.force_limit = {} N): {e}",
-                    Compact4(cfg.control.force.contact_threshold),
-                    Compact4(cfg.supervisor.force_limit)
-                ))
-            })?
-        }
+    let model = if want_model || cfg.control.profile == Profile::Paper {
+        Some(StructuralModel::design(cfg).map_err(DaemonError::Model)?)
+    } else {
+        None
+    };
+    let limits = match (cfg.control.profile, &model) {
+        (Profile::Paper, Some(model)) => paper_kpf_limits(cfg, loaded, model, structural)?,
         // The same table from the exact sampled loop with the law in it.
-        Profile::Flexlink => sampled_kpf_limits(
+        _ => sampled_kpf_limits(
             cfg,
             &ctl,
             cfg.control.force.contact_threshold,
             cfg.supervisor.force_limit,
             16,
         )
-        .map_err(|e| DaemonError::Input(e.to_string()))?,
+        .map_err(DaemonError::Robustness)?,
     };
-    params
+    let params = params
         .with_kpf_limits(limits)
-        .map_err(|e| DaemonError::Input(e.to_string()))
+        .map_err(DaemonError::Params)?;
+    Ok((params, model))
 }
 
-/// Runs the daemon on `loaded` (see the module docs) until `shared.stop`,
-/// the configured duration or an operator stop, and returns what the loop
-/// did. Logs as it goes (start-up, mode changes, faults, the exit summary).
-pub fn run(
-    opts: &DaemonOptions,
-    loaded: Loaded,
-    shared: Arc<LoopShared>,
-) -> Result<DaemonReport, DaemonError> {
+/// The paper profile's force-loop margin on the linearised contact model
+/// (Eq. 12 closed around Eq. 9): refuses an unstable K_pf, and tabulates
+/// the limit over the contact forces.
+fn paper_kpf_limits(
+    cfg: &Config,
+    loaded: &Loaded,
+    model: &StructuralModel,
+    structural: bool,
+) -> Result<KpfLimits, DaemonError> {
+    let rotating = model.rotating();
+    let margin = ForceLoopParams::from_config(cfg, &loaded.gains, model.alpha, structural);
+    let force = &cfg.control.force;
+    let m = check_kpf(&rotating, &margin, force.kpf).map_err(|error| {
+        DaemonError::ForceLoop(Box::new(ForceLoopRefusal {
+            desired: force.desired,
+            contact_stiffness: cfg.contact.stiffness,
+            kpf: force.kpf,
+            error,
+        }))
+    })?;
+    let ld = m.least_damped;
+    tracing::info!(
+        "force loop stable at K_pf = {} (least damped pole {:.2} ± {:.2}i rad/s)",
+        force.kpf,
+        ld.re,
+        ld.im
+    );
+    kpf_limits(
+        &rotating,
+        &margin,
+        force.contact_threshold,
+        cfg.supervisor.force_limit,
+        16,
+    )
+    .map_err(|error| DaemonError::KpfTable {
+        contact_threshold: force.contact_threshold,
+        force_limit: cfg.supervisor.force_limit,
+        error,
+    })
+}
+
+/// The sizes of the rings between the RT thread and the non-RT threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rings {
+    /// Loop events for the logger thread.
+    pub events: usize,
+    /// Status snapshots for the operator thread.
+    pub status: usize,
+    /// Operator requests to the loop.
+    pub requests: usize,
+    /// The loop's replies to them.
+    pub replies: usize,
+}
+
+/// The recording a run will make.
+#[derive(Debug, Clone)]
+pub struct RecordingPlan {
+    /// The MCAP file.
+    pub path: PathBuf,
+    /// Cycle records the ring between the RT sink and the writer holds.
+    pub capacity: usize,
+    /// What the file says about itself (config, gains, pacing, α…).
+    pub info: RecordingInfo,
+}
+
+/// Everything a run needs, computed from the options and the loaded
+/// configuration by [`prepare`] before anything is set up: no thread, no
+/// IPC, no RT set-up, no file.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The controller's parameters, checked by the start-up analysis
+    /// (with the identification's autostart under `--identify`).
+    pub params: ControllerParams,
+    /// Whether the structural (piezo) loop runs.
+    pub structural: bool,
+    /// `--lockstep`: the plant sets the pace.
+    pub lockstep: bool,
+    /// `--identify`: run the identification experiment.
+    pub identify: bool,
+    /// Cycles of the identification plan (0 without one).
+    pub identify_total: u64,
+    /// `ipc.prefix` (with `--prefix`).
+    pub prefix: String,
+    /// `control.rate_hz` (with `--rate`) [Hz].
+    pub rate_hz: f64,
+    /// The control period [ns].
+    pub period_ns: u64,
+    /// What the RT loop is asked to do.
+    pub loop_opts: LoopOptions,
+    /// The ring sizes.
+    pub rings: Rings,
+    /// The recording (`--record`).
+    pub recording: Option<RecordingPlan>,
+    /// The iceoryx2 services to open.
+    pub ipc: IpcOptions,
+    /// What the RT thread sets up (memory lock, SCHED_FIFO, its CPU).
+    pub rt_setup: RtSetup,
+    /// The pre-flight check, if it runs (never in lockstep).
+    pub preflight: Option<PreflightPlan>,
+    /// `rt.housekeeping_cpus`: where the non-RT threads run.
+    pub housekeeping_cpus: Vec<usize>,
+    /// `rt.cpu_dma_latency_us` (negative: no hold).
+    pub cpu_dma_latency_us: i32,
+    /// `--require-rt`.
+    pub require_rt: bool,
+    /// `--strict-rt`.
+    pub strict_rt: bool,
+}
+
+/// Start-up step 1: checks the options and the loaded configuration and
+/// computes the run's plan — the start-up analysis ([`startup_analysis`]),
+/// the pacing, the ring sizes, the recording's metadata (with the α of the
+/// structural model the analysis built) and the RT and pre-flight set-up.
+/// Pure apart from its log lines: it opens no service, starts no thread
+/// and touches neither the machine's RT settings nor a file.
+pub fn prepare(opts: &DaemonOptions, loaded: &Loaded) -> Result<Plan, DaemonError> {
     if opts.identify && opts.record.is_none() {
-        return Err(DaemonError::Input(
-            "--identify records the experiment: expected --record FILE.mcap".into(),
-        ));
+        return Err(DaemonError::IdentifyWithoutRecord);
     }
-    let mut params = startup_analysis(opts, &loaded)?;
+    let (mut params, model) = analyse(opts, loaded, opts.record.is_some())?;
     let cfg = &loaded.config;
-    let structural = structural(opts, cfg);
     if opts.identify {
         // Into Identify on the first fresh measurement, never the approach.
         params.supervisor.autostart = true;
         params.supervisor.autostart_identify = true;
         if let Some(plan) = &params.identify {
-            tracing::info!(
-                "identification: {} cycles ({:.1} s): hold {} cycles, then {} + {} + {} periods of {} cycles; torque ±{} N·m and plates ±{} V on {} lines from {} Hz",
-                plan.total_cycles(),
-                plan.total_cycles() as f64 / cfg.control.rate_hz,
-                plan.hold_cycles(),
-                plan.ramp_periods(),
-                plan.transient_periods(),
-                plan.measured_periods(),
-                plan.period_cycles(),
-                plan.amplitude(0),
-                plan.amplitude(1),
-                (0..plan.inputs())
-                    .map(|i| plan.bins(i).len())
-                    .sum::<usize>(),
-                plan.bins(0)
-                    .first()
-                    .map_or(0.0, |&k| k as f64 / cfg.identify.period_seconds),
-            );
+            log_identify_plan(plan, cfg);
         }
     }
     let identify_total = params.identify.as_ref().map_or(0, |p| p.total_cycles());
-    let mut controller = Controller::new(params);
-
-    // No deep C-states for as long as the daemon runs (the hold ends when
-    // `_latency_hold` is dropped, at the end of this function).
-    let _latency_hold = hold_cpu_dma_latency(cfg.rt.cpu_dma_latency_us);
-    // The non-RT threads spawned from here on inherit this thread's CPUs.
-    let process_cpus = crate::rt::affinity::current();
-    let _housekeeping = Housekeeping::apply(&cfg.rt.housekeeping_cpus, &process_cpus, opts)?;
-
     let period_ns = (1e9 / cfg.control.rate_hz).round() as u64;
     let loop_opts = LoopOptions {
         pacing: if opts.lockstep {
@@ -556,84 +893,18 @@ pub fn run(
         max_cycles: None,
         identify: opts.identify,
     };
-
-    // Non-RT companions, all sized here.
-    let (events, event_rx) = event_queue::<runtime::LoopEvent>(4096);
-    let mut logger = EventLogger::spawn(event_rx)
-        .map_err(|e| DaemonError::Runtime(format!("cannot start the event logger: {e}")))?;
-    let (mut recorder, sink) = match &opts.record {
-        Some(path) => {
-            // Lockstep runs are fast and short: hold the whole run so no
-            // record is dropped; real time keeps a few seconds.
-            let cycles = opts
-                .duration
-                .map_or(1 << 16, |d| (d * cfg.control.rate_hz) as usize + 1024);
-            let capacity = if opts.lockstep && opts.identify {
-                // The writer keeps pace with a lockstep loop; a quarter of
-                // a million cycles (≈ 150 MB) absorbs its stalls.
-                (identify_total as usize + 1024).min(1 << 18)
-            } else if opts.lockstep {
-                cycles.min(1 << 20)
-            } else {
-                1 << 16
-            };
-            let alpha = StructuralModel::design(cfg)
-                .map_err(|e| DaemonError::Input(format!("structural model: {e}")))?
-                .alpha;
-            let info = RecordingInfo {
-                config_toml: toml::to_string(cfg).unwrap_or_default(),
-                gains_toml: toml::to_string(&loaded.gains).unwrap_or_default(),
-                extra: [
-                    ("structural".to_string(), structural.to_string()),
-                    (
-                        "pacing".to_string(),
-                        if opts.lockstep {
-                            "lockstep"
-                        } else {
-                            "realtime"
-                        }
-                        .to_string(),
-                    ),
-                    ("alpha".to_string(), format!("{:e}", alpha)),
-                    (
-                        "profile".to_string(),
-                        cfg.control.profile.name().to_string(),
-                    ),
-                    (
-                        "flexlink_gains_toml".to_string(),
-                        loaded
-                            .flexlink
-                            .as_ref()
-                            .and_then(|g| toml::to_string(g).ok())
-                            .unwrap_or_default(),
-                    ),
-                ]
-                .into(),
-            };
-            let (r, s) = Recorder::start(path, &info, capacity).map_err(|e| {
-                DaemonError::Runtime(format!("cannot record to {}: {e}", path.display()))
-            })?;
-            (Some(r), Some(s))
-        }
-        None => (None, None),
+    let recording = match (&opts.record, &model) {
+        (Some(path), Some(model)) => Some(RecordingPlan {
+            path: path.clone(),
+            capacity: record_capacity(opts, cfg.control.rate_hz, identify_total),
+            info: recording_info(opts, loaded, model, structural(opts, cfg)),
+        }),
+        _ => None,
     };
-    let (status_tx, mut status_rx) = rtrb::RingBuffer::<ControllerStatus>::new(64);
-    let (req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(16);
-    let (reply_tx, reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(16);
-
     let mut ipc = IpcOptions::from(&cfg.ipc);
     ipc.iceoryx_config = opts.iceoryx_config.clone();
-    let setup = cfg.rt.setup(opts.require_rt);
-    if opts.strict_rt {
-        alloc::set_strict(true);
-    }
-
-    // The RT thread. It reports start-up (I/O open, RT set-up) over a
-    // channel, then runs the loop.
-    let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<RtStart, DaemonError>>();
-    let rt_shared = shared.clone();
-    let preflight_plan =
-        (!opts.lockstep && cfg.rt.preflight != PreflightMode::Off).then(|| Preflight {
+    let preflight =
+        (!opts.lockstep && cfg.rt.preflight != PreflightMode::Off).then(|| PreflightPlan {
             mode: cfg.rt.preflight,
             seconds: cfg.rt.preflight_seconds,
             limit_ns: period_ns.saturating_mul(cfg.supervisor.stale_cycles as u64),
@@ -641,144 +912,394 @@ pub fn run(
             period_ns,
             context: preflight_context(cfg),
         });
-    let rt_preflight = preflight_plan.clone();
-    let rt_unpin =
-        (setup.cpu.is_none() && !cfg.rt.housekeeping_cpus.is_empty()).then(|| process_cpus.clone());
-    let rt_ipc = ipc.clone();
-    let mut stats = RtStats::new(period_ns);
-    let rt_thread = std::thread::Builder::new()
+    Ok(Plan {
+        params,
+        structural: structural(opts, cfg),
+        lockstep: opts.lockstep,
+        identify: opts.identify,
+        identify_total,
+        prefix: cfg.ipc.prefix.clone(),
+        rate_hz: cfg.control.rate_hz,
+        period_ns,
+        loop_opts,
+        rings: Rings {
+            events: 4096,
+            status: 64,
+            requests: 16,
+            replies: 16,
+        },
+        recording,
+        ipc,
+        rt_setup: cfg.rt.setup(opts.require_rt),
+        preflight,
+        housekeeping_cpus: cfg.rt.housekeeping_cpus.clone(),
+        cpu_dma_latency_us: cfg.rt.cpu_dma_latency_us,
+        require_rt: opts.require_rt,
+        strict_rt: opts.strict_rt,
+    })
+}
+
+/// Says what the identification experiment will do.
+fn log_identify_plan(plan: &flexlink_model::identify::Plan, cfg: &Config) {
+    tracing::info!(
+        "identification: {} cycles ({:.1} s): hold {} cycles, then {} + {} + {} periods of {} cycles; torque ±{} N·m and plates ±{} V on {} lines from {} Hz",
+        plan.total_cycles(),
+        plan.total_cycles() as f64 / cfg.control.rate_hz,
+        plan.hold_cycles(),
+        plan.ramp_periods(),
+        plan.transient_periods(),
+        plan.measured_periods(),
+        plan.period_cycles(),
+        plan.amplitude(0),
+        plan.amplitude(1),
+        (0..plan.inputs())
+            .map(|i| plan.bins(i).len())
+            .sum::<usize>(),
+        plan.bins(0)
+            .first()
+            .map_or(0.0, |&k| k as f64 / cfg.identify.period_seconds),
+    );
+}
+
+/// The recorder's ring [cycle records]. Lockstep runs are fast and short:
+/// hold the whole run so no record is dropped; real time keeps a few
+/// seconds.
+fn record_capacity(opts: &DaemonOptions, rate_hz: f64, identify_total: u64) -> usize {
+    let cycles = opts
+        .duration
+        .map_or(1 << 16, |d| (d * rate_hz) as usize + 1024);
+    if opts.lockstep && opts.identify {
+        // The writer keeps pace with a lockstep loop; a quarter of a
+        // million cycles (≈ 150 MB) absorbs its stalls.
+        (identify_total as usize + 1024).min(1 << 18)
+    } else if opts.lockstep {
+        cycles.min(1 << 20)
+    } else {
+        1 << 16
+    }
+}
+
+/// What a recording says about itself: the config and gains as run, the
+/// pacing, the structural model's α and the profile.
+fn recording_info(
+    opts: &DaemonOptions,
+    loaded: &Loaded,
+    model: &StructuralModel,
+    structural: bool,
+) -> RecordingInfo {
+    let cfg = &loaded.config;
+    let pacing = if opts.lockstep {
+        "lockstep"
+    } else {
+        "realtime"
+    };
+    RecordingInfo {
+        config_toml: toml::to_string(cfg).unwrap_or_default(),
+        gains_toml: toml::to_string(&loaded.gains).unwrap_or_default(),
+        extra: [
+            ("structural".to_string(), structural.to_string()),
+            ("pacing".to_string(), pacing.to_string()),
+            ("alpha".to_string(), format!("{:e}", model.alpha)),
+            (
+                "profile".to_string(),
+                cfg.control.profile.name().to_string(),
+            ),
+            (
+                "flexlink_gains_toml".to_string(),
+                loaded
+                    .flexlink
+                    .as_ref()
+                    .and_then(|g| toml::to_string(g).ok())
+                    .unwrap_or_default(),
+            ),
+        ]
+        .into(),
+    }
+}
+
+/// Runs the daemon on `loaded` (see the module docs) until `shared.stop`,
+/// the configured duration or an operator stop, and returns what the loop
+/// did. Logs as it goes (start-up, mode changes, faults, the exit summary).
+///
+/// The steps: [`prepare`] the plan; hold the machine's settings for the
+/// run and start the non-RT companions; spawn the RT thread and wait for
+/// its start-up; operate until the loop ends; finish (recording, summary).
+pub fn run(
+    opts: &DaemonOptions,
+    loaded: Loaded,
+    shared: Arc<LoopShared>,
+) -> Result<DaemonReport, DaemonError> {
+    let plan = prepare(opts, &loaded)?;
+    drop(loaded);
+    // No deep C-states for as long as the daemon runs (the hold ends when
+    // `_latency_hold` is dropped, at the end of this function).
+    let _latency_hold = hold_cpu_dma_latency(plan.cpu_dma_latency_us);
+    // The non-RT threads spawned from here on inherit this thread's CPUs.
+    let process_cpus = crate::rt::affinity::current();
+    let _housekeeping =
+        Housekeeping::apply(&plan.housekeeping_cpus, &process_cpus, plan.require_rt)?;
+
+    // Non-RT companions and the rings, all sized by the plan.
+    let (events, event_rx) = event_queue::<runtime::LoopEvent>(plan.rings.events);
+    let mut logger = EventLogger::spawn(event_rx).map_err(DaemonError::EventLogger)?;
+    let (mut recorder, sink) = match &plan.recording {
+        Some(r) => {
+            let (rec, sink) = Recorder::start(&r.path, &r.info, r.capacity).map_err(|error| {
+                DaemonError::Record {
+                    path: r.path.clone(),
+                    error,
+                }
+            })?;
+            (Some(rec), Some(sink))
+        }
+        None => (None, None),
+    };
+    let (status_tx, status_rx) = rtrb::RingBuffer::<ControllerStatus>::new(plan.rings.status);
+    let (req_tx, req_rx) = rtrb::RingBuffer::<OperatorRequest>::new(plan.rings.requests);
+    let (reply_tx, reply_rx) = rtrb::RingBuffer::<OperatorReply>::new(plan.rings.replies);
+    if plan.strict_rt {
+        alloc::set_strict(true);
+    }
+
+    let unpin = (plan.rt_setup.cpu.is_none() && !plan.housekeeping_cpus.is_empty())
+        .then(|| process_cpus.clone());
+    let rt = spawn_rt(RtThreadInputs {
+        controller: Controller::new(plan.params),
+        ipc: plan.ipc.clone(),
+        setup: plan.rt_setup,
+        unpin,
+        preflight: plan.preflight,
+        loop_opts: plan.loop_opts,
+        stats: RtStats::new(plan.period_ns),
+        ports: LoopPorts {
+            record: sink,
+            events,
+            status: status_tx,
+            requests: req_rx,
+            replies: reply_tx,
+        },
+        shared: shared.clone(),
+    })?;
+    tracing::info!(
+        "flexlinkd running: prefix {:?}, {} Hz, {}, structural control {}",
+        plan.prefix,
+        plan.rate_hz,
+        if plan.lockstep {
+            "lockstep"
+        } else {
+            "real time"
+        },
+        if plan.structural { "on" } else { "off" }
+    );
+
+    let ends = OperatorEnds {
+        status: status_rx,
+        requests: req_tx,
+        replies: reply_rx,
+    };
+    let mut operated = operate(&plan.ipc, ends, &shared, &rt, recorder.as_ref())?;
+    let outcome = rt
+        .handle
+        .join()
+        .map_err(|_| DaemonError::RtThreadPanicked)?;
+    let recording = recorder.as_mut().map(finish_recording);
+    // The last status, with the recording's final counts.
+    while let Ok(s) = operated.status.pop() {
+        operated.newest = Some(s);
+    }
+    if let Some(mut s) = operated.newest {
+        annotate(&mut s, recorder.as_ref(), rt.preflight.as_ref());
+        let _ = operated.publisher.publish(&s);
+    }
+    logger.stop();
+    let (report, stats) = outcome.ok_or(DaemonError::ZeroPeriod)?;
+    Ok(finish(
+        plan.identify,
+        plan.identify_total,
+        report,
+        stats,
+        recording,
+        rt.preflight,
+    ))
+}
+
+/// The RT thread's inputs, moved into it.
+struct RtThreadInputs {
+    controller: Controller,
+    ipc: IpcOptions,
+    setup: RtSetup,
+    /// The process's CPUs, to leave the housekeeping set for (an unpinned
+    /// RT thread with `rt.housekeeping_cpus`).
+    unpin: Option<Vec<usize>>,
+    preflight: Option<PreflightPlan>,
+    loop_opts: LoopOptions,
+    stats: RtStats,
+    ports: LoopPorts,
+    shared: Arc<LoopShared>,
+}
+
+/// What the RT thread reports once it is set up.
+struct RtStart {
+    /// Refused RT set-up steps, one warning each.
+    warnings: Vec<String>,
+    /// The pre-flight figures, if the check ran (and did not refuse).
+    preflight: Option<PreflightFigures>,
+}
+
+/// The running RT thread.
+struct RtThread {
+    handle: std::thread::JoinHandle<Option<(LoopReport, RtStats)>>,
+    /// The pre-flight figures, if the check ran.
+    preflight: Option<PreflightFigures>,
+}
+
+/// Start-up step 2: spawns the RT thread and waits until it has opened the
+/// plant I/O, applied the RT set-up and run the pre-flight check; logs its
+/// warnings and the check's verdict.
+fn spawn_rt(inputs: RtThreadInputs) -> Result<RtThread, DaemonError> {
+    let plan = inputs.preflight.clone();
+    let (start_tx, start_rx) = std::sync::mpsc::channel::<Result<RtStart, DaemonError>>();
+    let handle = std::thread::Builder::new()
         .name("flexlink-rt".into())
         .stack_size(4 << 20)
-        .spawn(move || -> Option<(LoopReport, RtStats)> {
-            let mut io = match IpcPlantIo::open(&rt_ipc) {
-                Ok(io) => io,
-                Err(e) => {
-                    let _ = start_tx.send(Err(DaemonError::Runtime(e.to_string())));
-                    return None;
-                }
-            };
-            let mut warnings: Vec<String> = Vec::new();
-            if let Some(cpus) = &rt_unpin
-                && let Err(e) = crate::rt::affinity::set_current(cpus)
-            {
-                // Not pinned: back to the process's CPUs, off the
-                // housekeeping set it inherited.
-                warnings.push(format!("RT thread on the process's CPUs: {e}"));
-            }
-            match setup.apply() {
-                Ok(report) => warnings.extend(report.failures().map(|f| f.to_string())),
-                Err(e) => {
-                    // Only a refused step is about --require-rt; a bad
-                    // priority or CPU is the config's fault (exit 2).
-                    let err = match e {
-                        RtSetupError::Refused { .. } => {
-                            DaemonError::Runtime(format!("--require-rt: {e}"))
-                        }
-                        RtSetupError::InvalidPriority { .. } | RtSetupError::InvalidCpu { .. } => {
-                            DaemonError::Input(format!("invalid configuration: {e}"))
-                        }
-                    };
-                    let _ = start_tx.send(Err(err));
-                    return None;
-                }
-            };
-            // The pre-flight check, on this thread as it will run the loop,
-            // before any command leaves it.
-            let figures = match &rt_preflight {
-                Some(p) => {
-                    match crate::rt::preflight::measure(
-                        period_ns,
-                        p.seconds,
-                        p.limit_ns,
-                        &rt_shared.stop,
-                    ) {
-                        Ok(f) => {
-                            if f.exceeded() && p.mode == PreflightMode::Refuse {
-                                let _ = start_tx.send(Err(DaemonError::Environment(p.refusal(&f))));
-                                return None;
-                            }
-                            Some(f)
-                        }
-                        Err(e) => {
-                            let _ =
-                                start_tx.send(Err(DaemonError::Input(format!("pre-flight: {e}"))));
-                            return None;
-                        }
-                    }
-                }
-                None => None,
-            };
-            let _ = start_tx.send(Ok(RtStart {
-                warnings,
-                preflight: figures,
-            }));
-            let mut ports = LoopPorts {
-                record: sink,
-                events,
-                status: status_tx,
-                requests: req_rx,
-                replies: reply_tx,
-            };
-            let report = runtime::run(
-                &mut io,
-                &mut controller,
-                &mut stats,
-                &loop_opts,
-                &mut ports,
-                &rt_shared,
-            )
-            .ok()?;
-            Some((report, stats))
-        })
-        .map_err(|e| DaemonError::Runtime(format!("cannot start the RT thread: {e}")))?;
-
-    let preflight_figures = match start_rx.recv() {
+        .spawn(move || rt_thread(inputs, &start_tx))
+        .map_err(DaemonError::RtThreadSpawn)?;
+    match start_rx.recv() {
         Ok(Ok(start)) => {
             for w in start.warnings {
                 tracing::warn!("RT set-up: {w}");
             }
-            if let (Some(f), Some(p)) = (&start.preflight, &preflight_plan) {
+            if let (Some(f), Some(p)) = (&start.preflight, &plan) {
                 if f.exceeded() {
                     tracing::warn!("{}", p.warning(f));
                 } else {
                     tracing::info!("pre-flight passed: {f} ({})", p.context);
                 }
             }
-            start.preflight
+            Ok(RtThread {
+                handle,
+                preflight: start.preflight,
+            })
         }
         Ok(Err(e)) => {
-            let _ = rt_thread.join();
-            return Err(e);
+            let _ = handle.join();
+            Err(e)
         }
-        Err(_) => {
-            return Err(DaemonError::Runtime(
-                "the RT thread died during start-up".into(),
-            ));
+        Err(_) => Err(DaemonError::RtThreadDied),
+    }
+}
+
+/// The RT thread: sets itself up ([`rt_start`]), reports that over
+/// `start`, then runs the loop. `None` if the set-up failed or the loop
+/// refused its period.
+fn rt_thread(
+    mut t: RtThreadInputs,
+    start: &std::sync::mpsc::Sender<Result<RtStart, DaemonError>>,
+) -> Option<(LoopReport, RtStats)> {
+    let mut io = match rt_start(&t) {
+        Ok((io, started)) => {
+            let _ = start.send(Ok(started));
+            io
+        }
+        Err(e) => {
+            let _ = start.send(Err(e));
+            return None;
         }
     };
-    tracing::info!(
-        "flexlinkd running: prefix {:?}, {} Hz, {}, structural control {}",
-        cfg.ipc.prefix,
-        cfg.control.rate_hz,
-        if opts.lockstep {
-            "lockstep"
-        } else {
-            "real time"
-        },
-        if structural { "on" } else { "off" }
-    );
+    let report = runtime::run(
+        &mut io,
+        &mut t.controller,
+        &mut t.stats,
+        &t.loop_opts,
+        &mut t.ports,
+        &t.shared,
+    )
+    .ok()?;
+    Some((report, t.stats))
+}
 
-    // The operator thread (this one): control requests, status, systemd.
-    let mut status_pub =
-        StatusPublisher::open(&ipc).map_err(|e| DaemonError::Runtime(e.to_string()))?;
-    let mut server = ControlServer::open(&ipc).map_err(|e| DaemonError::Runtime(e.to_string()))?;
-    let mut bridge = OperatorBridge::new(req_tx, reply_rx, shared.clone());
+/// The RT thread's set-up, on the RT thread (iceoryx2 ports are bound to
+/// the thread that made them; the pre-flight check measures the thread
+/// that will run the loop): opens the plant I/O, leaves the housekeeping
+/// CPUs if unpinned, applies the RT set-up, and runs the pre-flight check
+/// before any command leaves it.
+fn rt_start(t: &RtThreadInputs) -> Result<(IpcPlantIo, RtStart), DaemonError> {
+    let io = IpcPlantIo::open(&t.ipc).map_err(DaemonError::Ipc)?;
+    let mut warnings: Vec<String> = Vec::new();
+    if let Some(cpus) = &t.unpin
+        && let Err(e) = crate::rt::affinity::set_current(cpus)
+    {
+        // Not pinned: back to the process's CPUs, off the housekeeping
+        // set it inherited.
+        warnings.push(format!("RT thread on the process's CPUs: {e}"));
+    }
+    // Only a refused step is about --require-rt; a bad priority or CPU is
+    // the config's fault (exit 2): [`DaemonError::class`] tells them apart.
+    let report = t.setup.apply().map_err(DaemonError::RtSetup)?;
+    warnings.extend(report.failures().map(|f| f.to_string()));
+    let preflight = match &t.preflight {
+        Some(p) => {
+            let f =
+                crate::rt::preflight::measure(p.period_ns, p.seconds, p.limit_ns, &t.shared.stop)
+                    .map_err(DaemonError::Preflight)?;
+            if f.exceeded() && p.mode == PreflightMode::Refuse {
+                return Err(DaemonError::PreflightRefused(Box::new(PreflightRefusal {
+                    plan: p.clone(),
+                    figures: f,
+                })));
+            }
+            Some(f)
+        }
+        None => None,
+    };
+    Ok((
+        io,
+        RtStart {
+            warnings,
+            preflight,
+        },
+    ))
+}
+
+/// The operator thread's ends of the rings.
+struct OperatorEnds {
+    status: rtrb::Consumer<ControllerStatus>,
+    requests: rtrb::Producer<OperatorRequest>,
+    replies: rtrb::Consumer<OperatorReply>,
+}
+
+/// What [`operate`] leaves for the end of the run.
+struct Operated {
+    /// The status publisher, for the last status.
+    publisher: StatusPublisher,
+    /// The status ring, drained at the end.
+    status: rtrb::Consumer<ControllerStatus>,
+    /// The newest status seen.
+    newest: Option<ControllerStatus>,
+}
+
+/// Start-up step 3: serves the operator on the calling thread until the RT
+/// thread ends: control requests (one in flight at a time, through the
+/// [`OperatorBridge`]), status at 10 Hz and on every mode change, and
+/// systemd's READY=1 and WATCHDOG=1 (the latter only while the RT loop
+/// makes progress). Says STOPPING=1 at the end.
+fn operate(
+    ipc: &IpcOptions,
+    mut ends: OperatorEnds,
+    shared: &Arc<LoopShared>,
+    rt: &RtThread,
+    recorder: Option<&Recorder>,
+) -> Result<Operated, DaemonError> {
+    let mut publisher = StatusPublisher::open(ipc).map_err(DaemonError::Ipc)?;
+    let mut server = ControlServer::open(ipc).map_err(DaemonError::Ipc)?;
+    let mut bridge = OperatorBridge::new(ends.requests, ends.replies, shared.clone());
+    let pre = rt.preflight.as_ref();
     let mut call: Option<ControlCall> = None;
     let mut ready = false;
     let mut last_pet = (Instant::now(), 0u64);
     let mut last_status_pub = Instant::now();
     let mut newest: Option<ControllerStatus> = None;
-    while !rt_thread.is_finished() {
+    while !rt.handle.is_finished() {
         // Control requests, one in flight at a time, never blocking this
         // loop (status and systemd go on while the RT loop decides).
         if call.is_none()
@@ -799,20 +1320,20 @@ pub fn run(
                 None => call = Some(c),
             }
         }
-        while let Ok(mut s) = status_rx.pop() {
+        while let Ok(mut s) = ends.status.pop() {
             let mode_changed = newest.is_none_or(|n| n.mode != s.mode || n.faults != s.faults);
-            annotate(&mut s, recorder.as_ref(), preflight_figures.as_ref());
+            annotate(&mut s, recorder, pre);
             newest = Some(s);
             if mode_changed {
-                let _ = status_pub.publish(&s);
+                let _ = publisher.publish(&s);
                 last_status_pub = Instant::now();
             }
         }
         if let Some(s) = newest.as_mut()
             && last_status_pub.elapsed() >= Duration::from_millis(100)
         {
-            annotate(s, recorder.as_ref(), preflight_figures.as_ref());
-            let _ = status_pub.publish(s);
+            annotate(s, recorder, pre);
+            let _ = publisher.publish(s);
             last_status_pub = Instant::now();
         }
         let progress = shared.progress.load(Ordering::Relaxed);
@@ -841,63 +1362,66 @@ pub fn run(
         }
     }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
-    let outcome = rt_thread
-        .join()
-        .map_err(|_| DaemonError::Runtime("the RT thread panicked".to_string()))?;
-    let recording = recorder.as_mut().map(|r| {
-        let result = r.finish();
-        let outcome = RecordingOutcome {
-            written: r.written(),
-            dropped: r.dropped(),
-            lost: r.lost(),
-            error: result.as_ref().err().map(ToString::to_string),
-        };
-        if outcome.lost_data() {
-            tracing::error!(
-                "recording incomplete: {}: {} cycles lost ({} dropped by a full ring, {} to a write \
-                 error); the file holds {} cycles in complete chunks{}",
-                r.path().display(),
-                outcome.dropped + outcome.lost,
-                outcome.dropped,
-                outcome.lost,
-                outcome.written,
-                outcome
-                    .error
-                    .as_ref()
-                    .map_or(String::new(), |e| format!("; cause: {e}"))
-            );
-        } else {
-            let segments = result.as_ref().map_or(1, |s| s.segments);
-            let files = if segments > 1 {
-                format!(
-                    " and {} more segment files beside it (up to {})",
-                    segments - 1,
-                    crate::telemetry::segment_path(r.path(), segments - 1).display()
-                )
-            } else {
-                String::new()
-            };
-            tracing::info!(
-                "recording complete: {}{files} ({} cycles, 0 lost)",
-                r.path().display(),
-                outcome.written
-            );
-        }
-        outcome
-    });
-    while let Ok(s) = status_rx.pop() {
-        newest = Some(s);
-    }
-    if let Some(mut s) = newest {
-        annotate(&mut s, recorder.as_ref(), preflight_figures.as_ref());
-        let _ = status_pub.publish(&s);
-    }
-    logger.stop();
-    let Some((report, stats)) = outcome else {
-        return Err(DaemonError::Runtime(
-            "the RT loop could not start (zero period)".into(),
-        ));
+    Ok(Operated {
+        publisher,
+        status: ends.status,
+        newest,
+    })
+}
+
+/// Finishes the recording and says how it ended.
+fn finish_recording(r: &mut Recorder) -> RecordingOutcome {
+    let result = r.finish();
+    let outcome = RecordingOutcome {
+        written: r.written(),
+        dropped: r.dropped(),
+        lost: r.lost(),
+        error: result.as_ref().err().map(ToString::to_string),
     };
+    if outcome.lost_data() {
+        tracing::error!(
+            "recording incomplete: {}: {} cycles lost ({} dropped by a full ring, {} to a write \
+             error); the file holds {} cycles in complete chunks{}",
+            r.path().display(),
+            outcome.dropped + outcome.lost,
+            outcome.dropped,
+            outcome.lost,
+            outcome.written,
+            outcome
+                .error
+                .as_ref()
+                .map_or(String::new(), |e| format!("; cause: {e}"))
+        );
+    } else {
+        let segments = result.as_ref().map_or(1, |s| s.segments);
+        let files = if segments > 1 {
+            format!(
+                " and {} more segment files beside it (up to {})",
+                segments - 1,
+                crate::telemetry::segment_path(r.path(), segments - 1).display()
+            )
+        } else {
+            String::new()
+        };
+        tracing::info!(
+            "recording complete: {}{files} ({} cycles, 0 lost)",
+            r.path().display(),
+            outcome.written
+        );
+    }
+    outcome
+}
+
+/// Start-up step 4 (the end of the run): logs the exit summary and how the
+/// identification went, and builds the report.
+fn finish(
+    identify: bool,
+    identify_total: u64,
+    report: LoopReport,
+    stats: RtStats,
+    recording: Option<RecordingOutcome>,
+    preflight: Option<PreflightFigures>,
+) -> DaemonReport {
     tracing::info!(
         "stopped after {} cycles ({:.3} s), mode {}, faults {:#x}, I/O errors {}, lockstep timeouts {}, RT allocations {}/{}",
         report.cycles,
@@ -909,7 +1433,7 @@ pub fn run(
         report.rt_allocations.0,
         report.rt_allocations.1
     );
-    let identify = opts.identify.then_some(IdentifyOutcome {
+    let identify = identify.then_some(IdentifyOutcome {
         cycles: report.identify_cycles,
         total: identify_total,
         faults: report.faults,
@@ -922,36 +1446,34 @@ pub fn run(
         Some(Some(why)) => tracing::error!("{why}"),
         None => {}
     }
-    Ok(DaemonReport {
+    DaemonReport {
         report,
         stats,
         recording,
-        preflight: preflight_figures,
+        preflight,
         identify,
-    })
+    }
 }
 
-/// What the RT thread reports once it is set up.
-struct RtStart {
-    /// Refused RT set-up steps, one warning each.
-    warnings: Vec<String>,
-    /// The pre-flight figures, if the check ran (and did not refuse).
-    preflight: Option<PreflightFigures>,
-}
-
-/// The pre-flight check as configured.
-#[derive(Debug, Clone)]
-struct Preflight {
-    mode: PreflightMode,
-    seconds: f64,
-    limit_ns: u64,
-    stale_cycles: u32,
-    period_ns: u64,
+/// The pre-flight check as configured: the RT thread measures its wake-up
+/// latency for `seconds` before the loop starts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreflightPlan {
+    /// `rt.preflight`: refuse or warn when the latency exceeds the limit.
+    pub mode: PreflightMode,
+    /// `rt.preflight_seconds` [s].
+    pub seconds: f64,
+    /// The stale window: `supervisor.stale_cycles` periods [ns].
+    pub limit_ns: u64,
+    /// `supervisor.stale_cycles`.
+    pub stale_cycles: u32,
+    /// The control period [ns].
+    pub period_ns: u64,
     /// The conditions, for the messages.
-    context: String,
+    pub context: String,
 }
 
-impl Preflight {
+impl PreflightPlan {
     fn excess(&self, f: &PreflightFigures) -> String {
         format!(
             "pre-flight: the worst wake-up latency, {:.1} µs, exceeds the stale window of {:.1} µs \
@@ -1055,7 +1577,7 @@ struct Housekeeping {
 }
 
 impl Housekeeping {
-    fn apply(cpus: &[usize], process: &[usize], opts: &DaemonOptions) -> Result<Self, DaemonError> {
+    fn apply(cpus: &[usize], process: &[usize], require_rt: bool) -> Result<Self, DaemonError> {
         if cpus.is_empty() {
             return Ok(Self { restore: None });
         }
@@ -1073,9 +1595,7 @@ impl Housekeeping {
                     restore: Some(process.to_vec()),
                 })
             }
-            Err(e) if opts.require_rt => Err(DaemonError::Runtime(format!(
-                "--require-rt: rt.housekeeping_cpus: {e}"
-            ))),
+            Err(e) if require_rt => Err(DaemonError::Housekeeping(e)),
             Err(e) => {
                 tracing::warn!("rt.housekeeping_cpus: {e}; the non-RT threads stay where they are");
                 Ok(Self { restore: None })
@@ -1089,5 +1609,249 @@ impl Drop for Housekeeping {
         if let Some(cpus) = &self.restore {
             let _ = crate::rt::affinity::set_all_threads(cpus);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! [`prepare`] is pure: these tests build plans from in-memory configs,
+    //! with no IPC, no thread and no file (the recording's path is only
+    //! named).
+
+    use super::*;
+    use std::error::Error as _;
+
+    fn default_loaded() -> Loaded {
+        Config::load(None).expect("the embedded default config")
+    }
+
+    #[test]
+    fn the_default_config_gives_a_real_time_plan_with_the_default_rings() {
+        let loaded = default_loaded();
+        let opts = DaemonOptions {
+            record: Some(PathBuf::from("/nonexistent/run.mcap")),
+            ..Default::default()
+        };
+        let plan = prepare(&opts, &loaded).expect("the default config is accepted");
+        assert_eq!(plan.params.profile, Profile::Flexlink);
+        assert!(plan.structural);
+        assert!(!plan.lockstep && !plan.identify);
+        assert_eq!(plan.identify_total, 0);
+        assert_eq!(plan.rate_hz, 10_000.0);
+        assert_eq!(plan.period_ns, 100_000);
+        assert_eq!(
+            plan.loop_opts.pacing,
+            Pacing::Periodic { period_ns: 100_000 }
+        );
+        assert_eq!(plan.loop_opts.status_every, 1000);
+        assert_eq!(plan.loop_opts.duration_s, None);
+        assert_eq!(
+            plan.rings,
+            Rings {
+                events: 4096,
+                status: 64,
+                requests: 16,
+                replies: 16
+            }
+        );
+        // Real time keeps a few seconds of records, whatever the duration.
+        let rec = plan.recording.as_ref().expect("--record plans a recording");
+        assert_eq!(rec.path, PathBuf::from("/nonexistent/run.mcap"));
+        assert_eq!(rec.capacity, 1 << 16);
+        // The recording names the α of the structural model of this config.
+        let alpha = StructuralModel::design(&loaded.config).unwrap().alpha;
+        assert_eq!(rec.info.extra["alpha"], format!("{alpha:e}"));
+        assert_eq!(rec.info.extra["profile"], "flexlink");
+        assert_eq!(rec.info.extra["pacing"], "realtime");
+        assert_eq!(rec.info.extra["structural"], "true");
+        assert!(!rec.info.extra["flexlink_gains_toml"].is_empty());
+        // The pre-flight check runs in real time, against the stale window.
+        let pre = plan.preflight.as_ref().expect("rt.preflight = \"refuse\"");
+        assert_eq!(pre.mode, PreflightMode::Refuse);
+        assert_eq!(pre.limit_ns, 3 * 100_000);
+        assert_eq!(plan.ipc, {
+            let mut ipc = IpcOptions::from(&loaded.config.ipc);
+            ipc.iceoryx_config = None;
+            ipc
+        });
+        assert_eq!(plan.rt_setup, loaded.config.rt.setup(false));
+    }
+
+    #[test]
+    fn a_lockstep_run_holds_its_whole_recording_and_skips_the_preflight() {
+        let loaded = default_loaded();
+        let opts = DaemonOptions {
+            lockstep: true,
+            no_structural: true,
+            duration: Some(2.0),
+            record: Some(PathBuf::from("run.mcap")),
+            ..Default::default()
+        };
+        let plan = prepare(&opts, &loaded).expect("accepted");
+        assert!(!plan.structural);
+        assert_eq!(
+            plan.loop_opts.pacing,
+            Pacing::Lockstep {
+                period_ns: 100_000,
+                timeout_ns: crate::protocol::LOCKSTEP_TIMEOUT_NS
+            }
+        );
+        assert_eq!(plan.loop_opts.duration_s, Some(2.0));
+        assert!(plan.preflight.is_none());
+        let rec = plan.recording.as_ref().unwrap();
+        assert_eq!(rec.capacity, 20_000 + 1024);
+        assert_eq!(rec.info.extra["pacing"], "lockstep");
+        assert_eq!(rec.info.extra["structural"], "false");
+        // Without --record there is no recording (and no model is needed).
+        let plan = prepare(
+            &DaemonOptions {
+                record: None,
+                ..opts
+            },
+            &loaded,
+        )
+        .unwrap();
+        assert!(plan.recording.is_none());
+    }
+
+    #[test]
+    fn an_identification_run_autostarts_and_sizes_its_ring_to_the_plan() {
+        let loaded = default_loaded();
+        let opts = DaemonOptions {
+            lockstep: true,
+            identify: true,
+            record: Some(PathBuf::from("id.mcap")),
+            ..Default::default()
+        };
+        let plan = prepare(&opts, &loaded).expect("accepted");
+        assert!(plan.identify && plan.loop_opts.identify);
+        assert!(plan.params.supervisor.autostart);
+        assert!(plan.params.supervisor.autostart_identify);
+        let total = plan.params.identify.as_ref().unwrap().total_cycles();
+        assert!(total > 0);
+        assert_eq!(plan.identify_total, total);
+        assert_eq!(
+            plan.recording.unwrap().capacity,
+            (total as usize + 1024).min(1 << 18)
+        );
+    }
+
+    #[test]
+    fn refused_inputs_give_their_variant_with_its_cause() {
+        let loaded = default_loaded();
+        // Option errors: no cause beyond themselves.
+        let e = prepare(
+            &DaemonOptions {
+                identify: true,
+                ..Default::default()
+            },
+            &loaded,
+        )
+        .unwrap_err();
+        assert!(matches!(e, DaemonError::IdentifyWithoutRecord), "{e:?}");
+        assert_eq!(e.exit_code(), 2);
+        assert!(e.source().is_none());
+        assert_eq!(
+            e.to_string(),
+            "--identify records the experiment: expected --record FILE.mcap"
+        );
+        let e = prepare(
+            &DaemonOptions {
+                duration: Some(-1.0),
+                ..Default::default()
+            },
+            &loaded,
+        )
+        .unwrap_err();
+        assert!(matches!(e, DaemonError::Duration(d) if d == -1.0), "{e:?}");
+        assert_eq!(e.to_string(), "--duration = -1: must be > 0");
+
+        // The flexlink profile without its gains: the parameters' error is
+        // the cause, and the message is its text.
+        let mut no_gains = default_loaded();
+        no_gains.flexlink = None;
+        let e = prepare(&DaemonOptions::default(), &no_gains).unwrap_err();
+        assert!(
+            matches!(e, DaemonError::Params(ParamsError::MissingFlexlinkGains)),
+            "{e:?}"
+        );
+        assert_eq!(e.class(), ErrorClass::Input);
+        let cause = e.source().expect("a cause");
+        assert_eq!(
+            cause.downcast_ref::<ParamsError>(),
+            Some(&ParamsError::MissingFlexlinkGains)
+        );
+        assert_eq!(e.to_string(), cause.to_string());
+
+        // A K_pf beyond the flexlink law's limit: the gate refuses the
+        // contact loop on the configured plant and names K_pf.
+        let mut kpf = default_loaded();
+        kpf.config.control.force.kpf = 4.0;
+        let e = prepare(&DaemonOptions::default(), &kpf).unwrap_err();
+        match &e {
+            DaemonError::Unstable(i) => match i.as_ref() {
+                Instability::ConfiguredPlant { verdict, kpf, .. } => {
+                    assert_eq!(verdict.regime, "contact");
+                    assert!(verdict.radius >= 1.0);
+                    assert_eq!(*kpf, 4.0);
+                }
+                other => panic!("expected the configured plant, got {other:?}"),
+            },
+            other => panic!("expected Unstable, got {other:?}"),
+        }
+        assert_eq!(e.exit_code(), 2);
+        let m = e.to_string();
+        assert!(m.contains("control.force.kpf = 4 (K_pf)"), "{m}");
+        assert!(m.ends_with("refused (run `flexlink design`)"), "{m}");
+    }
+
+    #[test]
+    fn the_paper_profiles_force_loop_refusal_keeps_the_kpf_error() {
+        // The paper's Eq. 9 is stable below K_pf ≈ 0.39; with the
+        // robustness gate off the force-loop margin is what refuses 0.6
+        // (or the configured plant's contact loop, which closes the same
+        // law): either way the message names K_pf.
+        let mut loaded = default_loaded();
+        loaded.config.control.profile = Profile::Paper;
+        loaded.config.robustness.enforce = false;
+        loaded.config.control.force.kpf = 0.6;
+        let e = prepare(&DaemonOptions::default(), &loaded).unwrap_err();
+        assert_eq!(e.exit_code(), 2, "{e}");
+        assert!(e.to_string().contains("K_pf"), "{e}");
+        match &e {
+            DaemonError::ForceLoop(r) => {
+                assert_eq!(r.kpf, 0.6);
+                let cause = e.source().expect("the K_pf error");
+                assert!(cause.downcast_ref::<KpfError>().is_some(), "{cause:?}");
+            }
+            DaemonError::Unstable(i) => {
+                assert!(
+                    matches!(i.as_ref(), Instability::ConfiguredPlant { verdict, .. } if verdict.regime == "contact"),
+                    "{i:?}"
+                );
+            }
+            other => panic!("expected a K_pf refusal, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn exit_codes_follow_the_class_of_the_cause() {
+        use crate::rt::RtStep;
+        let refused = DaemonError::RtSetup(RtSetupError::Refused {
+            step: RtStep::Scheduler,
+            errno: libc::EPERM,
+        });
+        assert_eq!(refused.class(), ErrorClass::Runtime);
+        assert_eq!(refused.exit_code(), 1);
+        assert!(refused.to_string().starts_with("--require-rt: "));
+        assert!(refused.source().is_some());
+        let bad_cpu = DaemonError::RtSetup(RtSetupError::InvalidCpu {
+            cpu: 9999,
+            limit: 1024,
+        });
+        assert_eq!(bad_cpu.exit_code(), 2);
+        assert!(bad_cpu.to_string().starts_with("invalid configuration: "));
+        assert_eq!(DaemonError::RtThreadPanicked.exit_code(), 1);
+        assert_eq!(DaemonError::ZeroPeriod.exit_code(), 1);
     }
 }

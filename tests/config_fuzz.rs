@@ -550,7 +550,7 @@ fn check(case: &Case, dir: &Path, keys: &[String]) -> Option<String> {
         Ok(Err(e)) => {
             // Refused by the config checks: exit 2, naming the key (or
             // the file).
-            let msg = e.message();
+            let msg = &e.message();
             if e.exit_code() != 2 {
                 Some(format!(
                     "{}: exit code {}: {msg}",
@@ -580,7 +580,7 @@ fn check(case: &Case, dir: &Path, keys: &[String]) -> Option<String> {
             case.label
         )),
         Ok(Ok(Some(e))) => {
-            let msg = e.message();
+            let msg = &e.message();
             if e.exit_code() != 2 {
                 Some(format!(
                     "{}: analysis exit code {}: {msg}",
@@ -801,7 +801,7 @@ fn bad_iceoryx_configs_are_refused_naming_the_file_and_quoting_nothing() {
             Ok(Err(e)) => failures.extend(iceoryx_refusal_failure(
                 &label,
                 e.exit_code(),
-                e.message(),
+                &e.message(),
                 &file,
                 &secrets,
             )),

@@ -5,8 +5,10 @@
 //! before any thread exists, installs the signal handler (next, so that a
 //! SIGTERM during the rest of the start-up still stops cleanly) and the
 //! counting allocator (for `--strict-rt` and the RT allocation count), then
-//! hands over to [`flexlink::daemon::run`]: the start-up analysis, the run
-//! and the exit summary.
+//! hands over to [`flexlink::daemon::run`]: the plan
+//! ([`flexlink::daemon::prepare`], with the start-up analysis), the run and
+//! the exit summary. Every failure is a [`flexlink::daemon::DaemonError`],
+//! printed as `flexlinkd: error: <its message>` with its exit code.
 //!
 //! Exit codes: 0 clean stop, 1 runtime failure (e.g. another controller on
 //! the same prefix), 2 bad input (arguments, config, unstable gains) or a

@@ -43,7 +43,11 @@ pub use report::{
 pub use solve::StartKind;
 
 use flexlink_model::config::Config;
+use flexlink_model::discrete::rate_feedback::RateFeedbackError;
 use flexlink_model::model::{ModelError, StructuralModel};
+use flexlink_model::stability::closed_loop::LoopError;
+use flexlink_model::stability::robust::RobustError;
+use flexlink_model::stability::sampled::SampledError;
 use objective::{Problem, Workspace};
 use solve::Targets;
 
@@ -55,7 +59,7 @@ pub enum DesignError {
     /// The structural model could not be built.
     Model(ModelError),
     /// The sampled-loop analysis failed.
-    Sampled(String),
+    Sampled(SampledCause),
     /// A configuration value does not fit the design.
     Config {
         /// Key path.
@@ -137,11 +141,92 @@ impl std::fmt::Display for DesignError {
     }
 }
 
-impl std::error::Error for DesignError {}
+impl std::error::Error for DesignError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Model(e) => Some(e),
+            Self::Sampled(c) => c.cause(),
+            Self::Config { .. }
+            | Self::Shape { .. }
+            | Self::NotModal { .. }
+            | Self::NotAdmissible { .. }
+            | Self::Numerical { .. }
+            | Self::Infeasible { .. } => None,
+        }
+    }
+}
 
 impl From<ModelError> for DesignError {
     fn from(e: ModelError) -> Self {
         Self::Model(e)
+    }
+}
+
+/// Why the sampled-loop analysis of a design failed: the error of the
+/// analysis step that failed, kept as it came. Its text is the step's own
+/// (after `sampled-loop analysis: ` in [`DesignError`]'s).
+#[derive(Debug, Clone, PartialEq)]
+pub enum SampledCause {
+    /// The gains' sampled loop on the plant model (Eq. 12 as the daemon
+    /// runs it, [`flexlink_model::stability::sampled`]).
+    Loop(SampledError),
+    /// A plant of the robustness set could not be built or analysed.
+    Robust(RobustError),
+    /// A plant could not be sampled, or its noise response computed.
+    Plant(LoopError),
+    /// The flexlink law of a candidate could not be discretised.
+    Law(RateFeedbackError),
+    /// The robust search itself: an evaluation inside the optimiser failed
+    /// (its text), or no round ran.
+    Search(String),
+}
+
+impl SampledCause {
+    /// The underlying error, if it is one ([`Self::Search`] is text).
+    fn cause(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Loop(e) => Some(e),
+            Self::Robust(e) => Some(e),
+            Self::Plant(e) => Some(e),
+            Self::Law(e) => Some(e),
+            Self::Search(_) => None,
+        }
+    }
+}
+
+impl std::fmt::Display for SampledCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Loop(e) => write!(f, "{e}"),
+            Self::Robust(e) => write!(f, "{e}"),
+            Self::Plant(e) => write!(f, "{e}"),
+            Self::Law(e) => write!(f, "{e}"),
+            Self::Search(e) => f.write_str(e),
+        }
+    }
+}
+
+impl From<SampledError> for DesignError {
+    fn from(e: SampledError) -> Self {
+        Self::Sampled(SampledCause::Loop(e))
+    }
+}
+
+impl From<RobustError> for DesignError {
+    fn from(e: RobustError) -> Self {
+        Self::Sampled(SampledCause::Robust(e))
+    }
+}
+
+impl From<LoopError> for DesignError {
+    fn from(e: LoopError) -> Self {
+        Self::Sampled(SampledCause::Plant(e))
+    }
+}
+
+impl From<RateFeedbackError> for DesignError {
+    fn from(e: RateFeedbackError) -> Self {
+        Self::Sampled(SampledCause::Law(e))
     }
 }
 
@@ -293,8 +378,7 @@ pub fn synthesize_with_threads(cfg: &Config, threads: usize) -> Result<DesignRes
     let sampled_loop = flexlink_model::stability::sampled::SampledLoop::from_config(cfg);
     let plant_model = StructuralModel::plant(cfg)?;
     let sampled =
-        flexlink_model::stability::sampled::sampled_loop(&plant_model, &g1, &g2, &sampled_loop)
-            .map_err(|e| DesignError::Sampled(e.to_string()))?;
+        flexlink_model::stability::sampled::sampled_loop(&plant_model, &g1, &g2, &sampled_loop)?;
     let sampled_decay = sampled.decay_rate(sampled_loop.rate_hz);
     if sampled_decay.is_nan() || sampled_decay <= 0.0 {
         violations.push(Violation {

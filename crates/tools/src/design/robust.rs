@@ -66,7 +66,7 @@ use faer::linalg::solvers::DenseSolveCore;
 use nalgebra::{Complex, DMatrix};
 
 use flexlink_model::config::Config;
-use flexlink_model::discrete::rate_feedback::{RateFeedbackDesign, RollOff};
+use flexlink_model::discrete::rate_feedback::{RateFeedbackDesign, RateFeedbackError, RollOff};
 use flexlink_model::stability::closed_loop::{
     ControllerMatrices, Regime, SampledPlant, balance, transition_matrix,
 };
@@ -74,7 +74,7 @@ use flexlink_model::stability::robust::{
     JointParams, PlantVariant, RobustPlant, RobustnessReport, robustness_report, robustness_set,
 };
 
-use super::DesignError;
+use super::{DesignError, SampledCause};
 
 /// Rounds of the active-set loop (SLSQP, full check, add violators).
 pub const MAX_ROUNDS: usize = 4;
@@ -184,8 +184,8 @@ impl NoiseReport {
 pub fn noise_report(cfg: &Config, ctl: &ControllerMatrices) -> Result<NoiseReport, DesignError> {
     use flexlink_model::stability::noise::{SensorNoise, output_rms};
     let noise = SensorNoise::from_config(cfg);
-    let plant = flexlink_model::stability::robust::configured_plant(cfg)
-        .map_err(|e| DesignError::Sampled(e.to_string()))?;
+    let plant =
+        flexlink_model::stability::robust::configured_plant(cfg).map_err(DesignError::from)?;
     let joint = JointParams::from_config(cfg);
     let [approach, contact, _] = joint.regimes(plant.contact_stiffness);
     let mut regimes = Vec::new();
@@ -193,9 +193,8 @@ pub fn noise_report(cfg: &Config, ctl: &ControllerMatrices) -> Result<NoiseRepor
         let sampled = plant
             .case
             .sample(reg, cfg.period())
-            .map_err(|e| DesignError::Sampled(e.to_string()))?;
-        let r =
-            output_rms(&sampled, ctl, &noise).map_err(|e| DesignError::Sampled(e.to_string()))?;
+            .map_err(DesignError::from)?;
+        let r = output_rms(&sampled, ctl, &noise).map_err(DesignError::from)?;
         regimes.push((reg.name().to_string(), r));
     }
     Ok(NoiseReport {
@@ -316,9 +315,13 @@ fn scaled(c: &ControllerMatrices, ts: f64, ps: f64) -> ControllerMatrices {
     out
 }
 
-fn matrices(layout: &Layout, x: &[f64], period: f64) -> Result<ControllerMatrices, String> {
+fn matrices(
+    layout: &Layout,
+    x: &[f64],
+    period: f64,
+) -> Result<ControllerMatrices, RateFeedbackError> {
     let d = layout.design(x);
-    let ss = d.discretise(period).map_err(|e| e.to_string())?;
+    let ss = d.discretise(period)?;
     Ok(ControllerMatrices::of(&ss))
 }
 
@@ -549,7 +552,7 @@ impl Oracle<'_> {
         let ctl = match matrices(self.layout, x, self.period) {
             Ok(c) => c,
             Err(e) => {
-                *self.error.borrow_mut() = Some(e);
+                *self.error.borrow_mut() = Some(e.to_string());
                 return None;
             }
         };
@@ -568,7 +571,7 @@ impl Oracle<'_> {
             ) {
                 (Ok(p), Ok(m)) => dctl.push(diff(&p, &m, h)),
                 (Err(e), _) | (_, Err(e)) => {
-                    *self.error.borrow_mut() = Some(e);
+                    *self.error.borrow_mut() = Some(e.to_string());
                     return None;
                 }
             }
@@ -810,10 +813,7 @@ fn case_of(
     period: f64,
 ) -> Result<DesignCase, DesignError> {
     let reg = joint.regimes(p.contact_stiffness)[regime];
-    let plant = p
-        .case
-        .sample(reg, period)
-        .map_err(|e| DesignError::Sampled(e.to_string()))?;
+    let plant = p.case.sample(reg, period).map_err(DesignError::from)?;
     let gains = if ts == 1.0 && ps == 1.0 {
         String::new()
     } else {
@@ -884,7 +884,7 @@ fn run_round(
         Err((s, x, _)) => (format!("{s:?}"), x),
     };
     if let Some(e) = oracle.error.borrow().as_ref() {
-        return Err(DesignError::Sampled(e.clone()));
+        return Err(DesignError::Sampled(SampledCause::Search(e.clone())));
     }
     let evaluations = *oracle.evaluations.borrow();
     let best = oracle.best.borrow().clone();
@@ -898,7 +898,7 @@ fn run_round(
 pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, DesignError> {
     let m = cfg.channels();
     let period = cfg.period();
-    let set = robustness_set(cfg).map_err(|e| DesignError::Sampled(e.to_string()))?;
+    let set = robustness_set(cfg).map_err(DesignError::from)?;
     let layout = Layout::new(m, spec.washout);
     let joint = JointParams::from_config(cfg);
     let mut cases = design_cases(cfg, spec, &set)?;
@@ -914,8 +914,8 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
         x = xr;
         evaluations += ev;
         let t1 = std::time::Instant::now();
-        let ctl = matrices(&layout, &x, period).map_err(DesignError::Sampled)?;
-        let rep = robustness_report(cfg, &ctl).map_err(|e| DesignError::Sampled(e.to_string()))?;
+        let ctl = matrices(&layout, &x, period).map_err(DesignError::from)?;
+        let rep = robustness_report(cfg, &ctl).map_err(DesignError::from)?;
         let check_s = t1.elapsed().as_secs_f64();
         // The worst violators of the full set join the design set, one per
         // (modes, sensor, delay, regime): the K_e and tip-mass neighbours of
@@ -969,8 +969,9 @@ pub fn synthesise(cfg: &Config, spec: &RobustSpec) -> Result<RobustDesign, Desig
             break;
         }
     }
-    let report = report.ok_or_else(|| DesignError::Sampled("no round ran".into()))?;
-    let ctl = matrices(&layout, &x, period).map_err(DesignError::Sampled)?;
+    let report =
+        report.ok_or_else(|| DesignError::Sampled(SampledCause::Search("no round ran".into())))?;
+    let ctl = matrices(&layout, &x, period).map_err(DesignError::from)?;
     let noise = noise_report(cfg, &ctl)?;
     // Gains whose noise response exceeds the bounds are not usable on the
     // configured sensors, however well damped.
