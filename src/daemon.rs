@@ -1425,7 +1425,7 @@ fn finish(
         "stopped after {} cycles ({:.3} s), mode {}, faults {:#x}, I/O errors {}, lockstep timeouts {}, RT allocations {}/{}",
         report.cycles,
         report.time_s,
-        runtime::mode_name(report.mode),
+        crate::protocol::mode::name(report.mode),
         report.faults,
         report.io_errors,
         report.lockstep_timeouts,
@@ -1632,16 +1632,14 @@ mod tests {
             ..Default::default()
         };
         let plan = prepare(&opts, &loaded).expect("the default config is accepted");
-        assert_eq!(plan.params.profile, Profile::Flexlink);
+        assert_eq!(plan.params.profile(), Profile::Flexlink);
         assert!(plan.structural);
         assert!(!plan.lockstep && !plan.identify);
         assert_eq!(plan.identify_total, 0);
         assert_eq!(plan.rate_hz, 10_000.0);
         assert_eq!(plan.period_ns, 100_000);
-        assert_eq!(
-            plan.loop_opts.pacing,
-            Pacing::Periodic { period_ns: 100_000 }
-        );
+        assert_eq!(plan.loop_opts.pacing, Pacing::Realtime);
+        assert_eq!(plan.loop_opts.period_ns, 100_000);
         assert_eq!(plan.loop_opts.status_every, 1000);
         assert_eq!(plan.loop_opts.duration_s, None);
         assert_eq!(
@@ -1688,12 +1686,11 @@ mod tests {
         };
         let plan = prepare(&opts, &loaded).expect("accepted");
         assert!(!plan.structural);
+        assert_eq!(plan.loop_opts.pacing, Pacing::Lockstep);
+        assert_eq!(plan.loop_opts.period_ns, 100_000);
         assert_eq!(
-            plan.loop_opts.pacing,
-            Pacing::Lockstep {
-                period_ns: 100_000,
-                timeout_ns: crate::protocol::LOCKSTEP_TIMEOUT_NS
-            }
+            plan.loop_opts.lockstep_timeout_ns,
+            crate::protocol::LOCKSTEP_TIMEOUT_NS
         );
         assert_eq!(plan.loop_opts.duration_s, Some(2.0));
         assert!(plan.preflight.is_none());

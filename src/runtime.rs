@@ -220,14 +220,6 @@ pub struct LoopReport {
     pub identify_cycles: u64,
 }
 
-/// A mode's name for logs ("Idle", "Regulate"…; "unknown" for other
-/// values), from the protocol's one table ([`crate::protocol::mode::NAMES`]).
-pub use crate::protocol::mode::name as mode_name;
-
-/// A fault bit's name for logs ("unknown fault" for other values), from the
-/// protocol's one table ([`crate::protocol::fault::NAMES`]).
-pub use crate::protocol::fault::name as fault_name;
-
 /// Which half of the cycle's I/O failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum IoPhase {
@@ -279,14 +271,14 @@ impl core::fmt::Display for LoopEvent {
                 Event::ModeChanged { from, to, cause } => write!(
                     f,
                     "mode {} -> {} ({}, t = {time_s:.4} s)",
-                    mode_name(from.wire()),
-                    mode_name(to.wire()),
+                    crate::protocol::mode::name(from.wire()),
+                    crate::protocol::mode::name(to.wire()),
                     cause_text(cause)
                 ),
                 Event::FaultLatched { bit } => write!(
                     f,
                     "fault: {} (t = {time_s:.4} s); outputs safe until reset",
-                    fault_name(bit)
+                    crate::protocol::fault::name(bit)
                 ),
                 Event::Rejected { seq, reason } => write!(
                     f,

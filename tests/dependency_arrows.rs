@@ -92,6 +92,10 @@ fn the_daemon_and_the_simulator_link_no_offline_tools() {
     assert_none("flexlink", &offline);
     assert_none("plant-sim", &offline);
     assert_none("flexlink-model", &offline);
+    // The conformance suite is test support: no production crate links it.
+    for p in ["flexlink", "plant-sim", "flexlink-driver", "flexlink-tools"] {
+        assert_none(p, &["flexlink-conformance"]);
+    }
 }
 
 /// The model crate sits under both processes and links neither, and the

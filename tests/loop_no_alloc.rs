@@ -215,7 +215,7 @@ fn check(backend: &str, report: &LoopReport, seen: &[bool; 6]) {
         assert!(
             seen[m as usize],
             "{backend}: mode {} never reached",
-            runtime::mode_name(m)
+            flexlink::protocol::mode::name(m)
         );
     }
     assert_eq!(

@@ -75,11 +75,6 @@ pub const MESSAGE_ENCODING: &str = "cdr";
 /// The schema encoding of every channel.
 pub const SCHEMA_ENCODING: &str = "ros2msg";
 
-/// The name of a `protocol::mode` value in recordings (`"IDLE"`…,
-/// `"UNKNOWN"` for others), from the protocol's one table
-/// ([`crate::protocol::mode::NAMES`]).
-pub use crate::protocol::mode::tag as mode_name;
-
 /// Where a field of a message comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[doc(hidden)]
@@ -512,7 +507,7 @@ message! {
         mode: u32, "mode", "protocol::mode value";
     }
     derived {
-        name: &'static str = |r| mode_name(r.mode), "mode_name",
+        name: &'static str = |r| crate::protocol::mode::tag(r.mode), "mode_name",
             "IDLE, APPROACH, CONTACT, REGULATE, FAULT, STOPPED or UNKNOWN";
     }
 }

@@ -6,10 +6,11 @@ use std::time::Duration;
 
 use flexlink::io::IoError;
 use flexlink::io::ipc::{ANSWER_GRACE, ControlClient, IpcOptions, StatusSubscriber};
+use flexlink::protocol::fault::name as fault_name;
+use flexlink::protocol::mode::name as mode_name;
 use flexlink::protocol::{
     ControlRequest, ControlResponse, ControllerStatus, outcome, param, preflight, request_kind,
 };
-use flexlink::runtime::{fault_name, mode_name};
 use flexlink_tools::analysis;
 use flexlink_tools::metrics::MetricParams;
 use flexlink_tools::telemetry::{Recording, export_csv, read_recording};

@@ -164,7 +164,7 @@ pub(super) fn laws(a: &LawsArgs) -> Result<(), Failure> {
             }
             per_step.push((now_ns() - t0) as f64 / a.steps as f64);
         }
-        let mode = flexlink::runtime::mode_name(ctrl.mode().wire());
+        let mode = flexlink::protocol::mode::name(ctrl.mode().wire());
         if ctrl.faults() != 0 {
             return Err(Failure::runtime(format!(
                 "{channels} channels: the controller faulted ({:#x}); figures would be of the safe path",

@@ -31,7 +31,7 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use flexlink::io::ipc::{IpcOptions, StatusSubscriber};
 use flexlink::protocol::ControllerStatus;
-use flexlink::runtime::mode_name;
+use flexlink::protocol::mode::name as mode_name;
 use plotters::prelude::*;
 use serde_json::json;
 
