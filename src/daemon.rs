@@ -1636,7 +1636,15 @@ mod tests {
         assert_eq!(plan.params.profile, Profile::Flexlink);
         assert!(plan.structural);
         assert!(!plan.lockstep && !plan.identify);
-        assert_eq!(plan.identify_total, 0);
+        // The plan of `[identify]` is built either way (it only runs with
+        // --identify).
+        assert_eq!(
+            plan.identify_total,
+            plan.params
+                .identify
+                .as_ref()
+                .map_or(0, |p| p.total_cycles())
+        );
         assert_eq!(plan.rate_hz, 10_000.0);
         assert_eq!(plan.period_ns, 100_000);
         assert_eq!(
