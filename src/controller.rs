@@ -474,6 +474,10 @@ struct Staged {
 }
 
 /// The structural law of a profile, the one the controller runs.
+// The variants differ in size (the rate feedback's state space is larger
+// than Eq. 10's); the controller holds one law for its life and never moves
+// it in the loop, and a Box would put a pointer chase into every cycle.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 enum StructuralLaw {
     /// The paper profile: collocated piezo damping, Eq. 10.
