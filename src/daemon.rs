@@ -42,17 +42,17 @@ use crate::bridge::OperatorBridge;
 use crate::controller::{Controller, ControllerParams, ParamsError};
 use crate::io::IoError;
 use crate::io::ipc::{ControlCall, ControlServer, IpcOptions, IpcPlantIo, StatusPublisher};
+use crate::protocol::clock::{ClockError, now_ns};
 use crate::protocol::domain::DomainError;
 use crate::protocol::rt::affinity::AffinityError;
-use crate::protocol::{ControllerStatus, preflight};
+use crate::protocol::{ControllerStatus, Pacing, preflight};
 use crate::rt::alloc;
-use crate::rt::clock::{ClockError, now_ns};
 use crate::rt::events::{EventLogger, event_queue};
 use crate::rt::pm_qos::CpuDmaLatency;
 use crate::rt::preflight::PreflightFigures;
 use crate::rt::{RtSetup, RtSetupError, RtStats};
 use crate::runtime::{
-    self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
+    self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest,
 };
 use crate::telemetry::{Recorder, RecordingInfo, TelemetryError};
 use flexlink_model::config::Compact4;

@@ -44,13 +44,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crate::controller::{Controller, LiveParams, ParamUpdate, Refusal};
 use crate::io::PlantIo;
-pub use crate::protocol::Pacing;
+use crate::protocol::Pacing;
+use crate::protocol::clock::{ClockError, PeriodicClock, Wake, now_ns};
 use crate::protocol::pacing::{Backoff, BackoffPolicy};
 use crate::protocol::{
     Command, ControlRequest, ControllerStatus, MAX_SET_PARAMS, Measurement, request_kind,
 };
 use crate::rt::alloc;
-use crate::rt::clock::{ClockError, PeriodicClock, Wake, now_ns};
 use crate::rt::events::{EventLevel, EventQueue, Loggable};
 use crate::rt::stats::{PhaseTimes, RtStats};
 use crate::supervisor::Event;

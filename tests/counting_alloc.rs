@@ -6,9 +6,9 @@
 
 use std::process::Command;
 
+use flexlink::protocol::clock::Wake;
 use flexlink::protocol::{Command as WireCommand, Measurement};
 use flexlink::rt::alloc::{self, CountingAlloc};
-use flexlink::rt::clock::Wake;
 use flexlink::rt::events::event_queue;
 use flexlink::rt::stats::{PhaseTimes, RtStats};
 use flexlink::telemetry::{CycleRecord, Recorder, RecordingInfo};
@@ -110,7 +110,7 @@ fn rt_pieces_never_allocate() {
         if cycle % 1000 == 0 {
             stats.fill_status(&mut status); // status rate
         }
-        let _ = flexlink::rt::now_ns();
+        let _ = flexlink::protocol::clock::now_ns();
     }
     alloc::leave_rt_section();
     let (r1, f1) = alloc::thread_rt_counts();

@@ -19,16 +19,17 @@ use flexlink::bridge::OperatorBridge;
 use flexlink::controller::{Controller, ControllerParams};
 use flexlink::io::ipc::{IpcOptions, IpcPlantEndpoint, IpcPlantIo};
 use flexlink::io::{Endpoint, PlantIo, inprocess};
+use flexlink::protocol::Pacing;
+use flexlink::protocol::clock::now_ns;
 use flexlink::protocol::{
     Command, ControlRequest, ControllerStatus, MAX_CHANNELS, Measurement, mode, outcome, param,
     request_kind,
 };
 use flexlink::rt::RtStats;
 use flexlink::rt::alloc::{self, CountingAlloc};
-use flexlink::rt::clock::now_ns;
 use flexlink::rt::events::event_queue;
 use flexlink::runtime::{
-    self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest, Pacing,
+    self, LoopOptions, LoopPorts, LoopReport, LoopShared, OperatorReply, OperatorRequest,
 };
 use flexlink_model::config::Config;
 

@@ -23,7 +23,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
-use super::clock::now_ns;
+use crate::protocol::clock::now_ns;
 
 /// One event record from the RT thread: `Copy`, fixed size, no heap.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -24,7 +24,7 @@
 //! - [`events`]: fixed-size event records pushed through a lock-free SPSC
 //!   queue to a logger thread, which throttles repeated warnings (STYLE.md §8).
 //!
-//! Everything called every cycle ([`clock::PeriodicClock::wait_next`],
+//! Everything called every cycle ([`flexlink_protocol::clock::PeriodicClock::wait_next`],
 //! [`stats::RtStats::record_tick`], [`events::EventQueue::push`], …) is free
 //! of allocation, locks, formatting and I/O other than the sleep itself; the
 //! test binary `tests/counting_alloc.rs` checks the allocation part.
@@ -32,7 +32,8 @@
 //! # Wiring (sketch of the daemon's RT thread)
 //!
 //! ```no_run
-//! use flexlink::rt::{alloc, events, PeriodicClock, PhaseTimes, RtSetup, RtStats, now_ns};
+//! use flexlink::protocol::clock::{PeriodicClock, now_ns};
+//! use flexlink::rt::{alloc, events, PhaseTimes, RtSetup, RtStats};
 //! use flexlink::telemetry::{CycleRecord, CycleTiming, Recorder, RecordingInfo};
 //!
 //! let (mut recorder, mut sink) =
@@ -93,8 +94,6 @@ pub mod stats;
 /// The periodic clock and `CLOCK_MONOTONIC` are the protocol crate's
 /// ([`flexlink_protocol::clock`]), shared with the driver kit and the
 /// simulator.
-pub use crate::protocol::clock;
-pub use clock::{PeriodicClock, Wake, now_ns};
 pub use events::{EventLevel, EventLogger, EventQueue, EventReceiver, Loggable, RtEvent};
 pub use setup::{RtReport, RtSetup, RtSetupError, RtStep, StepOutcome};
 pub use stats::{PhaseTimes, RtStats, StatsSummary};

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hdrhistogram::Histogram;
 
-use super::clock::{ClockError, PeriodicClock};
+use crate::protocol::clock::{ClockError, PeriodicClock};
 
 /// What the pre-flight check measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

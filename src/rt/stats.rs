@@ -25,7 +25,7 @@ use hdrhistogram::Histogram;
 
 use crate::protocol::{ControllerStatus, STATUS_PERCENTILES};
 
-use super::clock::Wake;
+use crate::protocol::clock::Wake;
 
 /// Highest value the histograms resolve [ns]; larger values are clamped.
 pub const HISTOGRAM_MAX_NS: u64 = 1_000_000_000;

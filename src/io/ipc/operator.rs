@@ -30,12 +30,12 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 
 use super::rt_service::RtService;
 use crate::io::{IoError, PortKind, ServiceKind};
+use crate::protocol::clock::now_ns;
 use crate::protocol::service::{
     IpcOptions, MAX_CONTROL_CLIENTS, SAMPLE_BUFFER, STATUS_HISTORY, STATUS_MAX_SUBSCRIBERS, Setup,
     open_pubsub, port_error, single_publisher,
 };
 use crate::protocol::{ControlRequest, ControlResponse, ControllerStatus};
-use crate::rt::clock::now_ns;
 
 /// How often the CLI side polls while it waits [ms]. iceoryx2's event
 /// wake-ups would be finer but cost a second service per pattern; an

@@ -5,8 +5,8 @@
 
 use clap::Args;
 use flexlink::controller::{Controller, ControllerParams};
+use flexlink::protocol::clock::now_ns;
 use flexlink::protocol::{MAX_CHANNELS, Measurement};
-use flexlink::rt::now_ns;
 use flexlink_model::config::{Config, DEFAULT_TOML, FlexlinkGains, Gains, Profile, SquareGain};
 
 use crate::Failure;

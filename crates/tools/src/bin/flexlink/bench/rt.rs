@@ -13,8 +13,9 @@
 use std::process::Command as Process;
 
 use clap::Args;
+use flexlink::protocol::clock::PeriodicClock;
+use flexlink::rt::RtSetup;
 use flexlink::rt::pm_qos::CpuDmaLatency;
-use flexlink::rt::{PeriodicClock, RtSetup};
 use hdrhistogram::Histogram;
 use serde_json::json;
 

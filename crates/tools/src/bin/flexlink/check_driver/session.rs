@@ -8,11 +8,11 @@ use std::time::{Duration, Instant};
 
 use flexlink::io::ipc::IpcOptions;
 use flexlink::io::ipc::ports::ControllerPorts;
+use flexlink::protocol::clock::now_ns;
 use flexlink::protocol::service::IoError;
 use flexlink::protocol::{
     Command, LOCKSTEP_TIMEOUT_NS, MAX_CHANNELS, Measurement, mode, plant_status,
 };
-use flexlink::rt::now_ns;
 
 use super::{Expect, Report};
 
