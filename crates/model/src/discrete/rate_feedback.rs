@@ -339,7 +339,11 @@ impl DiscreteSs {
     /// One update of the state `x`: returns u = C·x + D·y, then sets
     /// x ← A·x + B·y. `y` must be zero beyond 3 + m. No allocation; this is
     /// what the loop's `RateFeedback::step` runs every cycle.
-    #[inline]
+    // Never inlined: the four fixed-size products are compiled once, here,
+    // as one vectorised unit, whatever the caller's size; inlined into
+    // `Controller::step` their speed followed unrelated edits of the caller
+    // (`bench laws` moved by 20 %).
+    #[inline(never)]
     pub fn step(&self, x: &mut SVector<f64, MAX_STATES>, y: &LawInput) -> LawOutput {
         let u = self.c * *x + self.d * y;
         *x = self.a * *x + self.b * y;
