@@ -47,12 +47,6 @@ enum Short {
     Stalled(serde_json::Value),
 }
 
-/// The faults a stall of the shared machine (not the code under test)
-/// latches in a real-time run: the plant went silent (stale) or the
-/// controller did (the plant's watchdog tripped, so its outputs went to
-/// zero).
-const STALL_FAULTS: [&str; 2] = ["stale measurement", "plant watchdog tripped"];
-
 /// Polls the status until `f` holds (a hang guard, not a timing check).
 /// A latched fault ends the wait: `Err` when a machine stall explains it
 /// (only [`STALL_FAULTS`]), a panic otherwise.
@@ -68,10 +62,7 @@ fn wait_status(
                 return Ok(());
             }
             if s["mode"] == "Fault" {
-                let first = s["first_fault"].as_str().unwrap_or_default();
-                let stalled =
-                    !first.is_empty() && first.split(", ").all(|name| STALL_FAULTS.contains(&name));
-                assert!(stalled, "a fault while waiting for {what}: {s}");
+                assert!(stall_explains(&s), "a fault while waiting for {what}: {s}");
                 return Err(Short::Stalled(s));
             }
         }

@@ -433,6 +433,21 @@ pub const REALTIME: [(&str, &str); 9] = [
     ("plant.watchdog_timeout", "0.009"),
 ];
 
+/// The faults that a stall of the shared machine (not the code under
+/// test) latches in a real-time run: the plant went silent for longer than
+/// the stale window, or the controller did for longer than the plant's
+/// watchdog. A real-time test may run again when its controller latched
+/// only these ([`stall_explains`]).
+pub const STALL_FAULTS: [&str; 2] = ["stale measurement", "plant watchdog tripped"];
+
+/// Whether a `flexlink status --json` object names a first fault that a
+/// machine stall explains: one or more faults, every one of
+/// [`STALL_FAULTS`].
+pub fn stall_explains(status: &serde_json::Value) -> bool {
+    let first = status["first_fault"].as_str().unwrap_or_default();
+    !first.is_empty() && first.split(", ").all(|f| STALL_FAULTS.contains(&f))
+}
+
 /// A `flexlink-plant --realtime` on `p` with `cfg`, output discarded.
 pub fn realtime_plant(cfg: &std::path::Path, p: &str) -> Kid {
     Kid::spawn(

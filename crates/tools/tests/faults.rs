@@ -314,11 +314,6 @@ fn op(prefix: &str, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-/// The faults a stall of the shared machine latches in a real-time run:
-/// the plant went silent (stale) or the controller did (the plant's
-/// watchdog tripped).
-const STALL_FAULTS: [&str; 2] = ["stale measurement", "plant watchdog tripped"];
-
 /// Waits until the controller is in an active mode. `Err` (with its
 /// status) when it latched a fault that a machine stall explains (only
 /// [`STALL_FAULTS`]) before the test caused one; a panic for any other
@@ -330,11 +325,7 @@ fn wait_active(p: &str, what: &str) -> Result<(), serde_json::Value> {
             match s["mode"].as_str() {
                 Some("Approach" | "Contact" | "Regulate") => return Ok(()),
                 Some("Fault") => {
-                    let first = s["first_fault"].as_str().unwrap_or_default();
-                    assert!(
-                        !first.is_empty() && first.split(", ").all(|f| STALL_FAULTS.contains(&f)),
-                        "a fault while waiting for {what}: {s}"
-                    );
+                    assert!(stall_explains(&s), "a fault while waiting for {what}: {s}");
                     return Err(s);
                 }
                 _ => {}
