@@ -379,13 +379,19 @@ fn run_against(
     flexlink::runtime::LoopReport,
 ) {
     let p = prefix(tag);
-    let opts = DaemonOptions {
+    let mut opts = DaemonOptions {
         prefix: Some(p.clone()),
         lockstep: true,
         ..Default::default()
     };
     let mut loaded = daemon::load_config(&opts).expect("default config");
     loaded.config.supervisor.autostart = autostart;
+    // The watcher below stops the run once it has seen `cycles`; a watcher
+    // starved on a loaded machine must not let the run go on past what the
+    // test is about (the stand-in plant never moves, so a long approach
+    // ends in a torque fault). Five times the cycles, in controller time,
+    // bounds it.
+    opts.duration = Some(5.0 * cycles as f64 / loaded.config.control.rate_hz);
     // The stand-in plant never moves (see above).
     loaded.config.supervisor.health.saturation_share = 1.0;
     let shared = Arc::new(LoopShared::default());
@@ -409,6 +415,11 @@ fn run_against(
             };
             let mut last = None;
             while start.elapsed() < Duration::from_secs(60) {
+                // The run stopped at its duration bound: what came last is
+                // the answer.
+                if shared.stop.load(Ordering::SeqCst) && last.is_some() {
+                    break;
+                }
                 if let Ok(s) = status.wait(Duration::from_millis(200)) {
                     let done = s.cycles >= cycles || s.mode == mode::FAULT;
                     last = Some(s);

@@ -373,6 +373,12 @@ fn killed_plant_attempt(attempt: u32) -> Result<(), serde_json::Value> {
         mode_of(&p).as_deref() == Some("Fault")
     });
     let s = status(&p).unwrap();
+    // A stall just before the kill can trip the plant's watchdog first (it
+    // latches, and the stale fault then has nothing to add): that attempt
+    // says nothing about the stale fault, so it is run again.
+    if !s["faults"].as_str().unwrap().contains("stale") && stall_explains(&s) {
+        return Err(s);
+    }
     assert!(
         s["faults"].as_str().unwrap().contains("stale"),
         "faults: {s}"
