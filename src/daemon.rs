@@ -458,6 +458,10 @@ pub struct DaemonReport {
     pub preflight: Option<PreflightFigures>,
     /// How the identification experiment went (`--identify` only).
     pub identify: Option<IdentifyOutcome>,
+    /// The last status the daemon published (after the loop's safe stop,
+    /// with the recording's final counts), if the loop published one: what
+    /// `flexlink status` would have shown last.
+    pub status: Option<ControllerStatus>,
 }
 
 /// How a `--identify` run ended.
@@ -1106,20 +1110,24 @@ pub fn run(
     while let Ok(s) = operated.status.pop() {
         operated.newest = Some(s);
     }
-    if let Some(mut s) = operated.newest {
+    let status = operated.newest.map(|mut s| {
         annotate(&mut s, recorder.as_ref(), rt.preflight.as_ref());
         let _ = operated.publisher.publish(&s);
-    }
+        s
+    });
     logger.stop();
     let (report, stats) = outcome.ok_or(DaemonError::ZeroPeriod)?;
-    Ok(finish(
-        plan.identify,
-        plan.identify_total,
-        report,
-        stats,
-        recording,
-        rt.preflight,
-    ))
+    Ok(DaemonReport {
+        status,
+        ..finish(
+            plan.identify,
+            plan.identify_total,
+            report,
+            stats,
+            recording,
+            rt.preflight,
+        )
+    })
 }
 
 /// The RT thread's inputs, moved into it.
@@ -1451,6 +1459,7 @@ fn finish(
         recording,
         preflight,
         identify,
+        status: None,
     }
 }
 

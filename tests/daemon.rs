@@ -365,9 +365,9 @@ fn readback_plant(
     })
 }
 
-/// Runs the daemon in lockstep against `readback_plant` until `cycles`
-/// cycles ran (or it faulted and stopped advancing), and returns the last
-/// status and the run's report.
+/// Runs the daemon in lockstep against `readback_plant` for `cycles`
+/// cycles of controller time (lockstep: the same cycles on any machine),
+/// and returns its last status and the run's report.
 fn run_against(
     tag: &str,
     readback: fn(&flexlink::protocol::Command) -> (f64, f64),
@@ -386,57 +386,17 @@ fn run_against(
     };
     let mut loaded = daemon::load_config(&opts).expect("default config");
     loaded.config.supervisor.autostart = autostart;
-    // The watcher below stops the run once it has seen `cycles`; a watcher
-    // starved on a loaded machine must not let the run go on past what the
-    // test is about (the stand-in plant never moves, so a long approach
-    // ends in a torque fault). Five times the cycles, in controller time,
-    // bounds it.
-    opts.duration = Some(5.0 * cycles as f64 / loaded.config.control.rate_hz);
     // The stand-in plant never moves (see above).
     loaded.config.supervisor.health.saturation_share = 1.0;
+    opts.duration = Some(cycles as f64 / loaded.config.control.rate_hz);
     let shared = Arc::new(LoopShared::default());
     let plant_stop = Arc::new(AtomicBool::new(false));
     let plant = readback_plant(p.clone(), plant_stop.clone(), readback, answers);
-    let watcher = {
-        let shared = shared.clone();
-        std::thread::spawn(move || {
-            let _stop = StopOnDrop(shared.clone());
-            let ipc = IpcOptions::new(p);
-            let start = Instant::now();
-            let mut status = loop {
-                if let Ok(s) = StatusSubscriber::open(&ipc) {
-                    break s;
-                }
-                assert!(
-                    start.elapsed() < Duration::from_secs(60),
-                    "no status service"
-                );
-                std::thread::sleep(Duration::from_millis(10));
-            };
-            let mut last = None;
-            while start.elapsed() < Duration::from_secs(60) {
-                // The run stopped at its duration bound: what came last is
-                // the answer.
-                if shared.stop.load(Ordering::SeqCst) && last.is_some() {
-                    break;
-                }
-                if let Ok(s) = status.wait(Duration::from_millis(200)) {
-                    let done = s.cycles >= cycles || s.mode == mode::FAULT;
-                    last = Some(s);
-                    if done {
-                        break;
-                    }
-                }
-            }
-            last.expect("a status sample")
-        })
-    };
     let done = daemon::run(&opts, loaded, shared.clone());
-    shared.stop.store(true, Ordering::SeqCst);
     plant_stop.store(true, Ordering::SeqCst);
     plant.join().unwrap();
-    let status = watcher.join().unwrap();
-    (status, done.expect("daemon::run").report)
+    let done = done.expect("daemon::run");
+    (done.status.expect("a last status"), done.report)
 }
 
 #[test]
